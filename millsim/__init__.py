@@ -1,0 +1,1 @@
+"""millsim: CNC milling simulation with an exact embedded mesh Boolean engine."""

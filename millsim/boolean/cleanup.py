@@ -1,0 +1,5 @@
+"""Stage 7: remove the degenerate elements an operation made (placeholder: identity)."""
+
+
+def cleanup(mesh):
+    return mesh

@@ -1,0 +1,193 @@
+"""Stage 3: edge-face crossings, each decided once, and the intersection segment of each face pair.
+
+Notation (after Manifold): P = A, Q = B; a crossing is an edge of one mesh through a face of the
+other. `kind` 0: edge of A through face of B; 1: edge of B through face of A. Every decision is an
+exact perturbed orientation (`orient3d_sos`, B perturbed), so the crossings of a face pair number
+0 or 2 and the intersection curves close by construction.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from millsim.errors import BooleanError
+from millsim.geometry.predicates import orient3d, orient3d_sos
+from millsim.jit import njit
+
+
+@njit
+def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
+    """For each candidate pair, the crossings it has (0 or 2; -1 marks a failure).
+
+    Returns out (k, 5): n, kind1, local edge 1, kind2, local edge 2; and the vertex sides
+    side_a (k, 3): side of A's corners against B's face, side_b (k, 3) the converse.
+    """
+    k = len(pairs)
+    out = np.zeros((k, 5), dtype=np.int64)
+    side_a = np.zeros((k, 3), dtype=np.int8)
+    side_b = np.zeros((k, 3), dtype=np.int8)
+    ee = np.zeros((3, 3), dtype=np.int8)
+    for r in range(k):
+        fa = pairs[r, 0]
+        fb = pairs[r, 1]
+        a0 = va[fa_all[fa, 0]]
+        a1 = va[fa_all[fa, 1]]
+        a2 = va[fa_all[fa, 2]]
+        b0 = vb[fb_all[fb, 0]]
+        b1 = vb[fb_all[fb, 1]]
+        b2 = vb[fb_all[fb, 2]]
+        sa0 = orient3d_sos(b0, b1, b2, a0, 3, centre, s)
+        sa1 = orient3d_sos(b0, b1, b2, a1, 3, centre, s)
+        sa2 = orient3d_sos(b0, b1, b2, a2, 3, centre, s)
+        side_a[r, 0] = sa0
+        side_a[r, 1] = sa1
+        side_a[r, 2] = sa2
+        if sa0 == sa1 and sa1 == sa2:
+            continue
+        sb0 = orient3d_sos(a0, a1, a2, b0, 1, centre, s)
+        sb1 = orient3d_sos(a0, a1, a2, b1, 1, centre, s)
+        sb2 = orient3d_sos(a0, a1, a2, b2, 1, centre, s)
+        side_b[r, 0] = sb0
+        side_b[r, 1] = sb1
+        side_b[r, 2] = sb2
+        if sb0 == sb1 and sb1 == sb2:
+            continue
+        ee[:, :] = 0
+        n = 0
+        for i in range(3):
+            pi = va[fa_all[fa, i]]
+            pj = va[fa_all[fa, (i + 1) % 3]]
+            if side_a[r, i] == side_a[r, (i + 1) % 3]:
+                continue
+            same = True
+            first = 0
+            for j in range(3):
+                if ee[i, j] == 0:
+                    ee[i, j] = orient3d_sos(pi, pj, vb[fb_all[fb, j]], vb[fb_all[fb, (j + 1) % 3]], 2, centre, s)
+                if j == 0:
+                    first = ee[i, j]
+                elif ee[i, j] != first:
+                    same = False
+                    break
+            if same and first != 0:
+                if n < 2:
+                    out[r, 1 + 2 * n] = 0
+                    out[r, 2 + 2 * n] = i
+                n += 1
+        for j in range(3):
+            if side_b[r, j] == side_b[r, (j + 1) % 3]:
+                continue
+            qj = vb[fb_all[fb, j]]
+            qk = vb[fb_all[fb, (j + 1) % 3]]
+            same = True
+            first = 0
+            for i in range(3):
+                if ee[i, j] == 0:
+                    ee[i, j] = orient3d_sos(va[fa_all[fa, i]], va[fa_all[fa, (i + 1) % 3]], qj, qk, 2, centre, s)
+                if i == 0:
+                    first = ee[i, j]
+                elif ee[i, j] != first:
+                    same = False
+                    break
+            if same and first != 0:
+                if n < 2:
+                    out[r, 1 + 2 * n] = 1
+                    out[r, 2 + 2 * n] = j
+                n += 1
+        out[r, 0] = n if (n == 0 or n == 2) else -1
+    return out, side_a, side_b
+
+
+@njit
+def _crossing_points(p, q, sp, fv, tri_of_cross):
+    """Positions of the crossings: point where segment p->q meets the (unperturbed) plane of the
+    triangle. p, q, tri (k, 3) float64 arrays; sp (k,) exact-zero flags are not needed: t is clamped."""
+    k = len(p)
+    pts = np.empty((k, 3))
+    ts = np.empty(k)
+    for r in range(k):
+        a = fv[tri_of_cross[r, 0]]
+        b = fv[tri_of_cross[r, 1]]
+        c = fv[tri_of_cross[r, 2]]
+        nx = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1])
+        ny = (b[2] - a[2]) * (c[0] - a[0]) - (b[0] - a[0]) * (c[2] - a[2])
+        nz = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        dp = nx * (p[r, 0] - a[0]) + ny * (p[r, 1] - a[1]) + nz * (p[r, 2] - a[2])
+        dq = nx * (q[r, 0] - a[0]) + ny * (q[r, 1] - a[1]) + nz * (q[r, 2] - a[2])
+        denom = dp - dq
+        if orient3d(a, b, c, p[r]) == 0:
+            t = 0.0
+        elif orient3d(a, b, c, q[r]) == 0:
+            t = 1.0
+        else:
+            t = 0.5 if denom == 0.0 else dp / denom
+        if t < 0.0:
+            t = 0.0
+        elif t > 1.0:
+            t = 1.0
+        ts[r] = t
+        for k3 in range(3):
+            pts[r, k3] = p[r, k3] + t * (q[r, k3] - p[r, k3])
+        if t == 0.0:
+            pts[r] = p[r]
+        elif t == 1.0:
+            pts[r] = q[r]
+    return pts, ts
+
+
+@dataclass
+class Crossings:
+    """All crossings of an A-B pair and the face-pair segments between them.
+
+    kind   : (c,) int8   0: edge of A through face of B, 1: edge of B through face of A
+    edge   : (c,) int64  edge id in its own mesh's edge table
+    face   : (c,) int64  face id in the other mesh
+    point  : (c, 3) float64 position (limit of the perturbed crossing)
+    t      : (c,) float64 parameter along the edge, from edges[e, 0] to edges[e, 1]
+    seg_fa, seg_fb : (s,) int64 face pairs that intersect;  seg : (s, 2) int64 crossing ids
+    """
+
+    kind: np.ndarray
+    edge: np.ndarray
+    face: np.ndarray
+    point: np.ndarray
+    t: np.ndarray
+    seg_fa: np.ndarray
+    seg_fb: np.ndarray
+    seg: np.ndarray
+
+
+def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
+    """Stage 3 for candidate pairs (k, 2) of (face of A, face of B)."""
+    out, _, _ = _pair_crossings(va, fa, vb, fb, pairs, centre, s)
+    if np.any(out[:, 0] < 0):
+        bad = pairs[np.flatnonzero(out[:, 0] < 0)[0]]
+        raise BooleanError(f"inconsistent crossings for face pair A{bad[0]} / B{bad[1]}")
+    hit = np.flatnonzero(out[:, 0] == 2)
+    pairs_hit = pairs[hit]
+    rec = out[hit]
+    # crossing keys (kind, edge id, face id) for both ends of each segment
+    keys = np.empty((len(hit), 2, 3), dtype=np.int64)
+    for end in range(2):
+        kind = rec[:, 1 + 2 * end]
+        local = rec[:, 2 + 2 * end]
+        edge_a = ea.face_edges[pairs_hit[:, 0], local]
+        edge_b = eb.face_edges[pairs_hit[:, 1], local]
+        keys[:, end, 0] = kind
+        keys[:, end, 1] = np.where(kind == 0, edge_a, edge_b)
+        keys[:, end, 2] = np.where(kind == 0, pairs_hit[:, 1], pairs_hit[:, 0])
+    flat = keys.reshape(-1, 3)
+    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
+    seg = inverse.reshape(-1, 2).astype(np.int64)
+    kind = uniq[:, 0].astype(np.int8)
+    edge = uniq[:, 1]
+    face = uniq[:, 2]
+    # endpoints of the crossing edge and the triangle crossed
+    p = np.where((kind == 0)[:, None], va[ea.edges[np.where(kind == 0, edge, 0), 0]],
+                 vb[eb.edges[np.where(kind == 1, edge, 0), 0]])
+    q = np.where((kind == 0)[:, None], va[ea.edges[np.where(kind == 0, edge, 0), 1]],
+                 vb[eb.edges[np.where(kind == 1, edge, 0), 1]])
+    both_v = np.concatenate([va, vb])
+    tri = np.where((kind == 0)[:, None], fb[np.where(kind == 0, face, 0)] + len(va),
+                   fa[np.where(kind == 1, face, 0)])
+    point, t = _crossing_points(p, q, None, both_v, tri)
+    return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg)

@@ -1,0 +1,136 @@
+"""The Boolean of two closed meshes as a short list of named stages.
+
+P = A (never perturbed), Q = B (perturbed: grown for union and difference, shrunk for
+intersection; see geometry/predicates.py). Global vertex ids: A's vertices, then B's, then one
+vertex per crossing; the two sides of the result share the crossing vertices, which welds them.
+
+  1-2  candidates.candidate_pairs   common space, octree, face pairs with overlapping boxes
+  3    crossings.find_crossings     edge-face crossings and face-pair segments
+  4    retriangulate.subdivide      intersected faces split along the curves
+  5    classify.classify            inside / outside labels by region growing
+  6    assemble                     union / intersection / difference from the labelled parts
+  7    cleanup.cleanup              degenerate elements the operation made
+"""
+import numpy as np
+
+from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
+from millsim.boolean.crossings import find_crossings
+from millsim.boolean.retriangulate import edge_sequences, subdivide
+from millsim.boolean.topology import edge_table
+from millsim.errors import BooleanError
+from millsim.geometry.mesh import Mesh
+from millsim.geometry.predicates import orient3d_sos
+
+OPS = ("union", "intersection", "difference")
+# sign of B's homothety: grow B for union and difference, shrink it for intersection
+GROWTH = {"union": 1, "intersection": -1, "difference": 1}
+
+
+def perturbation_centre(vb: np.ndarray) -> np.ndarray:
+    """An interior point of B for convex B (the vertex centroid), the homothety centre."""
+    return np.ascontiguousarray(vb.mean(axis=0))
+
+
+def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vbase, centre, s):
+    """Inside (1) / outside (0) label of each endpoint of a crossed edge, from the face that edge
+    crosses first as seen from the endpoint."""
+    labels = {}
+    nb = 1 if side == 1 else 3
+    for e, seq in seqs.items():
+        for end, c in ((0, seq[0]), (1, seq[-1])):
+            v = int(et.edges[e, end])
+            g = faces_other[cr.face[c]]
+            if side == 0:
+                sign = orient3d_sos(vertices_other[g[0]], vertices_other[g[1]], vertices_other[g[2]], vertices[v], 3, centre, s)
+            else:
+                sign = orient3d_sos(vertices_other[g[0]], vertices_other[g[1]], vertices_other[g[2]], vertices[v], 1, centre, s)
+            lab = 1 if sign < 0 else 0
+            gid = vbase + v
+            if labels.get(gid, lab) != lab:
+                raise BooleanError(f"vertex {v} of {'AB'[side]} is labelled both inside and outside")
+            labels[gid] = lab
+    return labels
+
+
+def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
+    """Union, intersection or difference of two valid closed meshes (already validated)."""
+    va, fa = a.vertices, a.faces
+    vb, fb = b.vertices, b.faces
+    s = GROWTH[op]
+    if len(fa) == 0 or len(fb) == 0:
+        return _trivial(a, b, op, None)
+    lo_a, hi_a = candidates.face_boxes(va, fa)
+    lo_b, hi_b = candidates.face_boxes(vb, fb)
+    pairs = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
+    centre = perturbation_centre(vb)
+    ea = edge_table(fa, len(va))
+    eb = edge_table(fb, len(vb))
+    cr = find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s)
+    if len(cr.seg) == 0:
+        return _trivial(a, b, op, centre)
+    na, nbv = len(va), len(vb)
+    cross_base = na + nbv
+    points = np.concatenate([va, vb, cr.point])
+    seq_a = edge_sequences(0, ea, va, fb, vb, cr, cross_base, centre, s)
+    seq_b = edge_sequences(1, eb, vb, fa, va, cr, cross_base, centre, s)
+    hit_a, new_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points)
+    hit_b, new_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points)
+    keep_a = np.ones(len(fa), dtype=bool)
+    keep_a[hit_a] = False
+    keep_b = np.ones(len(fb), dtype=bool)
+    keep_b[hit_b] = False
+    tris_a = np.concatenate([fa[keep_a], new_a])
+    tris_b = np.concatenate([fb[keep_b] + na, new_b])
+    lab_a = _vertex_labels(0, ea, va, fb, vb, cr, seq_a, 0, centre, s)
+    lab_b = _vertex_labels(1, eb, vb, fa, va, cr, seq_b, na, centre, s)
+    n_all = len(points)
+    in_a = classify_stage.classify(
+        tris_a, n_all, curves_a, lab_a,
+        lambda vid: classify_stage.point_in_solid(points[vid], False, vb, fb, centre, s), (0, na))
+    in_b = classify_stage.classify(
+        tris_b, n_all, curves_b, lab_b,
+        lambda vid: classify_stage.point_in_solid(points[vid], True, va, fa, centre, s), (na, na + nbv))
+    if op == "union":
+        parts = [tris_a[in_a == 0], tris_b[in_b == 0]]
+    elif op == "intersection":
+        parts = [tris_a[in_a == 1], tris_b[in_b == 1]]
+    else:
+        parts = [tris_a[in_a == 0], tris_b[in_b == 1][:, ::-1]]
+    result = Mesh(points, np.concatenate(parts)).compact()
+    return cleanup_stage.cleanup(result)
+
+
+def _trivial(a, b, op, centre):
+    """No intersection curve: each mesh is wholly inside or outside the other."""
+    s = GROWTH[op]
+    if centre is None:
+        centre = perturbation_centre(b.vertices) if len(b.faces) else np.zeros(3)
+    a_in_b = len(a.faces) > 0 and len(b.faces) > 0 and classify_stage.point_in_solid(
+        a.vertices[a.faces[0, 0]], False, b.vertices, b.faces, centre, s)
+    b_in_a = len(a.faces) > 0 and len(b.faces) > 0 and classify_stage.point_in_solid(
+        b.vertices[b.faces[0, 0]], True, a.vertices, a.faces, centre, s)
+    pieces = []
+    if op == "union":
+        if not a_in_b:
+            pieces.append(a)
+        if not b_in_a:
+            pieces.append(b)
+    elif op == "intersection":
+        if a_in_b:
+            pieces.append(a)
+        if b_in_a:
+            pieces.append(b)
+    else:
+        if not a_in_b:
+            pieces.append(a)
+            if b_in_a:
+                pieces.append(b.reversed())
+    return concatenate(pieces)
+
+
+def concatenate(meshes) -> Mesh:
+    if not meshes:
+        return Mesh.empty()
+    offsets = np.cumsum([0] + [len(m.vertices) for m in meshes])
+    return Mesh(np.concatenate([m.vertices for m in meshes]),
+                np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])).compact()

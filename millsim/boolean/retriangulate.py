@@ -1,0 +1,186 @@
+"""Stage 4: split every intersected triangle along the intersection curves and triangulate it.
+
+The curves on a face form a planar graph whose structure is known without geometry (general
+position after perturbation): a crossing on one of the face's edges meets exactly one curve
+segment on this face, a crossing inside the face (an edge of the other mesh) exactly two. So the
+face's pieces are traced combinatorially: walk the boundary counter-clockwise, turn into a curve
+at each edge crossing, follow it to its other end and go on along the boundary. Closed curves
+that touch no edge become pieces of their own and holes of the piece around them. Each piece is
+then ear-clipped in the projection that drops the face normal's largest axis.
+"""
+from collections import defaultdict
+
+import numpy as np
+
+from millsim.errors import BooleanError
+from millsim.boolean.order import order_on_edge
+from millsim.boolean.triangulate import bridge_holes, ear_clip, signed_area
+
+
+def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_base, centre, s):
+    """For every edge of mesh `side` (0 = A, 1 = B) that has crossings, the ordered global ids
+    of its crossing vertices from edges[e, 0] to edges[e, 1], and the first / last crossing.
+
+    Returns dict edge -> list of crossing ids (indices into cr).
+    """
+    mine = np.flatnonzero(cr.kind == side)
+    groups = defaultdict(list)
+    for c in mine:
+        groups[int(cr.edge[c])].append(int(c))
+    out = {}
+    for e, ids in groups.items():
+        if len(ids) == 1:
+            out[e] = ids
+            continue
+        u = vertices[et.edges[e, 0]]
+        v = vertices[et.edges[e, 1]]
+        tris = [vertices_other[faces_other[cr.face[c]]] for c in ids]
+        try:
+            out[e] = order_on_edge(ids, [cr.t[c] for c in ids], u, v, tris, side == 1, centre, s)
+        except ValueError as exc:
+            raise BooleanError(f"cannot order crossings on edge {e}: {exc}") from exc
+    return out
+
+
+def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz):
+    """Triangles replacing the intersected faces of one mesh.
+
+    side : 0 for A, 1 for B;  vbase : global id of this mesh's vertex 0;  cross_base : global id
+    of crossing 0;  seqs : from edge_sequences;  point_xyz : (N, 3) global vertex positions.
+    Returns (faces_hit (h,) int64, new_tris (t, 3) int64 global ids, curve_edges set of (i, j)).
+    """
+    seg_face = cr.seg_fa if side == 0 else cr.seg_fb
+    segs_of = defaultdict(list)
+    for k in range(len(seg_face)):
+        segs_of[int(seg_face[k])].append(k)
+    curve_edges = set()
+    new_tris = []
+    for f, seg_ids in segs_of.items():
+        corners = [int(vbase + x) for x in faces[f]]
+        # boundary cycle: corner i, then the crossings on edge i in the direction corner i -> i+1
+        boundary = []
+        for i in range(3):
+            boundary.append(corners[i])
+            e = int(et.face_edges[f, i])
+            seq = seqs.get(e, [])
+            if seq and et.edges[e, 0] != faces[f, i]:
+                seq = seq[::-1]
+            boundary.extend(cross_base + c for c in seq)
+        nbrs = defaultdict(list)
+        for k in seg_ids:
+            p, q = (int(cross_base + x) for x in cr.seg[k])
+            nbrs[p].append(q)
+            nbrs[q].append(p)
+            curve_edges.add((min(p, q), max(p, q)))
+        on_boundary = set(boundary[i] for i in range(len(boundary)) if boundary[i] not in corners)
+        for p, nb in nbrs.items():
+            want = 1 if p in on_boundary else 2
+            if len(nb) != want:
+                raise BooleanError(f"face {f} of {'AB'[side]}: curve point with {len(nb)} segments (want {want})")
+        for p in on_boundary:
+            if p not in nbrs:
+                raise BooleanError(f"face {f} of {'AB'[side]}: edge crossing without a segment")
+        pos = {v: i for i, v in enumerate(boundary)}
+        n_b = len(boundary)
+
+        def follow(start):
+            """The curve from boundary point `start` to its other boundary end."""
+            path = [start]
+            prev, cur = None, start
+            while True:
+                nxt = nbrs[cur][0] if nbrs[cur][0] != prev else (nbrs[cur][1] if len(nbrs[cur]) > 1 else None)
+                if nxt is None:
+                    raise BooleanError("open curve")
+                path.append(nxt)
+                if nxt in on_boundary:
+                    return path
+                prev, cur = cur, nxt
+                if len(path) > 4 * len(nbrs) + 4:
+                    raise BooleanError(f"face {f}: curve does not end on the boundary")
+
+        pieces = []
+        used = [False] * n_b
+        visited_curve = set()
+        for start in range(n_b):
+            if used[start]:
+                continue
+            poly = []
+            k = start
+            while True:
+                used[k] = True
+                poly.append(boundary[k])
+                nxt = boundary[(k + 1) % n_b]
+                if nxt in on_boundary:
+                    path = follow(nxt)
+                    visited_curve.update(path)
+                    poly.extend(path[:-1])
+                    k = pos[path[-1]]
+                else:
+                    k = (k + 1) % n_b
+                if k == start:
+                    break
+                if used[k]:
+                    raise BooleanError(f"face {f} of {'AB'[side]}: pieces do not close")
+            pieces.append(poly)
+        # closed curves inside the face
+        loops = []
+        for p in nbrs:
+            if p in visited_curve or p in on_boundary:
+                continue
+            loop = [p]
+            visited_curve.add(p)
+            prev, cur = None, p
+            while True:
+                nxt = nbrs[cur][0] if nbrs[cur][0] != prev else nbrs[cur][1]
+                if nxt == p:
+                    break
+                loop.append(nxt)
+                visited_curve.add(nxt)
+                prev, cur = cur, nxt
+            loops.append(loop)
+        # projection of the face to 2-D, counter-clockwise
+        tri = point_xyz[corners]
+        normal = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        axis = int(np.argmax(np.abs(normal)))
+        keep = [(axis + 1) % 3, (axis + 2) % 3]
+        if normal[axis] < 0:
+            keep = keep[::-1]
+        ids_here = set(corners) | set(nbrs)
+        xy = {i: point_xyz[i][keep] for i in ids_here}
+        holes_of = defaultdict(list)
+        if loops:
+            for loop in loops:
+                if signed_area(loop, xy) < 0:
+                    loop = loop[::-1]
+                pieces.append(loop)
+            # each loop, reversed, is a hole of the smallest other piece that contains it
+            areas = [abs(signed_area(pc, xy)) for pc in pieces]
+            for li in range(len(pieces) - len(loops), len(pieces)):
+                loop = pieces[li]
+                probe = xy[loop[0]]
+                best, best_area = None, None
+                for pi, pc in enumerate(pieces):
+                    if pi == li or loop[0] in pc:
+                        continue
+                    if _point_in_polygon(probe, [xy[i] for i in pc]) and (best is None or areas[pi] < best_area):
+                        best, best_area = pi, areas[pi]
+                if best is None:
+                    raise BooleanError(f"face {f}: a closed curve lies in no piece")
+                holes_of[best].append(loop[::-1])
+        for pi, pc in enumerate(pieces):
+            poly = bridge_holes(pc, holes_of[pi], xy) if holes_of[pi] else pc
+            new_tris.extend(ear_clip(poly, xy))
+    faces_hit = np.array(sorted(segs_of), dtype=np.int64)
+    return faces_hit, np.array(new_tris, dtype=np.int64).reshape(-1, 3), curve_edges
+
+
+def _point_in_polygon(p, pts):
+    inside = False
+    n = len(pts)
+    for i in range(n):
+        a, b = pts[i], pts[(i + 1) % n]
+        if (a[1] > p[1]) != (b[1] > p[1]):
+            x = a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
+            if x > p[0]:
+                inside = not inside
+    return inside

@@ -1,0 +1,371 @@
+"""Exact geometric predicates: adaptive orient2d / orient3d and the symbolic perturbation rule.
+
+Every topological decision of the Boolean engine is the sign of one of these functions. They use a
+floating-point filter first (Shewchuk's static error bound on the permanent) and fall back to exact
+expansion arithmetic (sums of non-overlapping doubles) when the filter cannot decide. No fastmath.
+
+Conventions
+-----------
+orient3d(a, b, c, d) = det[b - a, c - a, d - a]: positive when d lies on the side the normal
+(b - a) x (c - a) points to, i.e. in front of a counter-clockwise face abc.
+orient2d(a, b, c) = det[b - a, c - a]: positive when a, b, c turn counter-clockwise.
+
+Symbolic perturbation (`orient3d_sos`)
+--------------------------------------
+The Boolean engine perturbs the points of the second operand B, never those of A:
+
+    p'(eps) = p + eps * s * (p - centre) + tau * delta,      1 >> eps >> tau > 0
+
+the first term a homothety of B about `centre` (s = +1 grows B, s = -1 shrinks it: union and
+difference grow B so that touching faces merge and coplanar faces are cut through, intersection
+shrinks it so that touching faces separate), the second a translation along the lexicographic
+direction delta = (1, eta, eta**2). The sign of the perturbed determinant is the sign of the first
+non-zero coefficient in that order. For every question the engine asks (a point against a plane,
+an edge against an edge of a face its line crosses) one of the coefficients is non-zero, so the
+perturbed configuration is in general position, and since it is one real configuration all
+decisions are mutually consistent.
+"""
+import numpy as np
+
+from millsim.jit import njit
+
+EPS = 2.0 ** -53
+SPLITTER = 2.0 ** 27 + 1.0
+O3D_ERRBOUND = (7.0 + 56.0 * EPS) * EPS
+O2D_ERRBOUND = (3.0 + 16.0 * EPS) * EPS
+EXPANSION_CAPACITY = 256
+
+# ---------------------------------------------------------------- error-free transformations
+
+
+@njit(inline="always")
+def _two_sum(a, b):
+    x = a + b
+    bv = x - a
+    av = x - bv
+    return x, (a - av) + (b - bv)
+
+
+@njit(inline="always")
+def _split(a):
+    c = SPLITTER * a
+    hi = c - (c - a)
+    return hi, a - hi
+
+
+@njit(inline="always")
+def _two_product(a, b):
+    x = a * b
+    ahi, alo = _split(a)
+    bhi, blo = _split(b)
+    err = x - ahi * bhi - alo * bhi - ahi * blo
+    return x, alo * blo - err
+
+
+@njit
+def _expansion_sum(e, elen, f, flen, h):
+    """h = e + f (Shewchuk's fast_expansion_sum_zeroelim). Returns the length of h."""
+    if elen == 0:
+        for i in range(flen):
+            h[i] = f[i]
+        return flen
+    if flen == 0:
+        for i in range(elen):
+            h[i] = e[i]
+        return elen
+    ei = 0
+    fi = 0
+    enow = e[0]
+    fnow = f[0]
+    if (fnow > enow) == (fnow > -enow):
+        q = enow
+        ei += 1
+    else:
+        q = fnow
+        fi += 1
+    hi = 0
+    if ei < elen and fi < flen:
+        enow = e[ei]
+        fnow = f[fi]
+        if (fnow > enow) == (fnow > -enow):
+            qnew = enow + q
+            hh = q - (qnew - enow)
+            ei += 1
+        else:
+            qnew = fnow + q
+            hh = q - (qnew - fnow)
+            fi += 1
+        q = qnew
+        if hh != 0.0:
+            h[hi] = hh
+            hi += 1
+        while ei < elen and fi < flen:
+            enow = e[ei]
+            fnow = f[fi]
+            if (fnow > enow) == (fnow > -enow):
+                q, hh = _two_sum(q, enow)
+                ei += 1
+            else:
+                q, hh = _two_sum(q, fnow)
+                fi += 1
+            if hh != 0.0:
+                h[hi] = hh
+                hi += 1
+    while ei < elen:
+        q, hh = _two_sum(q, e[ei])
+        ei += 1
+        if hh != 0.0:
+            h[hi] = hh
+            hi += 1
+    while fi < flen:
+        q, hh = _two_sum(q, f[fi])
+        fi += 1
+        if hh != 0.0:
+            h[hi] = hh
+            hi += 1
+    if q != 0.0 or hi == 0:
+        h[hi] = q
+        hi += 1
+    return hi
+
+
+@njit
+def _scale_expansion(e, elen, b, h):
+    """h = b * e (Shewchuk's scale_expansion_zeroelim). Returns the length of h."""
+    if elen == 0 or b == 0.0:
+        return 0
+    q, hh = _two_product(e[0], b)
+    hi = 0
+    if hh != 0.0:
+        h[hi] = hh
+        hi += 1
+    for i in range(1, elen):
+        p1, p0 = _two_product(e[i], b)
+        s, hh = _two_sum(q, p0)
+        if hh != 0.0:
+            h[hi] = hh
+            hi += 1
+        q, hh = _two_sum(p1, s)  # fast_two_sum is valid here, two_sum is safe
+        if hh != 0.0:
+            h[hi] = hh
+            hi += 1
+    if q != 0.0 or hi == 0:
+        h[hi] = q
+        hi += 1
+    return hi
+
+
+@njit(inline="always")
+def _expansion_sign(e, elen):
+    # The most significant component is the last one (zero-eliminated, increasing magnitude).
+    for i in range(elen - 1, -1, -1):
+        if e[i] > 0.0:
+            return 1
+        if e[i] < 0.0:
+            return -1
+    return 0
+
+
+@njit
+def _minor_expansion(px, py, qx, qy, out):
+    """out = px*qy - py*qx exactly; returns its length (<= 4)."""
+    a1, a0 = _two_product(px, qy)
+    b1, b0 = _two_product(py, qx)
+    e = np.empty(2)
+    f = np.empty(2)
+    e[0] = a0
+    e[1] = a1
+    f[0] = -b0
+    f[1] = -b1
+    # normalise each two-product into a proper expansion (a0 is the small part already)
+    return _expansion_sum(e, 2, f, 2, out)
+
+
+@njit
+def _det3_rows_expansion(p, q, r, out):
+    """out = det[p; q; r] = p . (q x r) exactly; returns its length (<= 24)."""
+    m = np.empty(4)
+    t = np.empty(8)
+    acc = np.empty(24)
+    acc2 = np.empty(24)
+    # p_x * (q_y r_z - q_z r_y)
+    ml = _minor_expansion(q[1], q[2], r[1], r[2], m)
+    tl = _scale_expansion(m, ml, p[0], t)
+    n = _expansion_sum(acc, 0, t, tl, acc2)
+    # - p_y * (q_x r_z - q_z r_x)
+    ml = _minor_expansion(q[0], q[2], r[0], r[2], m)
+    tl = _scale_expansion(m, ml, -p[1], t)
+    n = _expansion_sum(acc2, n, t, tl, acc)
+    # + p_z * (q_x r_y - q_y r_x)
+    ml = _minor_expansion(q[0], q[1], r[0], r[1], m)
+    tl = _scale_expansion(m, ml, p[2], t)
+    n = _expansion_sum(acc, n, t, tl, acc2)
+    for i in range(n):
+        out[i] = acc2[i]
+    return n
+
+
+@njit
+def _negate(e, n):
+    for i in range(n):
+        e[i] = -e[i]
+
+
+@njit
+def orient3d_expansion(a, b, c, d, out):
+    """out = det[b - a, c - a, d - a] exactly as an expansion; returns its length (<= 96).
+
+    = det[b,c,d] - det[a,c,d] + det[a,b,d] - det[a,b,c], each term a sum of exact products.
+    """
+    t = np.empty(24)
+    s1 = np.empty(96)
+    s2 = np.empty(96)
+    tl = _det3_rows_expansion(b, c, d, t)
+    n = _expansion_sum(s1, 0, t, tl, s2)
+    tl = _det3_rows_expansion(a, c, d, t)
+    _negate(t, tl)
+    n = _expansion_sum(s2, n, t, tl, s1)
+    tl = _det3_rows_expansion(a, b, d, t)
+    n = _expansion_sum(s1, n, t, tl, s2)
+    tl = _det3_rows_expansion(a, b, c, t)
+    _negate(t, tl)
+    n = _expansion_sum(s2, n, t, tl, s1)
+    for i in range(n):
+        out[i] = s1[i]
+    return n
+
+
+@njit
+def orient3d(a, b, c, d):
+    """Sign (-1, 0, +1) of det[b - a, c - a, d - a], exact.
+
+    a, b, c, d : (3,) float64
+    """
+    ux = b[0] - a[0]
+    uy = b[1] - a[1]
+    uz = b[2] - a[2]
+    vx = c[0] - a[0]
+    vy = c[1] - a[1]
+    vz = c[2] - a[2]
+    wx = d[0] - a[0]
+    wy = d[1] - a[1]
+    wz = d[2] - a[2]
+    m1 = vy * wz - vz * wy
+    m2 = vz * wx - vx * wz
+    m3 = vx * wy - vy * wx
+    det = ux * m1 + uy * m2 + uz * m3
+    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
+            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
+    bound = O3D_ERRBOUND * perm
+    if det > bound:
+        return 1
+    if det < -bound:
+        return -1
+    if perm == 0.0:
+        return 0
+    e = np.empty(96)
+    n = orient3d_expansion(a, b, c, d, e)
+    return _expansion_sign(e, n)
+
+
+@njit
+def orient2d(ax, ay, bx, by, cx, cy):
+    """Sign of det[b - a, c - a] for 2-D points, exact."""
+    detleft = (bx - ax) * (cy - ay)
+    detright = (by - ay) * (cx - ax)
+    det = detleft - detright
+    bound = O2D_ERRBOUND * (abs(detleft) + abs(detright))
+    if det > bound:
+        return 1
+    if det < -bound:
+        return -1
+    if detleft == 0.0 and detright == 0.0:
+        return 0
+    return _cross_diff_sign(bx, ax, cy, ay, by, ay, cx, ax)
+
+
+@njit
+def _cross_diff_sign(p1, p0, q1, q0, r1, r0, s1, s0):
+    """Exact sign of (p1 - p0) * (q1 - q0) - (r1 - r0) * (s1 - s0), all doubles."""
+    e = np.empty(32)
+    h = np.empty(32)
+    t = np.empty(4)
+    n = 0
+    # expand the products of differences into 8 exact two-products
+    for k in range(8):
+        if k < 4:
+            x = p1 if (k & 1) == 0 else p0
+            y = q1 if (k & 2) == 0 else q0
+            sg = 1.0 if ((k & 1) ^ ((k >> 1) & 1)) == 0 else -1.0
+        else:
+            x = r1 if (k & 1) == 0 else r0
+            y = s1 if (k & 2) == 0 else s0
+            sg = -1.0 if ((k & 1) ^ ((k >> 1) & 1)) == 0 else 1.0
+        hi, lo = _two_product(sg * x, y)
+        t[0] = lo
+        t[1] = hi
+        n = _expansion_sum(e, n, t, 2, h)
+        for i in range(n):
+            e[i] = h[i]
+    return _expansion_sign(e, n)
+
+
+@njit
+def _cross_component_sign(u1, u0, v1, v0, i, j):
+    """Exact sign of ((u1 - u0) x (v1 - v0)) component k, where (i, j) are the two other axes
+    in cyclic order: component = (u1-u0)_i (v1-v0)_j - (u1-u0)_j (v1-v0)_i."""
+    return _cross_diff_sign(u1[i], u0[i], v1[j], v0[j], u1[j], u0[j], v1[i], v0[i])
+
+
+@njit
+def _lex_sign_of_cross(u1, u0, v1, v0):
+    """Sign of ((u1 - u0) x (v1 - v0)) . (1, eta, eta^2) for infinitesimal eta."""
+    s = _cross_component_sign(u1, u0, v1, v0, 1, 2)
+    if s != 0:
+        return s
+    s = _cross_component_sign(u1, u0, v1, v0, 2, 0)
+    if s != 0:
+        return s
+    return _cross_component_sign(u1, u0, v1, v0, 0, 1)
+
+
+@njit
+def _orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1):
+    """Exact sign of orient3d(a0, b0, c0, d0) + orient3d(a1, b1, c1, d1)."""
+    e = np.empty(96)
+    f = np.empty(96)
+    h = np.empty(192)
+    n = orient3d_expansion(a0, b0, c0, d0, e)
+    m = orient3d_expansion(a1, b1, c1, d1, f)
+    k = _expansion_sum(e, n, f, m, h)
+    return _expansion_sign(h, k)
+
+
+@njit
+def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
+    """Sign of the perturbed orient3d when the LAST `nb` points belong to B (nb = 1, 2) or the
+    FIRST three do (nb = 3). Never 0 for the questions the engine asks; 0 only when the question
+    does not matter (parallel edges).
+
+    p0..p3 : (3,) float64;  nb : int;  centre : (3,) float64 homothety centre;  s : +1 grow, -1 shrink
+    """
+    o = orient3d(p0, p1, p2, p3)
+    if o != 0:
+        return o
+    # eps: homothety about the centre. dO/deps = s * sum_{i in B} (O - O[p_i -> centre]).
+    if nb == 1:
+        o = -orient3d(p0, p1, p2, centre)
+    elif nb == 3:
+        # sum over the three B points equals O - O[A point -> centre]
+        o = orient3d(p0, p1, p2, centre)
+    else:
+        e = _orient3d_sum_sign(p0, p1, centre, p3, p0, p1, p2, centre)
+        o = -e
+    if o != 0:
+        return o * s
+    # tau: translation along delta; dO/dtau = L . delta
+    if nb == 1:
+        return _lex_sign_of_cross(p1, p0, p2, p0)
+    if nb == 3:
+        return -_lex_sign_of_cross(p1, p0, p2, p0)
+    return _lex_sign_of_cross(p1, p0, p2, p3)
