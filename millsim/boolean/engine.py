@@ -15,7 +15,7 @@ import numpy as np
 
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
 from millsim.boolean.crossings import find_crossings
-from millsim.boolean.retriangulate import edge_sequences, subdivide
+from millsim.boolean.retriangulate import edge_sequences, subdivide, triangulate_pieces
 from millsim.boolean.topology import edge_table
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
@@ -73,8 +73,9 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     points = np.concatenate([va, vb, cr.point])
     seq_a = edge_sequences(0, ea, va, fb, vb, cr, cross_base, centre, s)
     seq_b = edge_sequences(1, eb, vb, fa, va, cr, cross_base, centre, s)
-    hit_a, new_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points)
-    hit_b, new_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points)
+    hit_a, pieces_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points)
+    hit_b, pieces_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points)
+    new_a, new_b = triangulate_pieces([pieces_a, pieces_b])
     keep_a = np.ones(len(fa), dtype=bool)
     keep_a[hit_a] = False
     keep_b = np.ones(len(fb), dtype=bool)

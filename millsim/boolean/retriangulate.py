@@ -47,14 +47,15 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz)
 
     side : 0 for A, 1 for B;  vbase : global id of this mesh's vertex 0;  cross_base : global id
     of crossing 0;  seqs : from edge_sequences;  point_xyz : (N, 3) global vertex positions.
-    Returns (faces_hit (h,) int64, new_tris (t, 3) int64 global ids, curve_edges set of (i, j)).
+    Returns (faces_hit (h,) int64, pieces: list of (polygon ids, xy dict), curve_edges set of
+    (i, j)). The pieces are triangulated by `triangulate_pieces` once both meshes' are known.
     """
     seg_face = cr.seg_fa if side == 0 else cr.seg_fb
     segs_of = defaultdict(list)
     for k in range(len(seg_face)):
         segs_of[int(seg_face[k])].append(k)
     curve_edges = set()
-    new_tris = []
+    all_pieces = []
     for f, seg_ids in segs_of.items():
         corners = [int(vbase + x) for x in faces[f]]
         # boundary cycle: corner i, then the crossings on edge i in the direction corner i -> i+1
@@ -169,9 +170,28 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz)
                 holes_of[best].append(loop[::-1])
         for pi, pc in enumerate(pieces):
             poly = bridge_holes(pc, holes_of[pi], xy) if holes_of[pi] else pc
-            new_tris.extend(ear_clip(poly, xy))
+            all_pieces.append((poly, xy))
     faces_hit = np.array(sorted(segs_of), dtype=np.int64)
-    return faces_hit, np.array(new_tris, dtype=np.int64).reshape(-1, 3), curve_edges
+    return faces_hit, all_pieces, curve_edges
+
+
+def triangulate_pieces(piece_lists):
+    """Triangulate the pieces of both meshes with one registry of edges, so that no diagonal
+    repeats an edge that exists elsewhere (which would make that edge non-manifold where the
+    limit geometry is degenerate). Returns one (t, 3) int64 array per list."""
+    taken = set()
+    for pieces in piece_lists:
+        for poly, _ in pieces:
+            for i in range(len(poly)):
+                a, b = poly[i], poly[(i + 1) % len(poly)]
+                taken.add((a, b) if a < b else (b, a))
+    out = []
+    for pieces in piece_lists:
+        tris = []
+        for poly, xy in pieces:
+            tris.extend(ear_clip(poly, xy, taken))
+        out.append(np.array(tris, dtype=np.int64).reshape(-1, 3))
+    return out
 
 
 def _point_in_polygon(p, pts):

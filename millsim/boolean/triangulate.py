@@ -17,12 +17,16 @@ def _inside_closed(p, a, b, c):
     return _o(a, b, p) >= 0 and _o(b, c, p) >= 0 and _o(c, a, p) >= 0
 
 
-def ear_clip(ids, xy):
+def ear_clip(ids, xy, taken=None):
     """Triangulate a simple (possibly weakly simple) counter-clockwise polygon.
 
-    ids : list of vertex ids in order;  xy : dict id -> (2,) float64
+    ids : list of vertex ids in order;  xy : dict id -> (2,) float64;  taken : set of undirected
+    edges (i, j), i < j, that exist elsewhere: no new diagonal repeats one, and the new
+    diagonals are added to it.
     Returns a list of (i, j, k) id triples, counter-clockwise.
     """
+    if taken is None:
+        taken = set()
     poly = list(ids)
     out = []
     guard = 0
@@ -32,6 +36,8 @@ def ear_clip(ids, xy):
         for strict in (True, False):
             for i in range(n):
                 a, b, c = poly[i - 1], poly[i], poly[(i + 1) % n]
+                if a == c or ((a, c) if a < c else (c, a)) in taken:
+                    continue
                 pa, pb, pc = xy[a], xy[b], xy[c]
                 turn = _o(pa, pb, pc)
                 if turn < 0 or (strict and turn == 0):
@@ -56,6 +62,7 @@ def ear_clip(ids, xy):
             # No ear by the exact tests: the limit polygon is degenerate; clip the flattest corner.
             best = 0
         a, b, c = poly[best - 1], poly[best], poly[(best + 1) % n]
+        taken.add((a, c) if a < c else (c, a))
         out.append((a, b, c))
         del poly[best]
         guard += 1
