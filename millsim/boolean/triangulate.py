@@ -48,9 +48,10 @@ def ear_clip(ids, xy, taken=None):
                     if v in (a, b, c):
                         continue
                     pv = xy[v]
-                    if (pv == pa).all() or (pv == pb).all() or (pv == pc).all():
-                        continue
-                    if _inside_closed(pv, pa, pb, pc) if turn > 0 else False:
+                    # a vertex on the ear's closed triangle blocks it, coincident ones included:
+                    # otherwise a polygon that doubles back on itself (zero area in the limit)
+                    # would get an ear with area, covering what is not there
+                    if turn > 0 and _inside_closed(pv, pa, pb, pc):
                         ok = False
                         break
                 if ok:

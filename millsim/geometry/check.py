@@ -1,0 +1,573 @@
+"""`check(mesh)`: millsim's invariant checker (topology, zero-area faces, exact self-intersections).
+
+Notation (Manifold's): P and Q are the two faces of a candidate pair, p0 p1 p2 and q0 q1 q2 their
+corners in counter-clockwise order; `o3(P, x)` = orient3d(p0, p1, p2, x), `o2` the exact orient2d
+in the coordinate plane where a face's projection is not degenerate (its *projection axis*, the one
+dropped). Every decision below is the sign of one of those two predicates or an exact comparison of
+coordinates: no epsilon anywhere.
+
+Improper intersection of two faces
+----------------------------------
+S is the set of corner *positions* P and Q have in common (a shared vertex index is a common
+position; so is a Manifold-style duplicated vertex where two solids touch), A = conv(S): nothing,
+a point or an edge. The pair intersects improperly when |S| = 3 (a duplicate face), or when the
+closed point sets meet outside A:
+
+    |S| = 0   any contact at all, a touching point included
+    |S| = 1   anything but the common corner v
+    |S| = 2   anything but the common edge vw: the faces are coplanar and on the same side (a fold)
+
+so faces touching only along duplicated vertices/edges are fine, and crossing or overlapping ones
+are not. The reduction that makes this a few segment tests: P ∩ Q is convex and its extreme points
+lie on edges of P or of Q, and A is convex, so P ∩ Q leaves A iff some edge e of one face meets the
+other outside A. For an edge e = [v, b] from the common corner that means "b is coplanar and the
+direction v→b lies in the other face's closed angle at v"; for an edge away from S it means
+"e meets the other face at all".
+
+Faces whose corners are exactly collinear have no plane; `zero_area` counts them and the pair test
+skips them (a mesh with one is invalid anyway).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import prange
+
+from millsim.errors import BooleanError, InputError
+from millsim.geometry.mesh import Mesh
+from millsim.geometry.predicates import orient2d, orient3d
+from millsim.geometry.spatial import triangle_pairs
+from millsim.jit import njit
+
+MAX_VERTICES = 1 << 31  # edge keys (lo * n + hi) must fit in int64
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """What `check` found.
+
+    closed              every undirected edge has exactly two faces
+    oriented            no directed edge is used twice (so each interior edge is used once each
+                        way); on a closed mesh: every directed edge once and its twin once
+    boundary_edges      edges with one face
+    nonmanifold_edges   edges with more than two faces
+    nonmanifold_vertices vertices whose faces form more than one fan (pinched, or at a
+                        non-manifold edge); informational, not part of `is_valid`
+    zero_area           faces whose three corners are exactly collinear
+    self_intersections  face pairs that intersect improperly (see the module docstring)
+    components          connected parts, faces connected by shared edges
+    genus               sum over components of (2 - chi) / 2; meaningful when closed and oriented
+    volume              signed enclosed volume (float)
+    intersecting_pairs  (self_intersections, 2) int64 face pairs, i < j
+    """
+
+    faces: int
+    vertices: int
+    closed: bool
+    oriented: bool
+    boundary_edges: int
+    nonmanifold_edges: int
+    nonmanifold_vertices: int
+    zero_area: int
+    self_intersections: int
+    components: int
+    genus: int
+    volume: float
+    intersecting_pairs: np.ndarray = field(repr=False, compare=False)
+
+    @property
+    def is_valid(self) -> bool:
+        return self.closed and self.oriented and self.zero_area == 0 and self.self_intersections == 0
+
+    def summary(self) -> str:
+        """One line, e.g. 'valid: 12 faces, 8 vertices, 1 component, genus 0, volume 1'."""
+        parts = [f"{self.faces} faces", f"{self.vertices} vertices",
+                 f"{self.components} component{'s' if self.components != 1 else ''}",
+                 f"genus {self.genus}", f"volume {self.volume:.9g}"]
+        problems = []
+        if not self.closed:
+            problems.append(f"not closed ({self.boundary_edges} boundary edges, "
+                            f"{self.nonmanifold_edges} non-manifold edges)")
+        if not self.oriented:
+            problems.append("not oriented")
+        if self.zero_area:
+            problems.append(f"{self.zero_area} zero-area faces")
+        if self.self_intersections:
+            shown = ", ".join(f"{i}-{j}" for i, j in self.intersecting_pairs[:3])
+            more = ", ..." if self.self_intersections > 3 else ""
+            problems.append(f"{self.self_intersections} self-intersecting face pairs ({shown}{more})")
+        if self.nonmanifold_vertices:
+            parts.append(f"{self.nonmanifold_vertices} non-manifold vertices")
+        head = "valid" if self.is_valid else "INVALID"
+        return f"{head}: " + ", ".join(parts) + ("; " + "; ".join(problems) if problems else "")
+
+
+def check(mesh) -> CheckReport:
+    """Check a mesh: topology, zero-area faces and exact self-intersections.
+
+    mesh : `Mesh`, a trimesh.Trimesh, or a (vertices (n, 3) float64, faces (m, 3) int64) tuple
+    """
+    vertices, faces = as_arrays(mesh)
+    n = len(vertices)
+    m = len(faces)
+    order = _edge_slots_by_key(faces, n)
+    (boundary, nonmanifold, duplicated, n_edges, face_parent, corner_parent) = _edge_runs(faces, order)
+    components, vertex_components, used, pinched = _vertex_counts(faces, n, face_parent, corner_parent)
+    euler = vertex_components - n_edges + m
+    axis = projection_axes(vertices, faces)
+    pairs = intersecting_pairs(vertices, faces, axis)
+    return CheckReport(
+        faces=m,
+        vertices=int(used),
+        closed=bool(boundary == 0 and nonmanifold == 0),
+        oriented=bool(duplicated == 0),
+        boundary_edges=int(boundary),
+        nonmanifold_edges=int(nonmanifold),
+        nonmanifold_vertices=int(pinched),
+        zero_area=int(np.count_nonzero(axis < 0)),
+        self_intersections=len(pairs),
+        components=int(components),
+        genus=int((2 * components - euler) // 2),
+        volume=Mesh(vertices, faces).volume,
+        intersecting_pairs=pairs,
+    )
+
+
+def check_or_raise(mesh, what: str) -> CheckReport:
+    """`check(mesh)`, raising `BooleanError('<what>: <summary>')` when the mesh is not valid."""
+    report = check(mesh)
+    if not report.is_valid:
+        raise BooleanError(f"{what}: {report.summary()}")
+    return report
+
+
+def as_arrays(mesh):
+    """(vertices (n, 3) float64, faces (m, 3) int64), validated, from a Mesh, trimesh or tuple."""
+    if isinstance(mesh, (tuple, list)) and len(mesh) == 2:
+        vertices, faces = mesh
+    elif hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+        vertices, faces = mesh.vertices, mesh.faces
+    else:
+        raise InputError(f"check needs a Mesh, a trimesh or (vertices, faces), got {type(mesh).__name__}")
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        if not (faces.size == 0 and vertices.size == 0):
+            raise InputError(f"vertices must be (n, 3) and faces (m, 3), got {vertices.shape} and {faces.shape}")
+        vertices = vertices.reshape(0, 3)
+        faces = faces.reshape(0, 3)
+    if faces.size and not np.issubdtype(faces.dtype, np.integer):
+        raise InputError(f"faces must be integers, got {faces.dtype}")
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if len(vertices) >= MAX_VERTICES:
+        raise InputError(f"{len(vertices)} vertices: at most {MAX_VERTICES - 1} supported")
+    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise InputError(f"face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]")
+    if not np.isfinite(vertices).all():
+        raise InputError("vertices must be finite")
+    return vertices, faces
+
+
+def projection_axes(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Per face, the coordinate axis to drop so that its projection is not degenerate (decided
+    exactly, the face's dominant normal component tried first), or -1 for a zero-area face.
+
+    vertices : (n, 3) float64;  faces : (m, 3) int64  ->  (m,) int64
+    """
+    return _projection_axes(vertices, faces)
+
+
+def intersecting_pairs(vertices: np.ndarray, faces: np.ndarray, axis: np.ndarray | None = None) -> np.ndarray:
+    """Face pairs that intersect improperly, exact (see the module docstring).
+
+    vertices : (n, 3) float64;  faces : (m, 3) int64;  axis : (m,) int64 from `projection_axes`
+    -> (k, 2) int64 pairs (i, j), i < j, sorted
+    """
+    if axis is None:
+        axis = projection_axes(vertices, faces)
+    if len(faces) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    candidates = triangle_pairs(vertices, faces)
+    flags = _improper_flags(vertices, faces, axis, candidates)
+    pairs = candidates[flags.view(np.bool_)]
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+def improper_flags(vertices: np.ndarray, faces: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """For given face pairs, whether each intersects improperly: (k,) bool. For tests and tools.
+
+    vertices : (n, 3) float64;  faces : (m, 3) int64;  pairs : (k, 2) int64
+    """
+    axis = projection_axes(vertices, faces)
+    pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
+    return _improper_flags(vertices, faces, axis, pairs).view(np.bool_)
+
+
+# ------------------------------------------------------------------ topology kernels
+
+
+@njit(inline="always")
+def _slot_ends(faces, s):
+    """Directed edge slot s = 3 f + k runs from corner k of face f to corner k + 1."""
+    f = s // 3
+    k = s - 3 * f
+    return faces[f, k], faces[f, (k + 1) % 3]
+
+
+@njit
+def _edge_slots_by_key(faces, n):
+    """The 3m directed edge slots sorted by (low end, high end, direction): two stable counting
+    sorts, O(m + n). Returns (3m,) int64."""
+    total = 3 * faces.shape[0]
+    counts = np.zeros(2 * n + 1, dtype=np.int64)
+    for s in range(total):
+        a, b = _slot_ends(faces, s)
+        counts[2 * max(a, b) + (1 if a > b else 0) + 1] += 1
+    for i in range(2 * n):
+        counts[i + 1] += counts[i]
+    by_high = np.empty(total, dtype=np.int64)
+    for s in range(total):
+        a, b = _slot_ends(faces, s)
+        key = 2 * max(a, b) + (1 if a > b else 0)
+        by_high[counts[key]] = s
+        counts[key] += 1
+    counts = np.zeros(n + 1, dtype=np.int64)
+    for s in range(total):
+        a, b = _slot_ends(faces, s)
+        counts[min(a, b) + 1] += 1
+    for i in range(n):
+        counts[i + 1] += counts[i]
+    order = np.empty(total, dtype=np.int64)
+    for r in range(total):
+        s = by_high[r]
+        a, b = _slot_ends(faces, s)
+        order[counts[min(a, b)]] = s
+        counts[min(a, b)] += 1
+    return order
+
+
+@njit(inline="always")
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(inline="always")
+def _union(parent, i, j):
+    ri = _find(parent, i)
+    rj = _find(parent, j)
+    if ri != rj:
+        if ri < rj:
+            parent[rj] = ri
+        else:
+            parent[ri] = rj
+
+
+@njit
+def _edge_runs(faces, order):
+    """Walk the sorted edge slots one undirected edge at a time: count boundary, non-manifold and
+    doubly-directed edges, join the faces of each edge (components) and, across each manifold
+    edge, the corners at its two ends (vertex fans)."""
+    m = faces.shape[0]
+    total = 3 * m
+    face_parent = np.arange(m)
+    corner_parent = np.arange(total)
+    boundary = 0
+    nonmanifold = 0
+    duplicated = 0
+    n_edges = 0
+    r = 0
+    while r < total:
+        s = order[r]
+        a, b = _slot_ends(faces, s)
+        lo = min(a, b)
+        hi = max(a, b)
+        t = r + 1
+        while t < total:
+            c, d = _slot_ends(faces, order[t])
+            if min(c, d) != lo or max(c, d) != hi:
+                break
+            t += 1
+        n_edges += 1
+        if t - r == 1:
+            boundary += 1
+        elif t - r > 2:
+            nonmanifold += 1
+        twice = False
+        for q in range(r + 1, t):
+            a0, _ = _slot_ends(faces, order[q - 1])
+            a1, _ = _slot_ends(faces, order[q])
+            if a0 == a1:  # sorted by direction inside the run: repeats are adjacent
+                twice = True
+            _union(face_parent, order[r] // 3, order[q] // 3)
+        if twice:
+            duplicated += 1
+        elif t - r == 2:
+            s1 = order[r]
+            s2 = order[r + 1]
+            head1 = 3 * (s1 // 3) + (s1 % 3 + 1) % 3
+            head2 = 3 * (s2 // 3) + (s2 % 3 + 1) % 3
+            _union(corner_parent, s1, head2)  # tail of one slot is the head of its twin
+            _union(corner_parent, head1, s2)
+        r = t
+    return boundary, nonmanifold, duplicated, n_edges, face_parent, corner_parent
+
+
+@njit
+def _vertex_counts(faces, n, face_parent, corner_parent):
+    """components, sum over components of their vertex counts, used vertices, vertices with
+    more than one fan."""
+    m = faces.shape[0]
+    components = 0
+    for f in range(m):
+        if _find(face_parent, f) == f:
+            components += 1
+    for c in range(3 * m):
+        _find(corner_parent, c)
+    # corners grouped by vertex (counting sort)
+    starts = np.zeros(n + 1, dtype=np.int64)
+    for c in range(3 * m):
+        starts[faces[c // 3, c % 3] + 1] += 1
+    for v in range(n):
+        starts[v + 1] += starts[v]
+    fill = starts[:-1].copy()
+    corners = np.empty(3 * m, dtype=np.int64)
+    for c in range(3 * m):
+        v = faces[c // 3, c % 3]
+        corners[fill[v]] = c
+        fill[v] += 1
+    seen_component = np.full(m, -1, dtype=np.int64)
+    seen_fan = np.full(3 * m, -1, dtype=np.int64)
+    vertex_components = 0
+    used = 0
+    pinched = 0
+    for v in range(n):
+        if starts[v] == starts[v + 1]:
+            continue
+        used += 1
+        fans = 0
+        for r in range(starts[v], starts[v + 1]):
+            c = corners[r]
+            comp = face_parent[c // 3]
+            if seen_component[comp] != v:
+                seen_component[comp] = v
+                vertex_components += 1
+            fan = corner_parent[c]
+            if seen_fan[fan] != v:
+                seen_fan[fan] = v
+                fans += 1
+        if fans > 1:
+            pinched += 1
+    return components, vertex_components, used, pinched
+
+
+# ------------------------------------------------------------------ geometric kernels
+
+
+@njit(parallel=True)
+def _projection_axes(vertices, faces):
+    m = faces.shape[0]
+    axis = np.empty(m, dtype=np.int64)
+    for f in prange(m):
+        a = vertices[faces[f, 0]]
+        b = vertices[faces[f, 1]]
+        c = vertices[faces[f, 2]]
+        # float normal only to choose which exact test to try first
+        nx = abs((b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1]))
+        ny = abs((b[2] - a[2]) * (c[0] - a[0]) - (b[0] - a[0]) * (c[2] - a[2]))
+        nz = abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+        first = 0 if (nx >= ny and nx >= nz) else (1 if ny >= nz else 2)
+        axis[f] = -1
+        for t in range(3):
+            k = (first + t) % 3
+            if _o2(vertices, k, faces[f, 0], faces[f, 1], faces[f, 2]) != 0:
+                axis[f] = k
+                break
+    return axis
+
+
+@njit(inline="always")
+def _o2(V, ax, a, b, c):
+    """orient2d of vertices a, b, c projected along axis ax (cyclic axes, so the sign is that of
+    the normal's component ax)."""
+    i = (ax + 1) % 3
+    j = (ax + 2) % 3
+    return orient2d(V[a, i], V[a, j], V[b, i], V[b, j], V[c, i], V[c, j])
+
+
+@njit(inline="always")
+def _o3(V, a, b, c, d):
+    return orient3d(V[a], V[b], V[c], V[d])
+
+
+@njit(inline="always")
+def _same_position(V, a, b):
+    return a == b or (V[a, 0] == V[b, 0] and V[a, 1] == V[b, 1] and V[a, 2] == V[b, 2])
+
+
+@njit
+def _point_in_triangle_2d(V, ax, p, t0, t1, t2):
+    """Closed triangle t0 t1 t2 (not degenerate in projection ax) contains coplanar point p."""
+    s = _o2(V, ax, t0, t1, t2)
+    return (_o2(V, ax, t0, t1, p) * s >= 0 and _o2(V, ax, t1, t2, p) * s >= 0
+            and _o2(V, ax, t2, t0, p) * s >= 0)
+
+
+@njit
+def _segments_meet_2d(V, ax, p1, p2, p3, p4):
+    """Closed coplanar segments [p1, p2] and [p3, p4] meet (projection ax)."""
+    d1 = _o2(V, ax, p3, p4, p1)
+    d2 = _o2(V, ax, p3, p4, p2)
+    if d1 * d2 > 0:
+        return False
+    d3 = _o2(V, ax, p1, p2, p3)
+    d4 = _o2(V, ax, p1, p2, p4)
+    if d3 * d4 > 0:
+        return False
+    if d1 == 0 and d2 == 0:  # collinear: their bounding boxes decide
+        for k in ((ax + 1) % 3, (ax + 2) % 3):
+            if max(V[p1, k], V[p2, k]) < min(V[p3, k], V[p4, k]):
+                return False
+            if max(V[p3, k], V[p4, k]) < min(V[p1, k], V[p2, k]):
+                return False
+    return True
+
+
+@njit
+def _coplanar_triangles_meet(V, ax, p0, p1, p2, q0, q1, q2):
+    """Closed coplanar triangles meet (projection ax is not degenerate for either)."""
+    if _point_in_triangle_2d(V, ax, p0, q0, q1, q2) or _point_in_triangle_2d(V, ax, q0, p0, p1, p2):
+        return True
+    for e in range(3):
+        a = p0 if e == 0 else (p1 if e == 1 else p2)
+        b = p1 if e == 0 else (p2 if e == 1 else p0)
+        if (_segments_meet_2d(V, ax, a, b, q0, q1) or _segments_meet_2d(V, ax, a, b, q1, q2)
+                or _segments_meet_2d(V, ax, a, b, q2, q0)):
+            return True
+    return False
+
+
+@njit
+def _segment_meets_triangle(V, a, b, oa, ob, t0, t1, t2, ax):
+    """Closed segment [a, b] meets closed triangle t0 t1 t2; oa, ob = o3(T, a), o3(T, b)."""
+    if oa * ob > 0:
+        return False
+    if oa == 0 and ob == 0:
+        if _point_in_triangle_2d(V, ax, a, t0, t1, t2):
+            return True
+        return (_segments_meet_2d(V, ax, a, b, t0, t1) or _segments_meet_2d(V, ax, a, b, t1, t2)
+                or _segments_meet_2d(V, ax, a, b, t2, t0))
+    if oa == 0:
+        return _point_in_triangle_2d(V, ax, a, t0, t1, t2)
+    if ob == 0:
+        return _point_in_triangle_2d(V, ax, b, t0, t1, t2)
+    # a and b strictly on both sides: the line ab crosses the closed triangle iff it passes on no
+    # two edges from opposite sides
+    s0 = _o3(V, a, b, t0, t1)
+    s1 = _o3(V, a, b, t1, t2)
+    s2 = _o3(V, a, b, t2, t0)
+    return not ((s0 > 0 or s1 > 0 or s2 > 0) and (s0 < 0 or s1 < 0 or s2 < 0))
+
+
+@njit
+def _in_angle(V, ax, v, t1, t2, b):
+    """Coplanar point b lies in the closed angle of triangle v t1 t2 at corner v."""
+    s = _o2(V, ax, v, t1, t2)
+    return _o2(V, ax, v, t1, b) * s >= 0 and _o2(V, ax, v, b, t2) * s >= 0
+
+
+@njit(inline="always")
+def _match(V, F, f, i, g):
+    """Which corner of face g is at the position of corner i of face f, or -1."""
+    a = F[f, i]
+    for j in range(3):
+        if _same_position(V, a, F[g, j]):
+            return j
+    return -1
+
+
+@njit
+def _improper(V, F, axis, f, g):
+    """Faces f and g intersect improperly (module docstring). Zero-area faces are skipped."""
+    axf = axis[f]
+    axg = axis[g]
+    if axf < 0 or axg < 0:
+        return False
+    m0 = _match(V, F, f, 0, g)
+    m1 = _match(V, F, f, 1, g)
+    m2 = _match(V, F, f, 2, g)
+    shared = (m0 >= 0) + (m1 >= 0) + (m2 >= 0)
+    p0, p1, p2 = F[f, 0], F[f, 1], F[f, 2]
+    q0, q1, q2 = F[g, 0], F[g, 1], F[g, 2]
+    if shared == 3:
+        return True
+    if shared == 2:
+        # c1 = the corner of f not in S, c2 = the one of g; S = {v, w}
+        i0 = 0 if m0 < 0 else (1 if m1 < 0 else 2)
+        j0 = 3 - (m0 + m1 + m2 + 1)  # the corner of g matched by none: 0 + 1 + 2 - (the two matched)
+        c1 = F[f, i0]
+        v = F[f, (i0 + 1) % 3]
+        w = F[f, (i0 + 2) % 3]
+        c2 = F[g, j0]
+        if _o3(V, v, w, c1, c2) != 0:
+            return False
+        return _o2(V, axf, v, w, c1) == _o2(V, axf, v, w, c2)
+    if shared == 1:
+        i0 = 0 if m0 >= 0 else (1 if m1 >= 0 else 2)
+        j0 = m0 if m0 >= 0 else (m1 if m1 >= 0 else m2)
+        v = F[f, i0]
+        b = F[f, (i0 + 1) % 3]
+        c = F[f, (i0 + 2) % 3]
+        vg = F[g, j0]
+        d = F[g, (j0 + 1) % 3]
+        e = F[g, (j0 + 2) % 3]
+        ob = _o3(V, q0, q1, q2, b)
+        oc = _o3(V, q0, q1, q2, c)
+        if ob * oc > 0:  # f meets the plane of g only at v
+            return False
+        od = _o3(V, p0, p1, p2, d)
+        oe = _o3(V, p0, p1, p2, e)
+        if od * oe > 0:
+            return False
+        if ob == 0 and _in_angle(V, axg, vg, d, e, b):
+            return True
+        if oc == 0 and _in_angle(V, axg, vg, d, e, c):
+            return True
+        if od == 0 and _in_angle(V, axf, v, b, c, d):
+            return True
+        if oe == 0 and _in_angle(V, axf, v, b, c, e):
+            return True
+        return (_segment_meets_triangle(V, b, c, ob, oc, q0, q1, q2, axg)
+                or _segment_meets_triangle(V, d, e, od, oe, p0, p1, p2, axf))
+    # no common position: any contact
+    oq0 = _o3(V, p0, p1, p2, q0)
+    oq1 = _o3(V, p0, p1, p2, q1)
+    oq2 = _o3(V, p0, p1, p2, q2)
+    if (oq0 > 0 and oq1 > 0 and oq2 > 0) or (oq0 < 0 and oq1 < 0 and oq2 < 0):
+        return False
+    if oq0 == 0 and oq1 == 0 and oq2 == 0:
+        return _coplanar_triangles_meet(V, axf, p0, p1, p2, q0, q1, q2)
+    op0 = _o3(V, q0, q1, q2, p0)
+    op1 = _o3(V, q0, q1, q2, p1)
+    op2 = _o3(V, q0, q1, q2, p2)
+    if (op0 > 0 and op1 > 0 and op2 > 0) or (op0 < 0 and op1 < 0 and op2 < 0):
+        return False
+    return (_segment_meets_triangle(V, p0, p1, op0, op1, q0, q1, q2, axg)
+            or _segment_meets_triangle(V, p1, p2, op1, op2, q0, q1, q2, axg)
+            or _segment_meets_triangle(V, p2, p0, op2, op0, q0, q1, q2, axg)
+            or _segment_meets_triangle(V, q0, q1, oq0, oq1, p0, p1, p2, axf)
+            or _segment_meets_triangle(V, q1, q2, oq1, oq2, p0, p1, p2, axf)
+            or _segment_meets_triangle(V, q2, q0, oq2, oq0, p0, p1, p2, axf))
+
+
+@njit(parallel=True)
+def _improper_flags(V, F, axis, pairs):
+    k = pairs.shape[0]
+    flags = np.zeros(k, dtype=np.uint8)
+    for r in prange(k):
+        if _improper(V, F, axis, pairs[r, 0], pairs[r, 1]):
+            flags[r] = 1
+    return flags
