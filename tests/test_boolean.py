@@ -48,7 +48,7 @@ NAMED = {
 KNOWN_GAPS = {("share_edge", "union"), ("share_corner", "union")}
 # Coplanar contacts where the cleanup leaves two faces touching along a fold line without
 # sharing the edge (the exact checker counts them as self-intersections).
-FOLD_GAPS = {("rotated_box", "union"), ("tilt_1e-7", "union"), ("vertex_on_face", "difference")}
+FOLD_GAPS = set()
 
 
 def assert_valid(mesh: Mesh, self_intersections=True):

@@ -1,39 +1,62 @@
-"""Stage 7: remove the zero-area triangles an operation made, without moving the surface.
+"""Stage 7: remove the degenerate triangles an operation made, moving the surface by at most
+the rounding of the constructed points.
 
 The perturbed configuration is in general position, but its limit is not: where faces were
-coplanar or touching, the result has triangles whose three vertices are collinear (caps) or
-two of which coincide (needles). Two local moves remove them exactly, changing no point of the
-surface:
-  - collapse an edge whose two vertices have identical coordinates, when the link condition
-    holds (the vertices adjacent to both are exactly the two opposite the edge), so the mesh
-    stays a closed 2-manifold;
-  - flip the long edge of a cap: its middle vertex lies on that edge, so the two new triangles
-    tile the neighbour exactly.
+coplanar or touching, the result has triangles whose corners are collinear in the limit: caps
+(one corner on the opposite edge) and needles (two corners at one point). Since crossing points
+are rounded to doubles, "collinear in the limit" shows as "within a few units in the last place
+of collinear", so degeneracy is judged against `ROUNDING_SLACK` times the coordinate magnitude,
+far below any tolerance a user sets and far above the rounding of one crossing. Two local moves
+remove them, keeping the mesh a closed, oriented 2-manifold:
+  - collapse a needle's short edge onto its lower-id end (input vertices come before
+    constructed ones), when the link condition holds and no triangle around it turns over;
+  - flip a cap's long edge: the middle corner lies on it, so the two new triangles tile the
+    neighbour; refused when either would turn over.
 Where solids touch only at an edge or a point the link condition fails and the coincident
 vertices stay duplicated, as in Manifold.
 """
 import numpy as np
 
 from millsim.geometry.mesh import Mesh
-from millsim.geometry.predicates import orient2d
 
+# Degeneracy threshold relative to the largest coordinate magnitude (2**-40 ~ 9e-13): a crossing
+# point is rounded by about 2**-52 relative, so limit-degenerate triangles fall far inside it.
+ROUNDING_SLACK = 2.0 ** -40
 MAX_ROUNDS = 64
 
 
-def _collinear(p, q, r):
-    return (orient2d(p[0], p[1], q[0], q[1], r[0], r[1]) == 0
-            and orient2d(p[1], p[2], q[1], q[2], r[1], r[2]) == 0
-            and orient2d(p[2], p[0], q[2], q[0], r[2], r[0]) == 0)
+def slack_of(vertices: np.ndarray) -> float:
+    scale = float(np.abs(vertices).max()) if len(vertices) else 1.0
+    return ROUNDING_SLACK * max(scale, 1.0)
+
+
+def degenerate_mask(vertices: np.ndarray, faces: np.ndarray, slack: float) -> np.ndarray:
+    """(m,) bool: triangles whose height over their longest edge, or whose longest edge, is
+    within `slack` (exactly collinear ones included)."""
+    t = vertices[faces]
+    e = np.stack([t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]], axis=1)
+    length = np.linalg.norm(e, axis=2)
+    longest = length.max(axis=1)
+    twice_area = np.linalg.norm(np.cross(e[:, 0], -e[:, 2]), axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        height = np.where(longest > 0, twice_area / longest, 0.0)
+    return (height <= slack) | (longest <= slack)
 
 
 def zero_area_mask(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m,) bool: triangles whose corners are exactly collinear (or coincide)."""
+    """(m,) bool: triangles whose corners are exactly collinear (decided exactly)."""
+    from millsim.geometry.predicates import orient2d
+
     t = vertices[faces]
     c = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    maybe = np.flatnonzero(np.abs(c).max(axis=1) <= 1e-300 + 4e-16 * np.abs(t).max(axis=(1, 2)) ** 2 * 64)
+    scale = np.abs(t).max(axis=(1, 2))
+    maybe = np.flatnonzero(np.abs(c).max(axis=1) <= 64 * np.finfo(float).eps * np.maximum(scale, 1e-300) ** 2)
     mask = np.zeros(len(faces), dtype=bool)
     for f in maybe:
-        mask[f] = _collinear(*t[f])
+        p, q, r = t[f]
+        mask[f] = (orient2d(p[0], p[1], q[0], q[1], r[0], r[1]) == 0
+                   and orient2d(p[1], p[2], q[1], q[2], r[1], r[2]) == 0
+                   and orient2d(p[2], p[0], q[2], q[0], r[2], r[0]) == 0)
     return mask
 
 
@@ -84,6 +107,21 @@ class _Surface:
         return out
 
 
+def _normal(V, tri):
+    a, b, c = V[tri[0]], V[tri[1]], V[tri[2]]
+    return np.cross(b - a, c - a)
+
+
+def _turns_over(V, old, new, slack):
+    """Would replacing triangle `old` by `new` turn it over? Degenerate old ones never block."""
+    n_old = _normal(V, old)
+    n_new = _normal(V, new)
+    size = np.linalg.norm(n_old)
+    if size <= slack * slack:
+        return False
+    return float(np.dot(n_old, n_new)) <= 0.0
+
+
 def _opposite(tri, a, b):
     for x in tri:
         if x != a and x != b:
@@ -91,25 +129,31 @@ def _opposite(tri, a, b):
     return None
 
 
-def _try_collapse(S, a, b):
-    """Merge b into a (same coordinates). Returns True if done."""
+def _try_collapse(S, V, a, b, slack):
+    """Merge b into a (the two are within slack). Returns True if done."""
     on_edge = S.faces_on_edge(a, b)
     if len(on_edge) != 2:
         return False
     opp = {_opposite(S.faces[f], a, b) for f in on_edge}
-    if S.neighbours(a) & S.neighbours(b) != opp or len(opp) != 2:
+    if len(opp) != 2 or S.neighbours(a) & S.neighbours(b) != opp:
         return False
+    moved = [f for f in S.incident(b) if f not in on_edge]
+    for f in moved:
+        old = S.faces[f]
+        new = tuple(a if x == b else x for x in old)
+        if _turns_over(V, old, new, slack):
+            return False
     for f in on_edge:
         S.remove(f)
-    for f in list(S.incident(b)):
+    for f in moved:
         tri = tuple(a if x == b else x for x in S.faces[f])
         S.remove(f)
         S.add(tri)
     return True
 
 
-def _try_flip(S, f, a, b, m):
-    """Flip edge a-b of face f = (.., a -> b ..) whose third vertex m lies on segment ab."""
+def _try_flip(S, V, f, a, b, m, slack):
+    """Flip edge a-b of face f (which runs a -> b) whose third corner m lies on segment ab."""
     others = [g for g in S.faces_on_edge(a, b) if g != f]
     if len(others) != 1:
         return False
@@ -117,73 +161,68 @@ def _try_flip(S, f, a, b, m):
     d = _opposite(S.faces[g], a, b)
     if d is None or d == m or d in S.neighbours(m):
         return False
-    # f runs a -> b; the new pair keeps every other directed edge: (a, d, m) and (d, b, m)
+    new1, new2 = (a, d, m), (d, b, m)
+    if _turns_over(V, S.faces[g], new1, slack) or _turns_over(V, S.faces[g], new2, slack):
+        return False
     S.remove(f)
     S.remove(g)
-    S.add((a, d, m))
-    S.add((d, b, m))
+    S.add(new1)
+    S.add(new2)
     return True
 
 
-def _directed(tri, a, b):
-    """Is a -> b a directed edge of tri?"""
-    for k in range(3):
-        if tri[k] == a and tri[(k + 1) % 3] == b:
+def _fix(S, V, f, slack):
+    """Try to remove degenerate face f. Returns True if the mesh changed."""
+    tri = S.faces[f]
+    p = [V[x] for x in tri]
+    lengths = [np.linalg.norm(p[(k + 1) % 3] - p[k]) for k in range(3)]
+    # needles: collapse the shortest edge when it is within slack
+    k = int(np.argmin(lengths))
+    if lengths[k] <= slack:
+        u, w = tri[k], tri[(k + 1) % 3]
+        lo, hi = (u, w) if u < w else (w, u)
+        if _try_collapse(S, V, lo, hi, slack) or _try_collapse(S, V, hi, lo, slack):
             return True
+    # caps: flip the longest edge; its opposite corner projects inside it
+    k = int(np.argmax(lengths))
+    a, b, m = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+    ab = V[b] - V[a]
+    t = float(np.dot(V[m] - V[a], ab) / max(np.dot(ab, ab), 1e-300))
+    if 0.0 < t < 1.0 and _try_flip(S, V, f, a, b, m, slack):
+        return True
     return False
 
 
 def cleanup(mesh: Mesh) -> Mesh:
-    """Remove zero-area triangles by exact collapses and flips; the surface does not move."""
+    """Remove degenerate triangles by collapses and flips (see module docstring)."""
     if len(mesh.faces) == 0:
         return mesh
-    bad = np.flatnonzero(zero_area_mask(mesh.vertices, mesh.faces))
+    V = mesh.vertices
+    slack = slack_of(V)
+    bad = np.flatnonzero(degenerate_mask(V, mesh.faces, slack))
     if len(bad) == 0:
         return mesh
-    S = _Surface(mesh.vertices, mesh.faces)
-    V = mesh.vertices
+    S = _Surface(V, mesh.faces)
     work = [int(f) for f in bad]
-    touched = []
-    n_seen = len(S.faces)
     for _ in range(MAX_ROUNDS):
+        n_before = len(S.faces)
         changed = False
-        next_work = []
+        retry = []
         for f in work:
-            if f >= len(S.alive) or not S.alive[f]:
+            if not S.alive[f]:
                 continue
-            tri = S.faces[f]
-            p = [V[x] for x in tri]
-            if not _collinear(*p):
+            if not degenerate_mask(V, np.array([S.faces[f]]), slack)[0]:
                 continue
-            done = False
-            for k in range(3):  # needles: coincident corners
-                a, b = tri[k], tri[(k + 1) % 3]
-                if (V[a] == V[b]).all():
-                    done = _try_collapse(S, a, b) or _try_collapse(S, b, a)
-                    if done:
-                        break
-            if not done:
-                for k in range(3):  # caps: the corner strictly inside the opposite edge
-                    m, a, b = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
-                    axis = int(np.argmax(np.abs(V[b] - V[a])))
-                    lo, hi = sorted((V[a][axis], V[b][axis]))
-                    if lo < V[m][axis] < hi:
-                        done = _try_flip(S, f, a, b, m)
-                        break
-                if not done:  # a needle that cannot collapse: flip its longest edge instead
-                    for k in range(3):
-                        m, a, b = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
-                        if (V[m] == V[a]).all() or (V[m] == V[b]).all():
-                            continue
-                if not done:
-                    next_work.append(f)
-            if done:
+            if _fix(S, V, f, slack):
                 changed = True
-                touched.extend(range(n_seen, len(S.faces)))
-                n_seen = len(S.faces)
-        work = next_work + touched
-        touched = []
-        if not changed:
+            else:
+                retry.append(f)
+        fresh = [f for f in range(n_before, len(S.faces)) if S.alive[f]]
+        if fresh:
+            fresh_faces = np.array([S.faces[f] for f in fresh])
+            fresh = [f for f, bad_f in zip(fresh, degenerate_mask(V, fresh_faces, slack)) if bad_f]
+        work = retry + fresh
+        if not changed or not work:
             break
     faces = np.array([S.faces[f] for f in range(len(S.faces)) if S.alive[f]], dtype=np.int64).reshape(-1, 3)
-    return Mesh(mesh.vertices, faces).compact()
+    return Mesh(V, faces).compact()

@@ -144,6 +144,9 @@ class Crossings:
     point  : (c, 3) float64 position (limit of the perturbed crossing)
     t      : (c,) float64 parameter along the edge, from edges[e, 0] to edges[e, 1]
     seg_fa, seg_fb : (s,) int64 face pairs that intersect;  seg : (s, 2) int64 crossing ids
+    d_eps, d_tau : (c, 3) float64 first-order motion of each crossing under the homothety and
+                   the translation of the perturbation (used only to break ties in the limit
+                   geometry when triangulating)
     """
 
     kind: np.ndarray
@@ -154,6 +157,8 @@ class Crossings:
     seg_fa: np.ndarray
     seg_fb: np.ndarray
     seg: np.ndarray
+    d_eps: np.ndarray = None
+    d_tau: np.ndarray = None
 
 
 def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
@@ -190,4 +195,32 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     tri = np.where((kind == 0)[:, None], fb[np.where(kind == 0, face, 0)] + len(va),
                    fa[np.where(kind == 1, face, 0)])
     point, t = _crossing_points(p, q, None, both_v, tri)
-    return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg)
+    d_eps, d_tau = crossing_motion(kind, p, q, point, both_v[tri], centre, s)
+    return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg,
+                     d_eps, d_tau)
+
+
+# The translation direction delta = (1, eta, eta^2) made concrete for tie-breaking geometry.
+DELTA = np.array([1.0, 2.0 ** -10, 2.0 ** -20])
+
+
+def crossing_motion(kind, p, q, point, tri, centre, s):
+    """d point / d eps and d point / d tau of every crossing (see predicates.py).
+
+    kind (c,), p, q, point (c, 3), tri (c, 3, 3), centre (3,)  ->  two (c, 3) float64 arrays.
+    Edge of A through face g of B: the plane of g moves by s*O_g(centre) per eps and by
+    -n.delta per tau. Edge of B through face f of A: the edge's points move too.
+    """
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ou = np.einsum("ij,ij->i", n, p - tri[:, 0])
+    ov = np.einsum("ij,ij->i", n, q - tri[:, 0])
+    oc = np.einsum("ij,ij->i", n, centre[None, :] - tri[:, 0])
+    nd = n @ DELTA
+    denom = ou - ov
+    denom = np.where(denom == 0.0, 1.0, denom)
+    edge_vec = q - p
+    a_edge = (kind == 0)[:, None]
+    d_eps = np.where(a_edge, (s * oc / denom)[:, None] * edge_vec,
+                     s * (point - centre[None, :]) - (s * oc / denom)[:, None] * edge_vec)
+    d_tau = np.where(a_edge, (-nd / denom)[:, None] * edge_vec, np.broadcast_to(DELTA, point.shape))
+    return d_eps, d_tau

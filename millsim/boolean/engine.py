@@ -31,6 +31,16 @@ def perturbation_centre(vb: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(vb.mean(axis=0))
 
 
+def perturbation_motion(va, vb, cr, centre, s):
+    """First-order motion of every global vertex under the perturbation: A's vertices stay,
+    B's move by s * (p - centre) per eps and by delta per tau, crossings as crossings.py says."""
+    from millsim.boolean.crossings import DELTA
+
+    d_eps = np.concatenate([np.zeros_like(va), s * (vb - centre[None, :]), cr.d_eps])
+    d_tau = np.concatenate([np.zeros_like(va), np.broadcast_to(DELTA, vb.shape), cr.d_tau])
+    return d_eps, d_tau
+
+
 def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vbase, centre, s):
     """Inside (1) / outside (0) label of each endpoint of a crossed edge, from the face that edge
     crosses first as seen from the endpoint."""
@@ -73,8 +83,9 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     points = np.concatenate([va, vb, cr.point])
     seq_a = edge_sequences(0, ea, va, fb, vb, cr, cross_base, centre, s)
     seq_b = edge_sequences(1, eb, vb, fa, va, cr, cross_base, centre, s)
-    hit_a, pieces_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points)
-    hit_b, pieces_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points)
+    motion = perturbation_motion(va, vb, cr, centre, s)
+    hit_a, pieces_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points, motion)
+    hit_b, pieces_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points, motion)
     new_a, new_b = triangulate_pieces([pieces_a, pieces_b])
     keep_a = np.ones(len(fa), dtype=bool)
     keep_a[hit_a] = False

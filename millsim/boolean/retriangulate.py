@@ -14,7 +14,7 @@ import numpy as np
 
 from millsim.errors import BooleanError
 from millsim.boolean.order import order_on_edge
-from millsim.boolean.triangulate import bridge_holes, ear_clip, signed_area
+from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, ear_clip
 
 
 def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_base, centre, s):
@@ -42,11 +42,12 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
     return out
 
 
-def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz):
+def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz, motion):
     """Triangles replacing the intersected faces of one mesh.
 
     side : 0 for A, 1 for B;  vbase : global id of this mesh's vertex 0;  cross_base : global id
-    of crossing 0;  seqs : from edge_sequences;  point_xyz : (N, 3) global vertex positions.
+    of crossing 0;  seqs : from edge_sequences;  point_xyz : (N, 3) global vertex positions;
+    motion : ((N, 3), (N, 3)) their first-order motion under the perturbation (eps, tau).
     Returns (faces_hit (h,) int64, pieces: list of (polygon ids, xy dict), curve_edges set of
     (i, j)). The pieces are triangulated by `triangulate_pieces` once both meshes' are known.
     """
@@ -146,31 +147,33 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz)
         keep = [(axis + 1) % 3, (axis + 2) % 3]
         if normal[axis] < 0:
             keep = keep[::-1]
-        ids_here = set(corners) | set(nbrs)
-        xy = {i: point_xyz[i][keep] for i in ids_here}
+        ids_here = np.array(sorted(set(corners) | set(nbrs)), dtype=np.int64)
+        plane = PerturbedPlane(ids_here, point_xyz[ids_here][:, keep], motion[0][ids_here][:, keep],
+                               motion[1][ids_here][:, keep], np.abs(tri).max())
         holes_of = defaultdict(list)
         if loops:
+            n_open = len(pieces)
             for loop in loops:
-                if signed_area(loop, xy) < 0:
+                if plane.signed_area(loop) < 0:
                     loop = loop[::-1]
                 pieces.append(loop)
             # each loop, reversed, is a hole of the smallest other piece that contains it
-            areas = [abs(signed_area(pc, xy)) for pc in pieces]
-            for li in range(len(pieces) - len(loops), len(pieces)):
+            areas = [abs(plane.signed_area(pc)) for pc in pieces]
+            for li in range(n_open, len(pieces)):
                 loop = pieces[li]
-                probe = xy[loop[0]]
                 best, best_area = None, None
                 for pi, pc in enumerate(pieces):
-                    if pi == li or loop[0] in pc:
+                    if pi == li:
                         continue
-                    if _point_in_polygon(probe, [xy[i] for i in pc]) and (best is None or areas[pi] < best_area):
-                        best, best_area = pi, areas[pi]
+                    if len(pieces) - 1 == 1 or plane.inside_polygon(loop[0], pc):
+                        if best is None or areas[pi] < best_area:
+                            best, best_area = pi, areas[pi]
                 if best is None:
                     raise BooleanError(f"face {f}: a closed curve lies in no piece")
                 holes_of[best].append(loop[::-1])
         for pi, pc in enumerate(pieces):
-            poly = bridge_holes(pc, holes_of[pi], xy) if holes_of[pi] else pc
-            all_pieces.append((poly, xy))
+            poly = bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc
+            all_pieces.append((poly, plane))
     faces_hit = np.array(sorted(segs_of), dtype=np.int64)
     return faces_hit, all_pieces, curve_edges
 
@@ -188,19 +191,7 @@ def triangulate_pieces(piece_lists):
     out = []
     for pieces in piece_lists:
         tris = []
-        for poly, xy in pieces:
-            tris.extend(ear_clip(poly, xy, taken))
+        for poly, plane in pieces:
+            tris.extend(ear_clip(poly, plane, taken))
         out.append(np.array(tris, dtype=np.int64).reshape(-1, 3))
     return out
-
-
-def _point_in_polygon(p, pts):
-    inside = False
-    n = len(pts)
-    for i in range(n):
-        a, b = pts[i], pts[(i + 1) % n]
-        if (a[1] > p[1]) != (b[1] > p[1]):
-            x = a[0] + (p[1] - a[1]) * (b[0] - a[0]) / (b[1] - a[1])
-            if x > p[0]:
-                inside = not inside
-    return inside

@@ -1,35 +1,109 @@
-"""Polygon triangulation for the retriangulation stage: ear clipping with exact 2-D orientation.
+"""Polygon triangulation for the retriangulation stage: ear clipping in the perturbed plane.
 
 Polygons here are small (the pieces of one intersected triangle), so O(n^2) ear clipping is
-fine. Vertices may coincide or be collinear where the perturbed configuration is degenerate in
-the limit; such ears are taken last and leave zero-area triangles for the cleanup stage.
+fine. Their vertices are limit positions (crossing points rounded to doubles), which may
+coincide or be collinear where the perturbed configuration is degenerate in the limit. So every
+orientation is taken in the perturbed configuration, to first order: the limit positions decide
+when their orientation is clear of rounding; otherwise the first-order motion of the points
+under the homothety, then under the translation, decides (the order of the symbolic
+perturbation). The triangles are then valid in the perturbed configuration and, in the limit,
+never overlap: at worst they have zero area, which the cleanup stage removes.
 """
 import numpy as np
 
-from millsim.geometry.predicates import orient2d
+# Orientations whose magnitude is below this fraction of (scale * edge lengths) are ties in the
+# limit geometry: crossing points are rounded by about 2**-52 of the coordinate magnitude.
+TIE_SLACK = 2.0 ** -44
 
 
-def _o(p, q, r):
-    return orient2d(p[0], p[1], q[0], q[1], r[0], r[1])
+class PerturbedPlane:
+    """2-D positions of a face's vertices with their first-order perturbation motion.
+
+    ids : sequence of global vertex ids;  pos, d_eps, d_tau : (n, 2) float64
+    """
+
+    def __init__(self, ids, pos, d_eps, d_tau, scale):
+        self.index = {int(v): k for k, v in enumerate(ids)}
+        self.pos = pos
+        self.d_eps = d_eps
+        self.d_tau = d_tau
+        self.scale = max(float(scale), 1e-300)
+
+    def orient(self, i, j, k):
+        """Sign of the perturbed orientation of vertices i, j, k (global ids)."""
+        a, b, c = self.index[i], self.index[j], self.index[k]
+        P = self.pos
+        u = P[b] - P[a]
+        w = P[c] - P[a]
+        det = u[0] * w[1] - u[1] * w[0]
+        size = abs(u[0]) + abs(u[1]) + abs(w[0]) + abs(w[1])
+        if abs(det) > TIE_SLACK * self.scale * size:
+            return 1 if det > 0 else -1
+        for D in (self.d_eps, self.d_tau):
+            du = D[b] - D[a]
+            dw = D[c] - D[a]
+            first = (u[0] * dw[1] - u[1] * dw[0]) + (du[0] * w[1] - du[1] * w[0])
+            dsize = abs(du[0]) + abs(du[1]) + abs(dw[0]) + abs(dw[1])
+            if abs(first) > TIE_SLACK * (self.scale * dsize + size * (dsize + self.scale)):
+                return 1 if first > 0 else -1
+        du = self.d_eps[b] - self.d_eps[a]
+        dw = self.d_eps[c] - self.d_eps[a]
+        second = du[0] * dw[1] - du[1] * dw[0]
+        if second != 0.0:
+            return 1 if second > 0 else -1
+        return 0
+
+    def same(self, i, j):
+        a, b = self.index[i], self.index[j]
+        return (np.array_equal(self.pos[a], self.pos[b]) and np.array_equal(self.d_eps[a], self.d_eps[b])
+                and np.array_equal(self.d_tau[a], self.d_tau[b]))
+
+    def signed_area(self, ids):
+        """Area of a polygon in the limit plus its first-order motion, for ordering loops."""
+        idx = [self.index[i] for i in ids]
+        pts = self.pos[idx] + 1e-6 * self.scale * self.d_eps[idx] / max(np.abs(self.d_eps[idx]).max(), 1e-300)
+        x, y = pts[:, 0], pts[:, 1]
+        return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+    def inside_polygon(self, v, ring):
+        """Is vertex v inside the polygon `ring` (ids)? Winding by perturbed orientations."""
+        winding = 0
+        n = len(ring)
+        for k in range(n):
+            a, b = ring[k], ring[(k + 1) % n]
+            if a == v or b == v:
+                return False
+            ya_le = self._below_or_equal(a, v)
+            yb_le = self._below_or_equal(b, v)
+            if ya_le and not yb_le:
+                if self.orient(a, b, v) > 0:
+                    winding += 1
+            elif not ya_le and yb_le:
+                if self.orient(a, b, v) < 0:
+                    winding -= 1
+        return winding != 0
+
+    def _below_or_equal(self, a, v):
+        """Is y(a) <= y(v) in the perturbed plane (ties by the motions, then by id)?"""
+        ia, iv = self.index[a], self.index[v]
+        for arr in (self.pos, self.d_eps, self.d_tau):
+            if arr[ia][1] != arr[iv][1]:
+                return arr[ia][1] < arr[iv][1]
+        return a <= v
 
 
-def _inside_closed(p, a, b, c):
-    return _o(a, b, p) >= 0 and _o(b, c, p) >= 0 and _o(c, a, p) >= 0
+def ear_clip(ids, plane: PerturbedPlane, taken=None):
+    """Triangulate a simple counter-clockwise polygon of the perturbed plane.
 
-
-def ear_clip(ids, xy, taken=None):
-    """Triangulate a simple (possibly weakly simple) counter-clockwise polygon.
-
-    ids : list of vertex ids in order;  xy : dict id -> (2,) float64;  taken : set of undirected
-    edges (i, j), i < j, that exist elsewhere: no new diagonal repeats one, and the new
-    diagonals are added to it.
+    ids : list of vertex ids in order (a vertex may repeat where a hole is bridged);
+    taken : set of undirected edges (i, j), i < j, existing elsewhere: no new diagonal repeats
+    one, and the new diagonals are added to it.
     Returns a list of (i, j, k) id triples, counter-clockwise.
     """
     if taken is None:
         taken = set()
     poly = list(ids)
     out = []
-    guard = 0
     while len(poly) > 3:
         n = len(poly)
         best = -1
@@ -38,73 +112,62 @@ def ear_clip(ids, xy, taken=None):
                 a, b, c = poly[i - 1], poly[i], poly[(i + 1) % n]
                 if a == c or ((a, c) if a < c else (c, a)) in taken:
                     continue
-                pa, pb, pc = xy[a], xy[b], xy[c]
-                turn = _o(pa, pb, pc)
+                turn = plane.orient(a, b, c)
                 if turn < 0 or (strict and turn == 0):
                     continue
                 ok = True
-                for j in range(n):
-                    v = poly[j]
-                    if v in (a, b, c):
-                        continue
-                    pv = xy[v]
-                    # a vertex on the ear's closed triangle blocks it, coincident ones included:
-                    # otherwise a polygon that doubles back on itself (zero area in the limit)
-                    # would get an ear with area, covering what is not there
-                    if turn > 0 and _inside_closed(pv, pa, pb, pc):
-                        ok = False
-                        break
+                if turn > 0:
+                    for j in range(n):
+                        v = poly[j]
+                        if v == a or v == b or v == c:
+                            continue
+                        if (plane.orient(a, b, v) >= 0 and plane.orient(b, c, v) >= 0
+                                and plane.orient(c, a, v) >= 0):
+                            ok = False
+                            break
                 if ok:
                     best = i
                     break
             if best >= 0:
                 break
         if best < 0:
-            # No ear by the exact tests: the limit polygon is degenerate; clip the flattest corner.
-            best = 0
+            best = 0  # no ear even in the perturbed plane: leave it to the checks downstream
         a, b, c = poly[best - 1], poly[best], poly[(best + 1) % n]
         taken.add((a, c) if a < c else (c, a))
         out.append((a, b, c))
         del poly[best]
-        guard += 1
     if len(poly) == 3:
         out.append(tuple(poly))
     return out
 
 
-def signed_area(ids, xy):
-    pts = np.array([xy[i] for i in ids])
-    x, y = pts[:, 0], pts[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+def _segments_cross(plane, p1, p2, q1, q2):
+    """Do segments p1p2 and q1q2 cross properly in the perturbed plane?"""
+    d1 = plane.orient(q1, q2, p1)
+    d2 = plane.orient(q1, q2, p2)
+    d3 = plane.orient(p1, p2, q1)
+    d4 = plane.orient(p1, p2, q2)
+    return d1 * d2 < 0 and d3 * d4 < 0
 
 
-def _segments_cross(p1, p2, q1, q2):
-    """Closed segments p1p2 and q1q2 share a point other than a common endpoint."""
-    d1 = _o(q1, q2, p1)
-    d2 = _o(q1, q2, p2)
-    d3 = _o(p1, p2, q1)
-    d4 = _o(p1, p2, q2)
-    if d1 * d2 < 0 and d3 * d4 < 0:
-        return True
-    return False
-
-
-def bridge_holes(outer, holes, xy):
+def bridge_holes(outer, holes, plane: PerturbedPlane):
     """Merge counter-clockwise `outer` with clockwise `holes` into one weakly simple polygon."""
     poly = list(outer)
-    for hole in sorted(holes, key=lambda h: -max(xy[i][0] for i in h)):
-        h_start = max(range(len(hole)), key=lambda k: (xy[hole[k]][0], xy[hole[k]][1]))
+    pos = plane.pos
+    key = lambda i: pos[plane.index[i]][0]
+    for hole in sorted(holes, key=lambda h: -max(key(i) for i in h)):
+        h_start = max(range(len(hole)), key=lambda k: key(hole[k]))
         hv = hole[h_start]
-        ph = xy[hv]
+        ph = pos[plane.index[hv]]
         edges = [(poly[i], poly[(i + 1) % len(poly)]) for i in range(len(poly))]
         for h in holes:
             edges += [(h[i], h[(i + 1) % len(h)]) for i in range(len(h))]
-        order = sorted(range(len(poly)), key=lambda k: float(np.sum((xy[poly[k]] - ph) ** 2)))
+        order = sorted(range(len(poly)), key=lambda k: float(np.sum((pos[plane.index[poly[k]]] - ph) ** 2)))
         chosen = order[0]
         for k in order:
-            pv = xy[poly[k]]
-            if any(_segments_cross(ph, pv, xy[e0], xy[e1]) for e0, e1 in edges
-                   if poly[k] not in (e0, e1) and hv not in (e0, e1)):
+            v = poly[k]
+            if any(_segments_cross(plane, hv, v, e0, e1) for e0, e1 in edges
+                   if v not in (e0, e1) and hv not in (e0, e1)):
                 continue
             chosen = k
             break
