@@ -112,14 +112,18 @@ def _normal(V, tri):
     return np.cross(b - a, c - a)
 
 
+def _height(V, tri):
+    a, b, c = V[tri[0]], V[tri[1]], V[tri[2]]
+    longest = max(np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c))
+    return np.linalg.norm(np.cross(b - a, c - a)) / longest if longest > 0 else 0.0
+
+
 def _turns_over(V, old, new, slack):
-    """Would replacing triangle `old` by `new` turn it over? Degenerate old ones never block."""
-    n_old = _normal(V, old)
-    n_new = _normal(V, new)
-    size = np.linalg.norm(n_old)
-    if size <= slack * slack:
+    """Would replacing triangle `old` by `new` turn it over? Degenerate triangles (old or new,
+    within slack) never block: their normals mean nothing, and the new ones are fixed later."""
+    if _height(V, old) <= slack or _height(V, new) <= slack:
         return False
-    return float(np.dot(n_old, n_new)) <= 0.0
+    return float(np.dot(_normal(V, old), _normal(V, new))) <= 0.0
 
 
 def _opposite(tri, a, b):
