@@ -47,17 +47,13 @@ def validate(mesh: Mesh, name="mesh") -> None:
         return
     if np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])):
         raise InputError(f"{name}: a face repeats a vertex")
-    n = len(mesh.vertices)
-    start = f.reshape(-1)
-    end = np.roll(f, -1, axis=1).reshape(-1)
-    key = start * np.int64(n) + end
-    uniq, counts = np.unique(key, return_counts=True)
-    if np.any(counts > 1):
-        raise InputError(f"{name}: not oriented (a directed edge appears {counts.max()} times)")
-    twin = end * np.int64(n) + start
-    if not np.all(np.isin(twin, uniq)):
-        missing = int(np.sum(~np.isin(twin, uniq)))
-        raise InputError(f"{name}: not closed or not oriented ({missing} half-edges without a twin)")
+    from millsim.boolean.topology import half_edge_status
+
+    status, count = half_edge_status(f, len(mesh.vertices))
+    if status == 1:
+        raise InputError(f"{name}: not oriented ({count} directed edges appear more than once)")
+    if status == 2:
+        raise InputError(f"{name}: not closed or not oriented ({count} half-edges without exactly one twin)")
     from millsim.boolean.cleanup import zero_area_mask
 
     degenerate = int(zero_area_mask(mesh.vertices, f).sum())

@@ -1,13 +1,19 @@
-"""Stage 5: label every triangle of a retriangulated mesh inside or outside the other solid.
+"""Stage 5: label every part of a mesh inside or outside the other solid.
 
-Seed paper section 2.2.1, Algorithm 2: vertices of intersected edges are labelled by the face
-their edge crosses first (behind it: inside), and labels grow over the mesh's connectivity with
-the intersection curves as borders; crossing a curve edge flips the label. A connected part that
-no label reaches is classified by one point-in-solid query (ray parity with the perturbed
-predicates). Contradicting labels are an internal error.
+Seed paper section 2.2.1, Algorithm 2, with exact decisions. A vertex of a crossed edge is
+labelled by the face its edge crosses first, seen from the vertex (behind it: inside). Labels
+grow over the mesh's connectivity with the intersection curves as borders: an original vertex
+never lies on a curve (general position), so all vertices joined by unchanged faces or by
+uncrossed edges share one label (a union-find over vertices), and within an intersected face
+the label flips across each curve segment. A connected part that no label reaches is
+classified by one point-in-solid query (ray parity with the perturbed predicates).
+Contradicting labels are an internal error, never a silent guess.
 """
+from collections import defaultdict
+
 import numpy as np
 
+from millsim.boolean.topology import vertex_components
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import orient3d_sos
 from millsim.jit import njit
@@ -21,16 +27,11 @@ def _ray_parity(p, q, p_in_b, vo, fo, centre, s):
         g0 = vo[fo[f, 0]]
         g1 = vo[fo[f, 1]]
         g2 = vo[fo[f, 2]]
-        lo_x = min(g0[0], g1[0], g2[0])
-        hi_x = max(g0[0], g1[0], g2[0])
-        if hi_x < min(p[0], q[0]) or lo_x > max(p[0], q[0]):
-            continue
+        skip = max(g0[0], g1[0], g2[0]) < min(p[0], q[0]) or min(g0[0], g1[0], g2[0]) > max(p[0], q[0])
         for k in (1, 2):
-            lo = min(g0[k], g1[k], g2[k])
-            hi = max(g0[k], g1[k], g2[k])
-            if hi < p[k] or lo > p[k]:
-                lo_x = np.inf
-        if lo_x == np.inf:
+            if max(g0[k], g1[k], g2[k]) < p[k] or min(g0[k], g1[k], g2[k]) > p[k]:
+                skip = True
+        if skip:
             continue
         if p_in_b:
             sp = orient3d_sos(g0, g1, g2, p, 1, centre, s)
@@ -59,96 +60,82 @@ def point_in_solid(p, p_in_b, vo, fo, centre, s) -> bool:
     return bool(_ray_parity(np.asarray(p, dtype=np.float64), q, p_in_b, vo, fo, centre, s))
 
 
-@njit
-def _flood(n_tris, nbr, flip, seed_label, out):
-    """Propagate labels: nbr (t, 3) neighbour across each edge, flip (t, 3) curve-edge flags.
-    seed_label (t,) int8 in {-1 unknown, 0 out, 1 in}. Returns -1 or the triangle of a conflict."""
-    stack = np.empty(n_tris, dtype=np.int64)
-    for t in range(n_tris):
-        out[t] = -1
-    for t0 in range(n_tris):
-        if seed_label[t0] < 0 or out[t0] >= 0:
-            continue
-        out[t0] = seed_label[t0]
-        top = 0
-        stack[top] = t0
-        top += 1
-        while top > 0:
-            top -= 1
-            t = stack[top]
-            for k in range(3):
-                u = nbr[t, k]
-                lab = out[t] ^ flip[t, k]
-                if out[u] < 0:
-                    out[u] = lab
-                    stack[top] = u
-                    top += 1
-                elif out[u] != lab:
-                    return t
-                if seed_label[u] >= 0 and seed_label[u] != out[u]:
-                    return u
-    return -1
+def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, curve_edges, ray_query):
+    """Inside (1) / outside (0) labels of the unchanged faces and of the pieces of one mesh.
 
-
-def neighbours(tris: np.ndarray, n_vertices: int):
-    """(t, 3) neighbour across edge k (corner k -> k+1) of every triangle of a closed mesh."""
-    t = len(tris)
-    start = tris.reshape(-1)
-    end = np.roll(tris, -1, axis=1).reshape(-1)
-    key = start * np.int64(n_vertices) + end
-    twin_key = end * np.int64(n_vertices) + start
-    order = np.argsort(key)
-    sorted_keys = key[order]
-    pos = np.searchsorted(sorted_keys, twin_key)
-    pos = np.minimum(pos, len(sorted_keys) - 1)
-    if len(sorted_keys) and not np.array_equal(sorted_keys[pos], twin_key):
-        raise BooleanError("retriangulated mesh is not closed: an edge has no twin")
-    if len(np.unique(key)) != len(key):
-        raise BooleanError("retriangulated mesh repeats a directed edge")
-    return (order[pos] // 3).reshape(t, 3).astype(np.int64)
-
-
-def classify(tris, n_vertices, curve_edges, vertex_label, ray_query, own_range):
-    """Label (t,) int8: 1 inside the other solid, 0 outside.
-
-    tris : (t, 3) int64 global ids;  curve_edges : set of (i, j), i < j;  vertex_label : dict
-    global vertex id -> 0/1;  ray_query : function(global vertex id) -> bool for unreached parts;
-    own_range : (lo, hi) global ids of this mesh's own (exact input) vertices.
+    faces     : (m, 3) int64 this mesh's faces in global ids (own vertices own_lo .. own_lo+n_own)
+    hit       : (h,) int64 faces replaced by pieces
+    uncrossed : (k, 2) int64 global ids of the edges of hit faces that no curve crosses
+    seeds     : dict global vertex id -> label, from the crossed edges
+    pieces    : list of (polygon ids, plane, face)
+    curve_edges : set of (i, j), i < j, global ids
+    ray_query : function(global vertex id) -> bool, for parts no label reaches
+    Returns (face_label (m,) int8 with -1 on hit faces, piece_label list of int).
     """
-    n = len(tris)
-    nbr = neighbours(tris, n_vertices)
-    flip = np.zeros((n, 3), dtype=np.int8)
-    if curve_edges:
-        ce = np.array(sorted(curve_edges), dtype=np.int64)
-        ce_key = ce[:, 0] * np.int64(n_vertices) + ce[:, 1]
-        start = tris
-        end = np.roll(tris, -1, axis=1)
-        key = np.minimum(start, end) * np.int64(n_vertices) + np.maximum(start, end)
-        flip = np.isin(key, ce_key).astype(np.int8)
-    seed = np.full(n, -1, dtype=np.int8)
-    if vertex_label:
-        lab_ids = np.array(list(vertex_label.keys()), dtype=np.int64)
-        lab_val = np.array(list(vertex_label.values()), dtype=np.int8)
-        lookup = np.full(n_vertices, -1, dtype=np.int8)
-        lookup[lab_ids] = lab_val
-        corner_lab = lookup[tris]
-        has = corner_lab.max(axis=1)
-        seed = np.where(has >= 0, has, -1).astype(np.int8)
-        conflict = (corner_lab.min(axis=1) == 0) & (has == 1)
-        if np.any(conflict):
-            raise BooleanError("a triangle has vertices labelled both inside and outside")
-    out = np.empty(n, dtype=np.int8)
-    bad = _flood(n, nbr, flip, seed, out)
-    if bad >= 0:
-        raise BooleanError(f"inside/outside labels contradict at triangle {bad}")
-    while np.any(out < 0):
-        open_tris = np.flatnonzero(out < 0)
-        own = (tris[open_tris] >= own_range[0]) & (tris[open_tris] < own_range[1])
-        row = int(np.flatnonzero(own.any(axis=1))[0])
-        t0 = int(open_tris[row])
-        vid = int(tris[t0, int(np.flatnonzero(own[row])[0])])
-        seed[t0] = 1 if ray_query(vid) else 0
-        bad = _flood(n, nbr, flip, seed, out)
-        if bad >= 0:
-            raise BooleanError(f"inside/outside labels contradict at triangle {bad}")
-    return out
+    keep = np.ones(len(faces), dtype=np.bool_)
+    keep[hit] = False
+    links = np.concatenate([faces[keep], np.stack([uncrossed[:, 0], uncrossed[:, 1], uncrossed[:, 1]], axis=1)
+                            if len(uncrossed) else np.zeros((0, 3), dtype=np.int64)]) - own_lo
+    root = vertex_components(links, n_own, np.ones(len(links), dtype=np.bool_))
+    comp = {}
+    for gid, lab in seeds.items():
+        r = int(root[gid - own_lo])
+        if comp.setdefault(r, lab) != lab:
+            raise BooleanError(f"labels contradict in the part of vertex {gid}")
+
+    def vertex_label(gid):
+        r = int(root[gid - own_lo])
+        lab = comp.get(r)
+        if lab is None:
+            lab = 1 if ray_query(r + own_lo) else 0
+            comp[r] = lab
+        return lab
+
+    face_label = np.full(len(faces), -1, dtype=np.int8)
+    kept = np.flatnonzero(keep)
+    if len(kept):
+        roots = root[faces[kept, 0] - own_lo]
+        for r in np.unique(roots):
+            vertex_label(int(r) + own_lo)
+        lut = np.full(n_own, -1, dtype=np.int8)
+        for r, lab in comp.items():
+            lut[r] = lab
+        face_label[kept] = lut[roots]
+    # pieces: from their own vertices, else across curve segments of the same face
+    piece_label = [-1] * len(pieces)
+    by_face = defaultdict(list)
+    for k, (poly, _, f) in enumerate(pieces):
+        by_face[f].append(k)
+        own = [v for v in poly if own_lo <= v < own_lo + n_own]
+        if own:
+            labs = {vertex_label(v) for v in own}
+            if len(labs) != 1:
+                raise BooleanError(f"a piece of face {f} has vertices inside and outside")
+            piece_label[k] = labs.pop()
+    for f, ks in by_face.items():
+        sides = defaultdict(list)
+        for k in ks:
+            poly = pieces[k][0]
+            for i in range(len(poly)):
+                a, b = poly[i], poly[(i + 1) % len(poly)]
+                e = (a, b) if a < b else (b, a)
+                if e in curve_edges:
+                    sides[e].append(k)
+        changed = True
+        while changed:
+            changed = False
+            for e, ps in sides.items():
+                if len(ps) != 2:
+                    raise BooleanError(f"curve edge {e} borders {len(ps)} pieces of face {f}")
+                p, q = ps
+                for x, y in ((p, q), (q, p)):
+                    if piece_label[x] >= 0:
+                        want = 1 - piece_label[x]
+                        if piece_label[y] < 0:
+                            piece_label[y] = want
+                            changed = True
+                        elif piece_label[y] != want:
+                            raise BooleanError(f"labels of the pieces of face {f} contradict")
+        if any(piece_label[k] < 0 for k in ks):
+            raise BooleanError(f"a piece of face {f} has no label")
+    return face_label, piece_label

@@ -15,9 +15,14 @@ remove them, keeping the mesh a closed, oriented 2-manifold:
 Where solids touch only at an edge or a point the link condition fails and the coincident
 vertices stay duplicated, as in Manifold.
 """
+import math
+
 import numpy as np
 
 from millsim.geometry.mesh import Mesh
+from millsim.geometry.predicates import orient2d
+from millsim.jit import njit
+from millsim.boolean.topology import vertex_faces
 
 # Degeneracy threshold relative to the largest coordinate magnitude (2**-40 ~ 9e-13): a crossing
 # point is rounded by about 2**-52 relative, so limit-degenerate triangles fall far inside it.
@@ -43,79 +48,108 @@ def degenerate_mask(vertices: np.ndarray, faces: np.ndarray, slack: float) -> np
     return (height <= slack) | (longest <= slack)
 
 
+@njit
+def _zero_area_kernel(V, F, out):
+    for f in range(F.shape[0]):
+        p = V[F[f, 0]]
+        q = V[F[f, 1]]
+        r = V[F[f, 2]]
+        out[f] = (orient2d(p[0], p[1], q[0], q[1], r[0], r[1]) == 0
+                  and orient2d(p[1], p[2], q[1], q[2], r[1], r[2]) == 0
+                  and orient2d(p[2], p[0], q[2], q[0], r[2], r[0]) == 0)
+
+
 def zero_area_mask(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m,) bool: triangles whose corners are exactly collinear (decided exactly)."""
-    from millsim.geometry.predicates import orient2d
-
-    t = vertices[faces]
-    c = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    scale = np.abs(t).max(axis=(1, 2))
-    maybe = np.flatnonzero(np.abs(c).max(axis=1) <= 64 * np.finfo(float).eps * np.maximum(scale, 1e-300) ** 2)
-    mask = np.zeros(len(faces), dtype=bool)
-    for f in maybe:
-        p, q, r = t[f]
-        mask[f] = (orient2d(p[0], p[1], q[0], q[1], r[0], r[1]) == 0
-                   and orient2d(p[1], p[2], q[1], q[2], r[1], r[2]) == 0
-                   and orient2d(p[2], p[0], q[2], q[0], r[2], r[0]) == 0)
-    return mask
+    out = np.zeros(len(faces), dtype=np.bool_)
+    if len(faces):
+        _zero_area_kernel(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces), out)
+    return out
 
 
 class _Surface:
-    """Faces with lazily built vertex -> faces incidence, for local edits."""
+    """Faces with a vertex -> faces incidence built once (CSR) and kept up to date for the
+    vertices the edits touch."""
 
     def __init__(self, vertices, faces):
         self.v = vertices
-        self.faces = [tuple(int(x) for x in f) for f in faces]
-        self.alive = [True] * len(self.faces)
-        order = np.argsort(faces.reshape(-1), kind="stable")
-        self._sorted_v = faces.reshape(-1)[order]
-        self._sorted_f = order // 3
+        self.base = faces
+        self.faces = {}
+        self.alive = np.ones(len(faces), dtype=np.bool_).tolist()
+        self.n_base = len(faces)
+        self._start, self._items = vertex_faces(faces, len(vertices))
         self._inc = {}
+
+    def face(self, f):
+        t = self.faces.get(f)
+        if t is None:
+            row = self.base[f]
+            t = (int(row[0]), int(row[1]), int(row[2]))
+            self.faces[f] = t
+        return t
 
     def incident(self, v):
         s = self._inc.get(v)
         if s is None:
-            lo = np.searchsorted(self._sorted_v, v, "left")
-            hi = np.searchsorted(self._sorted_v, v, "right")
-            s = {int(f) for f in self._sorted_f[lo:hi] if self.alive[f] and v in self.faces[f]}
+            s = {int(f) for f in self._items[self._start[v]:self._start[v + 1]] if self.alive[f]}
             self._inc[v] = s
         return s
 
     def add(self, tri):
         for x in tri:
             self.incident(x)
-        self.faces.append(tri)
+        f = len(self.alive)
         self.alive.append(True)
-        f = len(self.faces) - 1
+        self.faces[f] = tri
         for x in tri:
             self._inc[x].add(f)
         return f
 
     def remove(self, f):
-        for x in self.faces[f]:
+        for x in self.face(f):
             self.incident(x).discard(f)
         self.alive[f] = False
 
     def faces_on_edge(self, a, b):
-        return [f for f in self.incident(a) if b in self.faces[f]]
+        return [f for f in self.incident(a) if b in self.face(f)]
 
     def neighbours(self, v):
         out = set()
         for f in self.incident(v):
-            out.update(self.faces[f])
+            out.update(self.face(f))
         out.discard(v)
         return out
+
+    def to_array(self):
+        alive = np.asarray(self.alive, dtype=np.bool_)
+        out = [self.base[alive[:self.n_base]]]
+        extra = [self.faces[f] for f in range(self.n_base, len(self.alive)) if alive[f]]
+        out.append(np.array(extra, dtype=np.int64).reshape(-1, 3))
+        changed = [f for f in range(self.n_base) if not alive[f]]
+        return np.concatenate(out)
+
+
+def _sub(p, q):
+    return (p[0] - q[0], p[1] - q[1], p[2] - q[2])
+
+
+def _cross(u, w):
+    return (u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0])
+
+
+def _norm(u):
+    return math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
 
 
 def _normal(V, tri):
     a, b, c = V[tri[0]], V[tri[1]], V[tri[2]]
-    return np.cross(b - a, c - a)
+    return _cross(_sub(b, a), _sub(c, a))
 
 
 def _height(V, tri):
     a, b, c = V[tri[0]], V[tri[1]], V[tri[2]]
-    longest = max(np.linalg.norm(b - a), np.linalg.norm(c - b), np.linalg.norm(a - c))
-    return np.linalg.norm(np.cross(b - a, c - a)) / longest if longest > 0 else 0.0
+    longest = max(_norm(_sub(b, a)), _norm(_sub(c, b)), _norm(_sub(a, c)))
+    return _norm(_cross(_sub(b, a), _sub(c, a))) / longest if longest > 0 else 0.0
 
 
 def _turns_over(V, old, new, slack):
@@ -123,7 +157,8 @@ def _turns_over(V, old, new, slack):
     within slack) never block: their normals mean nothing, and the new ones are fixed later."""
     if _height(V, old) <= slack or _height(V, new) <= slack:
         return False
-    return float(np.dot(_normal(V, old), _normal(V, new))) <= 0.0
+    n_old, n_new = _normal(V, old), _normal(V, new)
+    return n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2] <= 0.0
 
 
 def _opposite(tri, a, b):
@@ -138,19 +173,19 @@ def _try_collapse(S, V, a, b, slack):
     on_edge = S.faces_on_edge(a, b)
     if len(on_edge) != 2:
         return False
-    opp = {_opposite(S.faces[f], a, b) for f in on_edge}
+    opp = {_opposite(S.face(f), a, b) for f in on_edge}
     if len(opp) != 2 or S.neighbours(a) & S.neighbours(b) != opp:
         return False
     moved = [f for f in S.incident(b) if f not in on_edge]
     for f in moved:
-        old = S.faces[f]
+        old = S.face(f)
         new = tuple(a if x == b else x for x in old)
         if _turns_over(V, old, new, slack):
             return False
     for f in on_edge:
         S.remove(f)
     for f in moved:
-        tri = tuple(a if x == b else x for x in S.faces[f])
+        tri = tuple(a if x == b else x for x in S.face(f))
         S.remove(f)
         S.add(tri)
     return True
@@ -162,11 +197,11 @@ def _try_flip(S, V, f, a, b, m, slack):
     if len(others) != 1:
         return False
     g = others[0]
-    d = _opposite(S.faces[g], a, b)
+    d = _opposite(S.face(g), a, b)
     if d is None or d == m or d in S.neighbours(m):
         return False
     new1, new2 = (a, d, m), (d, b, m)
-    if _turns_over(V, S.faces[g], new1, slack) or _turns_over(V, S.faces[g], new2, slack):
+    if _turns_over(V, S.face(g), new1, slack) or _turns_over(V, S.face(g), new2, slack):
         return False
     S.remove(f)
     S.remove(g)
@@ -177,9 +212,9 @@ def _try_flip(S, V, f, a, b, m, slack):
 
 def _fix(S, V, f, slack):
     """Try to remove degenerate face f. Returns True if the mesh changed."""
-    tri = S.faces[f]
+    tri = S.face(f)
     p = [V[x] for x in tri]
-    lengths = [np.linalg.norm(p[(k + 1) % 3] - p[k]) for k in range(3)]
+    lengths = [_norm(_sub(p[(k + 1) % 3], p[k])) for k in range(3)]
     # needles: collapse the shortest edge when it is within slack
     k = int(np.argmin(lengths))
     if lengths[k] <= slack:
@@ -190,8 +225,9 @@ def _fix(S, V, f, slack):
     # caps: flip the longest edge; its opposite corner projects inside it
     k = int(np.argmax(lengths))
     a, b, m = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
-    ab = V[b] - V[a]
-    t = float(np.dot(V[m] - V[a], ab) / max(np.dot(ab, ab), 1e-300))
+    ab = _sub(V[b], V[a])
+    am = _sub(V[m], V[a])
+    t = (am[0] * ab[0] + am[1] * ab[1] + am[2] * ab[2]) / max(ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2], 1e-300)
     if 0.0 < t < 1.0 and _try_flip(S, V, f, a, b, m, slack):
         return True
     return False
@@ -209,24 +245,18 @@ def cleanup(mesh: Mesh) -> Mesh:
     S = _Surface(V, mesh.faces)
     work = [int(f) for f in bad]
     for _ in range(MAX_ROUNDS):
-        n_before = len(S.faces)
+        n_before = len(S.alive)
         changed = False
         retry = []
         for f in work:
-            if not S.alive[f]:
-                continue
-            if not degenerate_mask(V, np.array([S.faces[f]]), slack)[0]:
+            if not S.alive[f] or _height(V, S.face(f)) > slack:
                 continue
             if _fix(S, V, f, slack):
                 changed = True
             else:
                 retry.append(f)
-        fresh = [f for f in range(n_before, len(S.faces)) if S.alive[f]]
-        if fresh:
-            fresh_faces = np.array([S.faces[f] for f in fresh])
-            fresh = [f for f, bad_f in zip(fresh, degenerate_mask(V, fresh_faces, slack)) if bad_f]
+        fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
         work = retry + fresh
         if not changed or not work:
             break
-    faces = np.array([S.faces[f] for f in range(len(S.faces)) if S.alive[f]], dtype=np.int64).reshape(-1, 3)
-    return Mesh(V, faces).compact()
+    return Mesh(V, S.to_array()).compact()

@@ -139,10 +139,10 @@ class Crossings:
     """All crossings of an A-B pair and the face-pair segments between them.
 
     kind   : (c,) int8   0: edge of A through face of B, 1: edge of B through face of A
-    edge   : (c,) int64  edge id in its own mesh's edge table
+    edge   : (c,) int64  edge key in its own mesh (topology.EdgeKeys)
     face   : (c,) int64  face id in the other mesh
     point  : (c, 3) float64 position (limit of the perturbed crossing)
-    t      : (c,) float64 parameter along the edge, from edges[e, 0] to edges[e, 1]
+    t      : (c,) float64 parameter along the edge, from its lower vertex id to the higher
     seg_fa, seg_fb : (s,) int64 face pairs that intersect;  seg : (s, 2) int64 crossing ids
     d_eps, d_tau : (c, 3) float64 first-order motion of each crossing under the homothety and
                    the translation of the perturbation (used only to break ties in the limit
@@ -175,8 +175,8 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     for end in range(2):
         kind = rec[:, 1 + 2 * end]
         local = rec[:, 2 + 2 * end]
-        edge_a = ea.face_edges[pairs_hit[:, 0], local]
-        edge_b = eb.face_edges[pairs_hit[:, 1], local]
+        edge_a = ea.face_edge(pairs_hit[:, 0], local)
+        edge_b = eb.face_edge(pairs_hit[:, 1], local)
         keys[:, end, 0] = kind
         keys[:, end, 1] = np.where(kind == 0, edge_a, edge_b)
         keys[:, end, 2] = np.where(kind == 0, pairs_hit[:, 1], pairs_hit[:, 0])
@@ -187,10 +187,10 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     edge = uniq[:, 1]
     face = uniq[:, 2]
     # endpoints of the crossing edge and the triangle crossed
-    p = np.where((kind == 0)[:, None], va[ea.edges[np.where(kind == 0, edge, 0), 0]],
-                 vb[eb.edges[np.where(kind == 1, edge, 0), 0]])
-    q = np.where((kind == 0)[:, None], va[ea.edges[np.where(kind == 0, edge, 0), 1]],
-                 vb[eb.edges[np.where(kind == 1, edge, 0), 1]])
+    lo_a, hi_a = ea.ends(np.where(kind == 0, edge, 0))
+    lo_b, hi_b = eb.ends(np.where(kind == 1, edge, 0))
+    p = np.where((kind == 0)[:, None], va[lo_a], vb[lo_b])
+    q = np.where((kind == 0)[:, None], va[hi_a], vb[hi_b])
     both_v = np.concatenate([va, vb])
     tri = np.where((kind == 0)[:, None], fb[np.where(kind == 0, face, 0)] + len(va),
                    fa[np.where(kind == 1, face, 0)])

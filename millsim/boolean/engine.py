@@ -16,7 +16,7 @@ import numpy as np
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
 from millsim.boolean.crossings import find_crossings
 from millsim.boolean.retriangulate import edge_sequences, subdivide, triangulate_pieces
-from millsim.boolean.topology import edge_table
+from millsim.boolean.topology import EdgeKeys
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
 from millsim.geometry.predicates import orient3d_sos
@@ -48,7 +48,7 @@ def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vb
     nb = 1 if side == 1 else 3
     for e, seq in seqs.items():
         for end, c in ((0, seq[0]), (1, seq[-1])):
-            v = int(et.edges[e, end])
+            v = int(et.ends(e)[end])
             g = faces_other[cr.face[c]]
             if side == 0:
                 sign = orient3d_sos(vertices_other[g[0]], vertices_other[g[1]], vertices_other[g[2]], vertices[v], 3, centre, s)
@@ -62,6 +62,18 @@ def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vb
     return labels
 
 
+def _uncrossed_edges(faces, hit, keys, seqs, base):
+    """(k, 2) global ids of the edges of the hit faces that no curve crosses."""
+    if len(hit) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    out = []
+    for i in range(3):
+        k = keys.face_edge(hit, i)
+        free = np.array([int(x) not in seqs for x in k], dtype=bool)
+        out.append(np.stack([faces[hit[free], i], faces[hit[free], (i + 1) % 3]], axis=1))
+    return np.concatenate(out) + base
+
+
 def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     """Union, intersection or difference of two valid closed meshes (already validated)."""
     va, fa = a.vertices, a.faces
@@ -73,8 +85,8 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     lo_b, hi_b = candidates.face_boxes(vb, fb)
     pairs = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
     centre = perturbation_centre(vb)
-    ea = edge_table(fa, len(va))
-    eb = edge_table(fb, len(vb))
+    ea = EdgeKeys(fa, len(va))
+    eb = EdgeKeys(fb, len(vb))
     cr = find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s)
     if len(cr.seg) == 0:
         return _trivial(a, b, op, centre)
@@ -86,22 +98,19 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     motion = perturbation_motion(va, vb, cr, centre, s)
     hit_a, pieces_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points, motion)
     hit_b, pieces_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points, motion)
-    new_a, new_b = triangulate_pieces([pieces_a, pieces_b])
-    keep_a = np.ones(len(fa), dtype=bool)
-    keep_a[hit_a] = False
-    keep_b = np.ones(len(fb), dtype=bool)
-    keep_b[hit_b] = False
-    tris_a = np.concatenate([fa[keep_a], new_a])
-    tris_b = np.concatenate([fb[keep_b] + na, new_b])
+    (new_a, owner_a), (new_b, owner_b) = triangulate_pieces([pieces_a, pieces_b])
     lab_a = _vertex_labels(0, ea, va, fb, vb, cr, seq_a, 0, centre, s)
     lab_b = _vertex_labels(1, eb, vb, fa, va, cr, seq_b, na, centre, s)
-    n_all = len(points)
-    in_a = classify_stage.classify(
-        tris_a, n_all, curves_a, lab_a,
-        lambda vid: classify_stage.point_in_solid(points[vid], False, vb, fb, centre, s), (0, na))
-    in_b = classify_stage.classify(
-        tris_b, n_all, curves_b, lab_b,
-        lambda vid: classify_stage.point_in_solid(points[vid], True, va, fa, centre, s), (na, na + nbv))
+    face_in_a, piece_in_a = classify_stage.label_parts(
+        fa, 0, na, hit_a, _uncrossed_edges(fa, hit_a, ea, seq_a, 0), lab_a, pieces_a, curves_a,
+        lambda vid: classify_stage.point_in_solid(points[vid], False, vb, fb, centre, s))
+    face_in_b, piece_in_b = classify_stage.label_parts(
+        fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, seq_b, na), lab_b, pieces_b, curves_b,
+        lambda vid: classify_stage.point_in_solid(points[vid], True, va, fa, centre, s))
+    tris_a = np.concatenate([fa[face_in_a >= 0], new_a])
+    in_a = np.concatenate([face_in_a[face_in_a >= 0], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])
+    tris_b = np.concatenate([fb[face_in_b >= 0] + na, new_b])
+    in_b = np.concatenate([face_in_b[face_in_b >= 0], np.asarray(piece_in_b, dtype=np.int8)[owner_b]])
     if op == "union":
         parts = [tris_a[in_a == 0], tris_b[in_b == 0]]
     elif op == "intersection":

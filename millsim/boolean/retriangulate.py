@@ -32,8 +32,9 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
         if len(ids) == 1:
             out[e] = ids
             continue
-        u = vertices[et.edges[e, 0]]
-        v = vertices[et.edges[e, 1]]
+        lo, hi = et.ends(e)
+        u = vertices[lo]
+        v = vertices[hi]
         tris = [vertices_other[faces_other[cr.face[c]]] for c in ids]
         try:
             out[e] = order_on_edge(ids, [cr.t[c] for c in ids], u, v, tris, side == 1, centre, s)
@@ -63,9 +64,9 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
         boundary = []
         for i in range(3):
             boundary.append(corners[i])
-            e = int(et.face_edges[f, i])
+            e = int(et.face_edge(f, i))
             seq = seqs.get(e, [])
-            if seq and et.edges[e, 0] != faces[f, i]:
+            if seq and et.ends(e)[0] != faces[f, i]:
                 seq = seq[::-1]
             boundary.extend(cross_base + c for c in seq)
         nbrs = defaultdict(list)
@@ -173,7 +174,7 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
                 holes_of[best].append(loop[::-1])
         for pi, pc in enumerate(pieces):
             poly = bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc
-            all_pieces.append((poly, plane))
+            all_pieces.append((poly, plane, f))
     faces_hit = np.array(sorted(segs_of), dtype=np.int64)
     return faces_hit, all_pieces, curve_edges
 
@@ -181,17 +182,21 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
 def triangulate_pieces(piece_lists):
     """Triangulate the pieces of both meshes with one registry of edges, so that no diagonal
     repeats an edge that exists elsewhere (which would make that edge non-manifold where the
-    limit geometry is degenerate). Returns one (t, 3) int64 array per list."""
+    limit geometry is degenerate). Returns per list: (t, 3) int64 triangles and (t,) the piece
+    each came from."""
     taken = set()
     for pieces in piece_lists:
-        for poly, _ in pieces:
+        for poly, _, _ in pieces:
             for i in range(len(poly)):
                 a, b = poly[i], poly[(i + 1) % len(poly)]
                 taken.add((a, b) if a < b else (b, a))
     out = []
     for pieces in piece_lists:
         tris = []
-        for poly, plane in pieces:
-            tris.extend(ear_clip(poly, plane, taken))
-        out.append(np.array(tris, dtype=np.int64).reshape(-1, 3))
+        owner = []
+        for k, (poly, plane, _) in enumerate(pieces):
+            new = ear_clip(poly, plane, taken)
+            tris.extend(new)
+            owner.extend([k] * len(new))
+        out.append((np.array(tris, dtype=np.int64).reshape(-1, 3), np.array(owner, dtype=np.int64)))
     return out

@@ -1,38 +1,106 @@
-"""Edge tables of a triangle mesh: undirected edges, the edges of each face, the faces of each edge."""
-from dataclasses import dataclass
+"""Mesh connectivity without global tables: edge keys, half-edge checks, vertex -> face lists.
 
+An undirected edge is named by the key lo * n + hi of its two vertex ids (lo < hi, n the vertex
+count), so stages that only touch the faces near an intersection never build a table of the
+whole mesh. The kernels are O(n) counting passes.
+"""
 import numpy as np
 
-
-@dataclass
-class EdgeTable:
-    """edges      : (E, 2) int64, vertex ids, edges[e, 0] < edges[e, 1]
-    face_edges : (m, 3) int64, face_edges[f, i] is the edge from corner i to corner i + 1
-    edge_faces : (E, 2) int64, the face on which the edge runs edges[e,0] -> edges[e,1], then the other
-    """
-
-    edges: np.ndarray
-    face_edges: np.ndarray
-    edge_faces: np.ndarray
+from millsim.jit import njit
 
 
-def edge_table(faces: np.ndarray, n_vertices: int) -> EdgeTable:
-    """Build the edge table of a closed, oriented mesh (each undirected edge on exactly two faces).
+class EdgeKeys:
+    """Edge naming for a mesh with `n_vertices` vertices.
 
     faces : (m, 3) int64
     """
-    m = len(faces)
-    start = faces.reshape(-1)
-    end = np.roll(faces, -1, axis=1).reshape(-1)
-    lo = np.minimum(start, end)
-    hi = np.maximum(start, end)
-    key = lo * np.int64(n_vertices) + hi
-    unique, inverse = np.unique(key, return_inverse=True)
-    edges = np.stack([unique // n_vertices, unique % n_vertices], axis=1).astype(np.int64)
-    face_edges = inverse.reshape(m, 3).astype(np.int64)
-    edge_faces = np.full((len(unique), 2), -1, dtype=np.int64)
-    forward = start < end
-    face_of = np.repeat(np.arange(m, dtype=np.int64), 3)
-    edge_faces[inverse[forward], 0] = face_of[forward]
-    edge_faces[inverse[~forward], 1] = face_of[~forward]
-    return EdgeTable(edges, face_edges, edge_faces)
+
+    def __init__(self, faces: np.ndarray, n_vertices: int):
+        self.faces = faces
+        self.n = np.int64(max(n_vertices, 1))
+
+    def face_edge(self, f, i):
+        """Key of the edge from corner i to corner i + 1 of face(s) f."""
+        a = self.faces[f, i]
+        b = self.faces[f, (np.asarray(i) + 1) % 3]
+        return np.minimum(a, b) * self.n + np.maximum(a, b)
+
+    def ends(self, key):
+        """(lo, hi) vertex ids of edge key(s)."""
+        return key // self.n, key % self.n
+
+
+@njit
+def vertex_faces(faces, n_vertices):
+    """CSR lists of the faces around each vertex: start (n + 1,), items (3m,)."""
+    count = np.zeros(n_vertices + 1, dtype=np.int64)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            count[faces[f, k] + 1] += 1
+    for v in range(n_vertices):
+        count[v + 1] += count[v]
+    fill = count[:-1].copy()
+    items = np.empty(3 * faces.shape[0], dtype=np.int64)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            v = faces[f, k]
+            items[fill[v]] = f
+            fill[v] += 1
+    return count, items
+
+
+@njit
+def half_edge_status(faces, n_vertices):
+    """0 if every directed edge appears once and its twin once; else 1 (a directed edge
+    repeats) or 2 (a half-edge has no twin), with the count of offending half-edges."""
+    start, items = vertex_faces(faces, n_vertices)
+    repeats = 0
+    missing = 0
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            u = faces[f, k]
+            v = faces[f, (k + 1) % 3]
+            same = 0
+            twin = 0
+            for j in range(start[u], start[u + 1]):
+                g = items[j]
+                for kk in range(3):
+                    if faces[g, kk] == u:
+                        if faces[g, (kk + 1) % 3] == v:
+                            same += 1
+                        if faces[g, (kk + 2) % 3] == v:
+                            twin += 1
+            if same > 1:
+                repeats += 1
+            if twin != 1:
+                missing += 1
+    if repeats:
+        return 1, repeats
+    if missing:
+        return 2, missing
+    return 0, 0
+
+
+@njit
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit
+def vertex_components(faces, n_vertices, use_face):
+    """Union-find of vertices joined by the faces with use_face[f]; returns root per vertex."""
+    parent = np.arange(n_vertices)
+    for f in range(faces.shape[0]):
+        if not use_face[f]:
+            continue
+        a = _find(parent, faces[f, 0])
+        for k in (1, 2):
+            b = _find(parent, faces[f, k])
+            if a != b:
+                parent[b] = a
+    for v in range(n_vertices):
+        parent[v] = _find(parent, v)
+    return parent
