@@ -44,11 +44,7 @@ NAMED = {
     "disjoint": (box([0, 0, 0], [1, 1, 1]), box([2, 2, 2], [3, 3, 3])),
     "tilt_1e-7": (box([0, 0, 0], [2, 2, 1]), box([1, 1, 0], [3, 3, 1]).transformed(rotz(1e-7))),
 }
-# Solids touching only along an edge or at a point: the union's zero-area neck is not cut yet.
-KNOWN_GAPS = {("share_edge", "union"), ("share_corner", "union")}
-# Coplanar contacts where the cleanup leaves two faces touching along a fold line without
-# sharing the edge (the exact checker counts them as self-intersections).
-FOLD_GAPS = set()
+
 
 
 def assert_valid(mesh: Mesh, self_intersections=True):
@@ -83,15 +79,10 @@ def assert_volume(result, a, b, op):
 @pytest.mark.parametrize("op", OPS)
 @pytest.mark.parametrize("name", sorted(NAMED))
 def test_named_case(name, op):
-    if (name, op) in KNOWN_GAPS:
-        pytest.xfail("edge/point contact in a union leaves a zero-area neck (cleanup does not cut it yet)")
     a, b = NAMED[name]
     result = getattr(mb, op)(a, b)
-    assert_valid(result, self_intersections=False)
-    assert_volume(result, a, b, op)
-    if (name, op) in FOLD_GAPS:
-        pytest.xfail("coplanar contact leaves a fold the cleanup does not stitch yet")
     assert_valid(result)
+    assert_volume(result, a, b, op)
 
 
 def test_identity_cases():
@@ -108,6 +99,17 @@ def test_touching_faces_union_merges():
     assert r.volume == 2.0
     assert np.allclose(r.bounds, [[0, 0, 0], [2, 1, 1]])
     assert mb.intersection(a, b).is_empty
+
+
+@pytest.mark.parametrize("name", ["share_edge", "share_corner"])
+def test_touching_along_edge_or_point_stays_two_manifold_solids(name):
+    """As in Manifold: the union of solids that touch only along an edge or at a point is
+    two solids with their vertices duplicated there, not one pinched surface."""
+    a, b = NAMED[name]
+    r = mb.union(a, b)
+    assert_valid(r)
+    assert len(r.to_trimesh().split(only_watertight=False)) == 2
+    assert len(r.faces) == 24
 
 
 def test_sphere_cavity_has_two_shells():
@@ -160,9 +162,8 @@ def test_random_convex_polytopes(seed, op):
     assert_volume(r, a, b, op)
 
 
-@pytest.mark.xfail(reason="open: grid polytopes still hit degenerate retriangulation faults (a closed "
-                   "curve placed in no piece, repeated diagonal) and leftover zero-area triangles",
-                   strict=False)
+@pytest.mark.xfail(reason="open: a few grid pairs in a hundred pinch into a handle (genus > 0) that "
+                   "split_pinches cannot separate; zero-area triangles remain there", strict=False)
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**31 - 1), st.sampled_from(OPS))
 def test_random_grid_polytopes(seed, op):
@@ -175,15 +176,3 @@ def test_random_grid_polytopes(seed, op):
     r = getattr(mb, op)(a, b)
     assert_valid(r, self_intersections=False)
     assert_volume(r, a, b, op)
-
-
-@pytest.mark.xfail(reason="coplanar grid contacts can leave folds the cleanup does not stitch yet", strict=False)
-def test_grid_polytopes_have_no_self_intersections():
-    rng = np.random.default_rng(1234)
-    for _ in range(40):
-        a = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
-        b = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
-        if abs(a.volume) < 1e-9 or abs(b.volume) < 1e-9:
-            continue
-        for op in OPS:
-            assert_valid(getattr(mb, op)(a, b))

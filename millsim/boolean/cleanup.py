@@ -22,7 +22,7 @@ import numpy as np
 from millsim.geometry.mesh import Mesh
 from millsim.geometry.predicates import orient2d
 from millsim.jit import njit
-from millsim.boolean.topology import vertex_faces
+from millsim.boolean.topology import half_edge_status, vertex_faces
 
 # Degeneracy threshold relative to the largest coordinate magnitude (2**-40 ~ 9e-13): a crossing
 # point is rounded by about 2**-52 relative, so limit-degenerate triangles fall far inside it.
@@ -233,7 +233,7 @@ def _fix(S, V, f, slack):
     return False
 
 
-def cleanup(mesh: Mesh) -> Mesh:
+def cleanup(mesh: Mesh, resolve_pinches: bool = True) -> Mesh:
     """Remove degenerate triangles by collapses and flips (see module docstring)."""
     if len(mesh.faces) == 0:
         return mesh
@@ -259,4 +259,134 @@ def cleanup(mesh: Mesh) -> Mesh:
         work = retry + fresh
         if not changed or not work:
             break
-    return Mesh(V, S.to_array()).compact()
+    result = Mesh(V, S.to_array()).compact()
+    if work and resolve_pinches:
+        # What is left are needles whose collapse would pinch the surface: solids that touch
+        # along an edge or at a point. Merge them anyway, then split the pinch into manifold fans.
+        pinched = split_pinches(result.vertices, result.faces, slack)
+        if pinched is not None:
+            return cleanup(pinched, resolve_pinches=False)
+    return result
+
+
+def split_pinches(V, F, slack):
+    """Merge the short edges of degenerate triangles, drop what collapses, then make every edge
+    and vertex manifold again: faces around an edge with more than two are paired across the
+    material between them (so touching solids come apart, as in Manifold), and each vertex
+    gets one copy per fan. Returns a Mesh, or None if the pairing is not well defined."""
+    deg = np.flatnonzero(degenerate_mask(V, F, slack))
+    parent = np.arange(len(V))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for f in deg:
+        for k in range(3):
+            a, b = int(F[f, k]), int(F[f, (k + 1) % 3])
+            if _norm(_sub(V[a], V[b])) <= slack:
+                ra, rb = find(a), find(b)
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([find(i) for i in range(len(V))])
+    G = roots[F]
+    G = G[(G[:, 0] != G[:, 1]) & (G[:, 1] != G[:, 2]) & (G[:, 2] != G[:, 0])]
+    # faces that became the same triangle twice, once each way, cancel
+    key = {}
+    for i, t in enumerate(G):
+        key.setdefault(tuple(sorted(t)), []).append(i)
+    drop = set()
+    for ids in key.values():
+        if len(ids) == 2:
+            t0, t1 = G[ids[0]], G[ids[1]]
+            r = list(t1)
+            k = r.index(t0[0])
+            if (r[k], r[(k + 1) % 3], r[(k + 2) % 3]) != tuple(t0):  # opposite orientation
+                drop.update(ids)
+        elif len(ids) > 2:
+            return None
+    G = np.array([t for i, t in enumerate(G) if i not in drop], dtype=np.int64).reshape(-1, 3)
+    # pair the faces around every edge
+    around = {}
+    for f, t in enumerate(G):
+        for k in range(3):
+            a, b = int(t[k]), int(t[(k + 1) % 3])
+            lo, hi = (a, b) if a < b else (b, a)
+            around.setdefault((lo, hi), []).append((f, a == lo, int(t[(k + 2) % 3])))
+    partner = {}
+    for (lo, hi), items in around.items():
+        if len(items) == 2:
+            (f0, d0, _), (f1, d1, _) = items
+            if d0 == d1:
+                return None
+            partner[(f0, lo, hi)] = f1
+            partner[(f1, lo, hi)] = f0
+            continue
+        if len(items) % 2:
+            return None
+        axis = np.asarray(_sub(V[hi], V[lo]), dtype=float)
+        axis /= np.linalg.norm(axis)
+        ref = np.cross(axis, [1.0, 0, 0])
+        if np.linalg.norm(ref) < 0.5:
+            ref = np.cross(axis, [0, 1.0, 0])
+        ref /= np.linalg.norm(ref)
+        other = np.cross(axis, ref)
+        angles = []
+        for f, forward, x in items:
+            d = V[x] - V[lo]
+            angles.append(math.atan2(float(d @ other), float(d @ ref)))
+        order = [items[i] for i in np.argsort(angles)]
+        n = len(order)
+        start = next((i for i in range(n) if not order[i][1]), None)
+        if start is None:
+            return None
+        for j in range(0, n, 2):
+            f0, d0, _ = order[(start + j) % n]
+            f1, d1, _ = order[(start + j + 1) % n]
+            if d0 or not d1:  # must alternate: backward face, then forward face (material between)
+                return None
+            partner[(f0, lo, hi)] = f1
+            partner[(f1, lo, hi)] = f0
+    # one vertex copy per fan
+    faces_of = {}
+    for f, t in enumerate(G):
+        for v in t:
+            faces_of.setdefault(int(v), []).append(f)
+    positions = [V]
+    next_id = len(V)
+    H = G.copy()
+    for v, fs in faces_of.items():
+        group = {f: f for f in fs}
+
+        def gfind(f):
+            while group[f] != f:
+                group[f] = group[group[f]]
+                f = group[f]
+            return f
+
+        for f in fs:
+            t = G[f]
+            for k in range(3):
+                a, b = int(t[k]), int(t[(k + 1) % 3])
+                if v not in (a, b):
+                    continue
+                lo, hi = (a, b) if a < b else (b, a)
+                g = partner.get((f, lo, hi))
+                if g is not None and g in group:
+                    ra, rb = gfind(f), gfind(g)
+                    if ra != rb:
+                        group[rb] = ra
+        fans = {}
+        for f in fs:
+            fans.setdefault(gfind(f), []).append(f)
+        for extra in list(fans.values())[1:]:
+            positions.append(V[v][None, :])
+            for f in extra:
+                H[f][H[f] == v] = next_id
+            next_id += 1
+    out = Mesh(np.concatenate(positions), H).compact()
+    if half_edge_status(out.faces, len(out.vertices))[0] != 0:
+        return None
+    return out
