@@ -90,3 +90,164 @@ def mesh_volume(vertices, faces):
     for a, b, c in np.asarray(faces):
         total += det3(v[a], v[b], v[c])
     return total / 6
+
+
+# ---- triangle pairs, boxes and mesh topology: references for millsim.geometry.check / spatial ---
+
+def _vec(p):
+    return [_f(x) for x in p]
+
+
+def _sub(a, b):
+    return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def triangle_is_degenerate(tri):
+    """The three corners (3, 3) are collinear (or coincide), exactly."""
+    a, b, c = (_vec(p) for p in tri)
+    return _cross(_sub(b, a), _sub(c, a)) == [0, 0, 0]
+
+
+def _clip(polygon, normal, offset):
+    """Sutherland-Hodgman: the part of a convex polygon (list of points) with normal . x <= offset
+    (closed). Degenerate polygons (segments, points, repeated points) are fine."""
+    out = []
+    for k, p in enumerate(polygon):
+        q = polygon[(k + 1) % len(polygon)]
+        dp = _dot(normal, p) - offset
+        dq = _dot(normal, q) - offset
+        if dp <= 0:
+            out.append(p)
+        if (dp < 0 < dq) or (dq < 0 < dp):
+            t = dp / (dp - dq)
+            out.append([p[i] + t * (q[i] - p[i]) for i in range(3)])
+    return out
+
+
+def triangle_intersection(p, q):
+    """Corners of the convex set P ∩ Q (closed triangles, Q not degenerate): P clipped by the
+    plane of Q and the three half-spaces bounded by Q's edges. Empty list: no contact."""
+    P = [_vec(x) for x in p]
+    Q = [_vec(x) for x in q]
+    normal = _cross(_sub(Q[1], Q[0]), _sub(Q[2], Q[0]))
+    poly = _clip(P, normal, _dot(normal, Q[0]))
+    poly = _clip(poly, [-x for x in normal], -_dot(normal, Q[0]))
+    for k in range(3):
+        a, b = Q[k], Q[(k + 1) % 3]
+        inward = _cross(normal, _sub(b, a))
+        poly = _clip(poly, [-x for x in inward], -_dot(inward, a))
+        if not poly:
+            return []
+    return poly
+
+
+def _on_segment(x, a, b):
+    ab = _sub(b, a)
+    ax = _sub(x, a)
+    return _cross(ax, ab) == [0, 0, 0] and 0 <= _dot(ax, ab) <= _dot(ab, ab)
+
+
+def triangles_improper(p, q):
+    """Reference for check's pair test: closed triangles p, q ((3, 3) each, neither degenerate)
+    intersect improperly. S = corner positions common to both, A = conv(S): improper when |S| = 3
+    or when P ∩ Q has a point outside A (computed explicitly, then compared)."""
+    P = [_vec(x) for x in p]
+    Q = [_vec(x) for x in q]
+    common = [x for x in P if x in Q]
+    if len(common) == 3:
+        return True
+    corners = triangle_intersection(p, q)
+    if not corners:
+        return False
+    if len(common) == 0:
+        return True
+    if len(common) == 1:
+        return any(x != common[0] for x in corners)
+    return any(not _on_segment(x, common[0], common[1]) for x in corners)
+
+
+def self_intersecting_pairs(vertices, faces):
+    """All face pairs (i < j) of a small mesh that intersect improperly, degenerate faces skipped."""
+    tri = np.asarray(vertices)[np.asarray(faces)]
+    good = [not triangle_is_degenerate(t) for t in tri]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    apart = np.any((lo[:, None] > hi[None, :]) | (lo[None, :] > hi[:, None]), axis=2)  # cannot meet
+    return [(i, j) for i in range(len(tri)) for j in range(i + 1, len(tri))
+            if good[i] and good[j] and not apart[i, j] and triangles_improper(tri[i], tri[j])]
+
+
+def box_pairs(lo, hi, lo_b=None, hi_b=None):
+    """Brute force over all pairs: closed boxes that overlap, as a set of (i, j); i < j within one
+    set, (i in A, j in B) between two."""
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    within = lo_b is None
+    lo_b, hi_b = (lo, hi) if within else (np.asarray(lo_b), np.asarray(hi_b))
+    overlap = np.all((lo[:, None, :] <= hi_b[None, :, :]) & (lo_b[None, :, :] <= hi[:, None, :]), axis=2)
+    if within:
+        overlap = np.triu(overlap, 1)
+    return {(int(i), int(j)) for i, j in zip(*np.nonzero(overlap))}
+
+
+def mesh_topology(faces):
+    """Reference for check's topology: dict of boundary_edges, nonmanifold_edges, closed,
+    oriented (no directed edge twice), components (faces joined by shared edges), genus
+    (sum over components of (2 - chi) / 2) and nonmanifold_vertices (more than one fan)."""
+    faces = [tuple(int(v) for v in f) for f in np.asarray(faces).reshape(-1, 3)]
+    directed = {}
+    undirected = {}
+    for fi, f in enumerate(faces):
+        for k in range(3):
+            a, b = f[k], f[(k + 1) % 3]
+            directed.setdefault((a, b), []).append(fi)
+            undirected.setdefault(frozenset((a, b)) if a != b else frozenset((a,)), []).append((fi, a, b))
+    parent = list(range(len(faces)))
+
+    def find(x, parent=parent):
+        while parent[x] != x:
+            x = parent[x]
+        return x
+
+    for uses in undirected.values():
+        for fi, _, _ in uses[1:]:
+            parent[find(fi)] = find(uses[0][0])
+    roots = {find(f) for f in range(len(faces))}
+    vertex_components = {(find(fi), v) for fi, f in enumerate(faces) for v in f}
+    chi = len(vertex_components) - len(undirected) + len(faces)
+    # fans: corners (face, vertex) joined across edges used once each way by exactly two faces
+    corner_parent = {(fi, k): (fi, k) for fi in range(len(faces)) for k in range(3)}
+
+    def cfind(x):
+        while corner_parent[x] != x:
+            x = corner_parent[x]
+        return x
+
+    def corner(fi, v):
+        return (fi, faces[fi].index(v))
+
+    for uses in undirected.values():
+        if len(uses) == 2 and (uses[0][1], uses[0][2]) == (uses[1][2], uses[1][1]):
+            (f1, a, b), (f2, _, _) = uses
+            for v in (a, b):
+                corner_parent[cfind(corner(f1, v))] = cfind(corner(f2, v))
+    fans = {}
+    for fi, f in enumerate(faces):
+        for k in range(3):
+            fans.setdefault(f[k], set()).add(cfind((fi, k)))
+    counts = [len(u) for u in undirected.values()]
+    return dict(
+        boundary_edges=sum(c == 1 for c in counts),
+        nonmanifold_edges=sum(c > 2 for c in counts),
+        closed=all(c == 2 for c in counts),
+        oriented=all(len(u) == 1 for u in directed.values()),
+        components=len(roots),
+        genus=(2 * len(roots) - chi) // 2,
+        nonmanifold_vertices=sum(len(s) > 1 for s in fans.values()),
+    )

@@ -35,12 +35,9 @@ import numpy as np
 from numba import prange
 
 from millsim.errors import BooleanError, InputError
-from millsim.geometry.mesh import Mesh
-from millsim.geometry.predicates import orient2d, orient3d
+from millsim.geometry.predicates import O3D_ERRBOUND, orient2d, orient3d
 from millsim.geometry.spatial import triangle_pairs
 from millsim.jit import njit
-
-MAX_VERTICES = 1 << 31  # edge keys (lo * n + hi) must fit in int64
 
 
 @dataclass(frozen=True)
@@ -115,8 +112,8 @@ def check(mesh) -> CheckReport:
     (boundary, nonmanifold, duplicated, n_edges, face_parent, corner_parent) = _edge_runs(faces, order)
     components, vertex_components, used, pinched = _vertex_counts(faces, n, face_parent, corner_parent)
     euler = vertex_components - n_edges + m
-    axis = projection_axes(vertices, faces)
-    pairs = intersecting_pairs(vertices, faces, axis)
+    axis = _projection_axes(vertices, faces)
+    pairs = _intersecting_pairs(vertices, faces, axis)
     return CheckReport(
         faces=m,
         vertices=int(used),
@@ -129,7 +126,7 @@ def check(mesh) -> CheckReport:
         self_intersections=len(pairs),
         components=int(components),
         genus=int((2 * components - euler) // 2),
-        volume=Mesh(vertices, faces).volume,
+        volume=volume(vertices, faces),
         intersecting_pairs=pairs,
     )
 
@@ -150,18 +147,20 @@ def as_arrays(mesh):
         vertices, faces = mesh.vertices, mesh.faces
     else:
         raise InputError(f"check needs a Mesh, a trimesh or (vertices, faces), got {type(mesh).__name__}")
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    try:
+        vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"vertices must be an (n, 3) array of numbers ({exc})") from exc
     faces = np.asarray(faces)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-        if not (faces.size == 0 and vertices.size == 0):
-            raise InputError(f"vertices must be (n, 3) and faces (m, 3), got {vertices.shape} and {faces.shape}")
+    if vertices.size == 0:
         vertices = vertices.reshape(0, 3)
-        faces = faces.reshape(0, 3)
-    if faces.size and not np.issubdtype(faces.dtype, np.integer):
+    if faces.size == 0:
+        faces = np.zeros((0, 3), dtype=np.int64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise InputError(f"vertices must be (n, 3) and faces (m, 3), got {vertices.shape} and {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
         raise InputError(f"faces must be integers, got {faces.dtype}")
     faces = np.ascontiguousarray(faces, dtype=np.int64)
-    if len(vertices) >= MAX_VERTICES:
-        raise InputError(f"{len(vertices)} vertices: at most {MAX_VERTICES - 1} supported")
     if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise InputError(f"face indices must lie in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]")
     if not np.isfinite(vertices).all():
@@ -169,45 +168,59 @@ def as_arrays(mesh):
     return vertices, faces
 
 
-def projection_axes(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Signed enclosed volume, as `Mesh.volume` computes it (divergence sum about the lowest
+    corner), with a numba kernel and numpy's pairwise sum.
+
+    vertices : (n, 3) float64;  faces : (m, 3) int64
+    """
+    if len(faces) == 0:
+        return 0.0
+    return float(_signed_volumes(vertices, faces, vertices.min(axis=0)).sum() / 6.0)
+
+
+def projection_axes(mesh) -> np.ndarray:
     """Per face, the coordinate axis to drop so that its projection is not degenerate (decided
     exactly, the face's dominant normal component tried first), or -1 for a zero-area face.
 
-    vertices : (n, 3) float64;  faces : (m, 3) int64  ->  (m,) int64
+    mesh : anything `check` accepts  ->  (m,) int64
     """
-    return _projection_axes(vertices, faces)
+    return _projection_axes(*as_arrays(mesh))
 
 
-def intersecting_pairs(vertices: np.ndarray, faces: np.ndarray, axis: np.ndarray | None = None) -> np.ndarray:
+def intersecting_pairs(mesh) -> np.ndarray:
     """Face pairs that intersect improperly, exact (see the module docstring).
 
-    vertices : (n, 3) float64;  faces : (m, 3) int64;  axis : (m,) int64 from `projection_axes`
-    -> (k, 2) int64 pairs (i, j), i < j, sorted
+    mesh : anything `check` accepts  ->  (k, 2) int64 pairs (i, j), i < j, sorted
     """
-    if axis is None:
-        axis = projection_axes(vertices, faces)
+    vertices, faces = as_arrays(mesh)
+    return _intersecting_pairs(vertices, faces, _projection_axes(vertices, faces))
+
+
+def improper_flags(mesh, pairs) -> np.ndarray:
+    """For given face pairs, whether each intersects improperly: (k,) bool. For tests and tools.
+
+    mesh : anything `check` accepts;  pairs : (k, 2) int64 face indices
+    """
+    vertices, faces = as_arrays(mesh)
+    pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= len(faces)):
+        raise InputError(f"face pairs must index faces in [0, {len(faces)})")
+    return _improper_flags(vertices, faces, _projection_axes(vertices, faces), pairs).view(np.bool_)
+
+
+def _intersecting_pairs(vertices, faces, axis):
     if len(faces) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     candidates = triangle_pairs(vertices, faces)
-    flags = _improper_flags(vertices, faces, axis, candidates)
-    pairs = candidates[flags.view(np.bool_)]
+    pairs = candidates[_improper_flags(vertices, faces, axis, candidates).view(np.bool_)]
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
-
-
-def improper_flags(vertices: np.ndarray, faces: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """For given face pairs, whether each intersects improperly: (k,) bool. For tests and tools.
-
-    vertices : (n, 3) float64;  faces : (m, 3) int64;  pairs : (k, 2) int64
-    """
-    axis = projection_axes(vertices, faces)
-    pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
-    return _improper_flags(vertices, faces, axis, pairs).view(np.bool_)
 
 
 # ------------------------------------------------------------------ topology kernels
 
 
-@njit(inline="always")
+@njit
 def _slot_ends(faces, s):
     """Directed edge slot s = 3 f + k runs from corner k of face f to corner k + 1."""
     f = s // 3
@@ -247,7 +260,7 @@ def _edge_slots_by_key(faces, n):
     return order
 
 
-@njit(inline="always")
+@njit
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -255,7 +268,7 @@ def _find(parent, i):
     return i
 
 
-@njit(inline="always")
+@njit
 def _union(parent, i, j):
     ri = _find(parent, i)
     rj = _find(parent, j)
@@ -367,11 +380,33 @@ def _vertex_counts(faces, n, face_parent, corner_parent):
 # ------------------------------------------------------------------ geometric kernels
 
 
-@njit(parallel=True)
+@njit
+def _signed_volumes(vertices, faces, origin):
+    """Six times the signed volume of the tetrahedron (origin, face), per face: (m,) float64."""
+    m = faces.shape[0]
+    out = np.empty(m)
+    for f in range(m):
+        a = faces[f, 0]
+        b = faces[f, 1]
+        c = faces[f, 2]
+        ax = vertices[a, 0] - origin[0]
+        ay = vertices[a, 1] - origin[1]
+        az = vertices[a, 2] - origin[2]
+        bx = vertices[b, 0] - origin[0]
+        by = vertices[b, 1] - origin[1]
+        bz = vertices[b, 2] - origin[2]
+        cx = vertices[c, 0] - origin[0]
+        cy = vertices[c, 1] - origin[1]
+        cz = vertices[c, 2] - origin[2]
+        out[f] = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    return out
+
+
+@njit
 def _projection_axes(vertices, faces):
     m = faces.shape[0]
     axis = np.empty(m, dtype=np.int64)
-    for f in prange(m):
+    for f in range(m):
         a = vertices[faces[f, 0]]
         b = vertices[faces[f, 1]]
         c = vertices[faces[f, 2]]
@@ -389,7 +424,7 @@ def _projection_axes(vertices, faces):
     return axis
 
 
-@njit(inline="always")
+@njit
 def _o2(V, ax, a, b, c):
     """orient2d of vertices a, b, c projected along axis ax (cyclic axes, so the sign is that of
     the normal's component ax)."""
@@ -398,12 +433,32 @@ def _o2(V, ax, a, b, c):
     return orient2d(V[a, i], V[a, j], V[b, i], V[b, j], V[c, i], V[c, j])
 
 
-@njit(inline="always")
+@njit
 def _o3(V, a, b, c, d):
+    """orient3d of vertices a, b, c, d. The first stage of `orient3d` (the same static filter with
+    the same bound) runs here on scalars, because building the four (3,) views costs more than
+    the filter; whatever it cannot certify goes to `orient3d` itself. Same sign, always."""
+    ux = V[b, 0] - V[a, 0]
+    uy = V[b, 1] - V[a, 1]
+    uz = V[b, 2] - V[a, 2]
+    vx = V[c, 0] - V[a, 0]
+    vy = V[c, 1] - V[a, 1]
+    vz = V[c, 2] - V[a, 2]
+    wx = V[d, 0] - V[a, 0]
+    wy = V[d, 1] - V[a, 1]
+    wz = V[d, 2] - V[a, 2]
+    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
+    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
+            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
+    bound = O3D_ERRBOUND * perm
+    if det > bound:
+        return 1
+    if det < -bound:
+        return -1
     return orient3d(V[a], V[b], V[c], V[d])
 
 
-@njit(inline="always")
+@njit
 def _same_position(V, a, b):
     return a == b or (V[a, 0] == V[b, 0] and V[a, 1] == V[b, 1] and V[a, 2] == V[b, 2])
 
@@ -479,7 +534,7 @@ def _in_angle(V, ax, v, t1, t2, b):
     return _o2(V, ax, v, t1, b) * s >= 0 and _o2(V, ax, v, b, t2) * s >= 0
 
 
-@njit(inline="always")
+@njit
 def _match(V, F, f, i, g):
     """Which corner of face g is at the position of corner i of face f, or -1."""
     a = F[f, i]

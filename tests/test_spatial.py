@@ -1,0 +1,144 @@
+"""The grid of candidate pairs against brute force over all pairs (tests/naive.py)."""
+import numpy as np
+import pytest
+import trimesh
+
+import naive
+from millsim.errors import InputError
+from millsim.geometry import spatial
+
+rng = np.random.default_rng(5)
+
+
+def random_boxes(kind, n):
+    if kind == "uniform":
+        lo = rng.uniform(0, 10, (n, 3))
+        return lo, lo + rng.uniform(0, 1.5, (n, 3))
+    if kind == "integer":  # many boxes that only touch at a face, an edge or a corner
+        lo = rng.integers(0, 6, (n, 3)).astype(float)
+        return lo, lo + rng.integers(0, 3, (n, 3))
+    if kind == "mixed_sizes":  # tiny boxes and a few huge ones: the cell size must adapt
+        lo = rng.uniform(0, 100, (n, 3))
+        size = 10.0 ** rng.uniform(-3, 0.5, (n, 3))
+        size[: n // 20] = rng.uniform(30, 100, (n // 20, 3))
+        return lo, lo + size
+    if kind == "flat":  # boxes of an axis-aligned face: zero thickness in z
+        lo = rng.uniform(0, 10, (n, 3))
+        lo[:, 2] = 1.0
+        hi = lo + rng.uniform(0, 2, (n, 3))
+        hi[:, 2] = 1.0
+        return lo, hi
+    if kind == "points":  # zero-size boxes, some repeated: also takes the unpacked sort path
+        lo = rng.uniform(0, 1, (n, 3))
+        lo[n // 2:] = lo[: n - n // 2]
+        return lo, lo.copy()
+    if kind == "cluster":  # small boxes crowded into one cell of a grid made for larger ones
+        lo = rng.uniform(0, 30, (n, 3))
+        hi = lo + rng.uniform(0.5, 1.5, (n, 3))
+        tiny = n // 3
+        lo[:tiny] = rng.uniform(10, 10.5, (tiny, 3))
+        hi[:tiny] = lo[:tiny] + rng.uniform(0, 0.05, (tiny, 3))
+        return lo, hi
+    if kind == "identical":
+        lo = np.zeros((n, 3))
+        return lo, np.ones((n, 3))
+    raise ValueError(kind)
+
+
+KINDS = ["uniform", "integer", "mixed_sizes", "flat", "points", "cluster", "identical"]
+
+
+def as_set(pairs):
+    pairs = np.asarray(pairs)
+    assert pairs.dtype == np.int64 and pairs.ndim == 2 and pairs.shape[1] == 2
+    found = {tuple(p) for p in pairs.tolist()}
+    assert len(found) == len(pairs), "every pair exactly once"
+    return found
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_box_pairs_match_brute_force(kind):
+    lo, hi = random_boxes(kind, 300)
+    pairs = spatial.box_pairs(lo, hi)
+    assert np.all(pairs[:, 0] < pairs[:, 1])
+    assert as_set(pairs) == naive.box_pairs(lo, hi)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_box_pairs_between_match_brute_force(kind):
+    lo_a, hi_a = random_boxes(kind, 200)
+    lo_b, hi_b = random_boxes(kind, 150)
+    pairs = spatial.box_pairs_between(lo_a, hi_a, lo_b, hi_b)
+    assert as_set(pairs) == naive.box_pairs(lo_a, hi_a, lo_b, hi_b)
+
+
+@pytest.mark.parametrize("kind", ["uniform", "integer", "cluster"])
+def test_nested_grids_for_crowded_cells(kind, monkeypatch):
+    """With a tiny crowding threshold many cells get nested grids, down to MAX_DEPTH."""
+    monkeypatch.setattr(spatial, "DENSE_RUN", 6)
+    lo, hi = random_boxes(kind, 150)
+    assert as_set(spatial.box_pairs(lo, hi)) == naive.box_pairs(lo, hi)
+    lo_b, hi_b = random_boxes(kind, 100)
+    assert as_set(spatial.box_pairs_between(lo, hi, lo_b, hi_b)) == naive.box_pairs(lo, hi, lo_b, hi_b)
+
+
+def test_between_a_set_and_itself_includes_the_diagonal():
+    lo, hi = random_boxes("uniform", 100)
+    pairs = as_set(spatial.box_pairs_between(lo, hi, lo, hi))
+    within = naive.box_pairs(lo, hi)
+    assert pairs == within | {(j, i) for i, j in within} | {(i, i) for i in range(100)}
+
+
+def test_unpacked_path_is_taken_and_correct():
+    # points spread over 2**20 cells with 2**11 boxes: a cell code and a box index do not fit
+    # in one 64-bit word together, so the codes are argsorted instead
+    lo = rng.uniform(0, 1, (2048, 3))
+    lo[0] = 0.0
+    lo[1] = 1.0
+    lo[1024:] = lo[:1024]
+    pairs = spatial.box_pairs(lo, lo)
+    assert as_set(pairs) == {(i, i + 1024) for i in range(1024)}
+
+
+def test_triangle_pairs_on_a_mesh():
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    vertices, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    lo, hi = spatial.triangle_boxes(vertices, faces)
+    tri = vertices[faces]
+    assert np.array_equal(lo, tri.min(axis=1)) and np.array_equal(hi, tri.max(axis=1))
+    pairs = as_set(spatial.triangle_pairs(vertices, faces))
+    assert pairs == naive.box_pairs(lo, hi)
+    # every pair of faces sharing a vertex has overlapping boxes
+    adjacent = {(i, j) for i in range(len(faces)) for j in range(i + 1, len(faces))
+                if set(faces[i]) & set(faces[j])}
+    assert adjacent <= pairs
+
+
+def test_triangle_pairs_between_two_meshes():
+    a = trimesh.creation.icosphere(subdivisions=1)
+    b = trimesh.creation.box(extents=(1.2, 1.2, 1.2))
+    pairs = as_set(spatial.triangle_pairs_between(a.vertices, a.faces, b.vertices, b.faces))
+    lo_a, hi_a = spatial.triangle_boxes(a.vertices, a.faces)
+    lo_b, hi_b = spatial.triangle_boxes(b.vertices, b.faces)
+    assert pairs == naive.box_pairs(lo_a, hi_a, lo_b, hi_b)
+
+
+def test_small_and_empty_inputs():
+    empty = np.zeros((0, 3))
+    one = np.zeros((1, 3))
+    assert spatial.box_pairs(empty, empty).shape == (0, 2)
+    assert spatial.box_pairs(one, one).shape == (0, 2)
+    assert spatial.box_pairs_between(empty, empty, one, one).shape == (0, 2)
+    assert as_set(spatial.box_pairs_between(one, one, one, one)) == {(0, 0)}
+    assert as_set(spatial.box_pairs(np.zeros((2, 3)), np.ones((2, 3)))) == {(0, 1)}
+
+
+@pytest.mark.parametrize("lo, hi", [
+    (np.zeros((2, 3)), np.ones((3, 3))),
+    (np.ones((2, 3)), np.zeros((2, 3))),
+    (np.full((2, 3), np.nan), np.ones((2, 3))),
+    (np.zeros((2, 3)), np.full((2, 3), np.inf)),
+])
+def test_bad_boxes_raise(lo, hi):
+    with pytest.raises(InputError):
+        spatial.box_pairs(lo, hi)
