@@ -1,16 +1,19 @@
 """Cutter shapes: closed convex meshes of end mills, tool tip at the origin, axis +Z.
 
-Every shape is a surface of revolution tessellated by rings: horizontal regular N-gons
-("segments" N around the axis) at heights along the profile, from the tip (or the rim of the flat
-bottom) up to the top of the cylinder at z = length. Consecutive rings are rotated against each
-other by half a segment, so every band between two rings is an antiprism band: it is the convex
-hull of its two rings and no two of its triangles are coplanar (aligned rings would make planar
-quads). Only the flat bottom and top disks are planar facets; they are strip-triangulated.
+Every shape is a surface of revolution tessellated by rings: horizontal regular polygons at
+heights along the profile, from the tip (ball) or the rim of the flat bottom up to the top of the
+cylinder at z = length. The ball's hemisphere (a bull nose's quarter torus) is cut by latitude
+rings. `segments` (N) is the vertex count of the widest rings; rings near the axis have N / 2^k
+(see `_Layout`). Neighbouring rings are rotated against each other (half a segment between
+equal counts), so every band between two rings is the convex hull of the two polygons with no two
+coplanar triangles (aligned rings would give planar quads, i.e. coplanar triangle pairs). Only the
+flat bottom and top disks are planar facets; they are strip-triangulated (zig-zag, no zero-area
+triangle, no centre vertex).
 
 Where the profile bends too little for that staggering (a bull nose with a tiny corner radius, a
 cylinder shorter than a ring spacing), a ring edge would be reflex; such rings are dropped
-(`_drop_reflex_rings`), which keeps the surface strictly convex and is accounted for in the
-deviation bound.
+(`_Layout.without_reflex_rings`), which keeps the surface strictly convex and is accounted for in
+the deviation bound.
 
 Every vertex coordinate is snapped to the binary grid `GRID` (2**-20 mm). On that grid, points of
 one plane (the disks) stay exactly coplanar and translating the cutter by grid points (the
@@ -74,7 +77,8 @@ class Cutter:
     length        : mm, height of the top of the cylinder above the tip
     corner_radius : mm, 0 <= corner_radius <= diameter / 2 for a bull nose; a ball's is
                     diameter / 2 and a flat end's 0 (leave it 0 or give exactly that)
-    segments      : facets around the axis (3 .. MAX_SEGMENTS), or None
+    segments      : vertices of the widest rings (3 .. MAX_SEGMENTS), or None; rings near the
+                    axis halve it while it is even, so counts like m * 2**k (m <= 7) suit best
     chord_tolerance : mm, maximum deviation from the true surface, or None; at most one of
                     segments / chord_tolerance; neither means DEFAULT_SEGMENTS
     """
@@ -135,14 +139,13 @@ def bull_nose(diameter, corner_radius, length, segments=None, chord_tolerance=No
 def deviation_bound(cutter: Cutter) -> float:
     """Upper bound (mm) of the Hausdorff distance between `cutter.mesh()` and the true shape,
     before the sub-GRID snapping (see `_band_deviation`)."""
-    segments = _segments_for(cutter)
-    rings, tip = _profile(cutter.radius, cutter.corner_radius, cutter.length, segments)
-    return _deviation(rings, tip, cutter.radius, cutter.corner_radius, segments)
+    layout = _profile(cutter.radius, cutter.corner_radius, cutter.length, _segments_for(cutter))
+    return layout.deviation(cutter.corner_radius)
 
 
 # ---------------------------------------------------------------------------------------- checks
 def _number(value, name: str) -> float:
-    if isinstance(value, bool):
+    if isinstance(value, (bool, str, bytes)):
         raise InputError(f"{name} must be a number, got {value!r}")
     try:
         value = float(value)
@@ -191,20 +194,20 @@ def _resolution(segments, chord_tolerance) -> None:
 def _arc_bands(radius: float, corner_radius: float, segments: int) -> int:
     """Number of bands on the quarter arc of the profile.
 
-    A ring edge at radius ρ is convex when the arc bends by more than the staggering pulls the
-    edge in: corner_radius β²/2 > ρ α²/8 for arc step β and segment angle α. β = α sqrt(R / rc)
-    gives a factor 4 of margin at the widest ring and balances the two chord errors.
+    A ring edge at radius ρ, where the surface normal makes angle ψ with -Z, is convex when the
+    arc bends by more than the staggering pulls the edge in: rc β²/2 > ρ α² sinψ / 8 for arc step
+    β and segment angle α. β = α sqrt(R / rc) gives a factor 4 of margin at the widest ring and
+    balances the two chord errors (R α² / 8 each); the exact check in `_Layout` has the last word.
     """
     alpha = 2 * math.pi / segments
     step = alpha * math.sqrt(radius / corner_radius)
     return max(1, int(round((math.pi / 2) / step)))
 
 
-def _profile(radius: float, corner_radius: float, length: float, segments: int):
-    """Rings bottom to top as (ρ, z, ψ) with ψ the arc angle (None on the top ring), and whether
-    the bottom is a tip point (ball) instead of a flat disk."""
+def _profile(radius: float, corner_radius: float, length: float, segments: int) -> "_Layout":
+    """The ring layout of a cutter: arc rings bottom to top, then the top ring at z = length."""
     if corner_radius == 0:
-        return [(radius, 0.0, 0.0), (radius, length, None)], False
+        return _Layout.of([(radius, 0.0, 0.0), (radius, length, None)], False, segments, radius)
     inner = radius - corner_radius
     bands = _arc_bands(radius, corner_radius, segments)
     rings = []
@@ -216,54 +219,138 @@ def _profile(radius: float, corner_radius: float, length: float, segments: int):
     if tip:
         rings = rings[1:]
     rings.append((radius, length, None))
-    return _drop_reflex_rings(rings, tip, segments), tip
+    return _Layout.of(rings, tip, segments, radius).without_reflex_rings()
 
 
-def _ring_bulge(rings, tip: bool, i: int, segments: int) -> float:
-    """How far (mm) the middle of a ring-i edge stands out of the line joining the neighbouring
-    rings' vertices in the same meridian (they sit at mid-edge angle, one ring being staggered).
-    Positive means a convex edge."""
-    c = math.cos(math.pi / segments)
-    lo = (0.0, 0.0) if i == 0 else rings[i - 1][:2]
-    hi = rings[i + 1][:2]
-    m = (rings[i][0] * c, rings[i][1])
-    tr, tz = hi[0] - lo[0], hi[1] - lo[1]
-    return ((m[0] - lo[0]) * tz - (m[1] - lo[1]) * tr) / math.hypot(tr, tz)
+@dataclass(frozen=True)
+class _Layout:
+    """Rings bottom to top: radius ρ, height z, arc angle ψ (None on the top ring), vertex count
+    and angular offset of vertex 0; `tip` says the bottom is a point (ball), else a flat disk.
+
+    Counts halve towards the axis (while ρ 2^k stays under sqrt(2) R) so that edges keep about
+    the length they have at the rim: a ball's polar rings do not crowd N vertices into a tiny
+    circle, whose chords would be too flat for the grid. Neighbouring counts differ by at most a
+    factor 2. Equal neighbours are staggered by half a segment; halving neighbours share the
+    coarse ring's angles, which puts every edge normal of one ring midway between two of the
+    other's, so the band between them (their convex hull) has no two coplanar triangles.
+    """
+
+    rings: tuple
+    counts: tuple
+    offsets: tuple
+    tip: bool
+    segments: int
+    radius: float
+
+    @classmethod
+    def of(cls, rings, tip, segments, radius):
+        shifts = []
+        for rho, _, _ in rings:
+            k = 0
+            while (segments % 2 ** (k + 1) == 0 and segments // 2 ** (k + 1) >= 3
+                   and rho * 2 ** (k + 1) <= math.sqrt(2) * radius):
+                k += 1
+            shifts.append(k)
+        for i in range(len(shifts) - 2, -1, -1):  # at most a factor 2 between neighbours
+            shifts[i] = min(shifts[i], shifts[i + 1] + 1)
+        counts = [segments >> k for k in shifts]
+        offsets = [0.0]
+        for i in range(1, len(rings)):
+            same = counts[i] == counts[i - 1]
+            offsets.append(offsets[-1] + (math.pi / counts[i - 1] if same else 0.0))
+        return cls(tuple(rings), tuple(counts), tuple(offsets), tip, segments, radius)
+
+    def angles(self, i: int, j) -> np.ndarray:
+        return self.offsets[i] + (2 * math.pi / self.counts[i]) * np.asarray(j, dtype=np.float64)
+
+    def point(self, i: int, j) -> np.ndarray:
+        rho, z, _ = self.rings[i]
+        theta = self.angles(i, j)
+        return np.stack([rho * np.cos(theta), rho * np.sin(theta), np.full(np.shape(theta), z)], axis=-1)
+
+    def nearest(self, i: int, theta) -> np.ndarray:
+        """Index of the ring-i vertex nearest in angle to theta (the ring's extreme vertex in
+        that direction); the layout guarantees no ties."""
+        step = 2 * math.pi / self.counts[i]
+        return np.rint((np.asarray(theta) - self.offsets[i]) / step).astype(np.int64) % self.counts[i]
+
+    def ring_edge_bulges(self) -> np.ndarray:
+        """(rings - 2 + tip,) how far (mm) the lower apex of each interior ring's edges lies
+        behind the plane of the upper triangle on them: positive means convex. Edges 0 and 1
+        suffice: the pattern repeats with period 2 since neighbouring counts differ by at most
+        a factor 2. Interior rings are 0 .. -2 above a tip, else 1 .. -2."""
+        rho = np.array([r[0] for r in self.rings])
+        z = np.array([r[1] for r in self.rings])
+        counts = np.array(self.counts, dtype=np.float64)
+        offsets = np.array(self.offsets)
+        first = 0 if self.tip else 1
+        i = np.arange(first, len(self.rings) - 1)[:, None]
+        j = np.arange(2)[None, :]
+
+        def point(ring, theta):
+            return np.stack([rho[ring] * np.cos(theta), rho[ring] * np.sin(theta),
+                             np.broadcast_to(z[ring], np.shape(theta))], axis=-1)
+
+        def nearest_angle(ring, theta):
+            step = 2 * np.pi / counts[ring]
+            return offsets[ring] + step * np.rint((theta - offsets[ring]) / step)
+
+        step = 2 * np.pi / counts[i]
+        a0 = point(i, offsets[i] + step * j)
+        a1 = point(i, offsets[i] + step * (j + 1))
+        normal_angle = offsets[i] + step * (j + 0.5)
+        upper = point(i + 1, nearest_angle(i + 1, normal_angle))
+        below = np.maximum(i - 1, 0)
+        lower = point(below, nearest_angle(below, normal_angle))
+        lower = np.where((i == 0)[..., None], 0.0, lower)  # ring 0 is interior only above the tip
+        n = np.cross(a1 - a0, upper - a0)
+        bulge = -np.einsum("...k,...k->...", n, lower - a0) / np.linalg.norm(n, axis=-1)
+        return bulge.min(axis=1)
+
+    def without_reflex_rings(self) -> "_Layout":
+        """Drop, worst first, interior rings whose edges are not convex by _RING_MARGIN (a bull
+        nose with a tiny corner radius, a cylinder shorter than a ring spacing). The first ring is
+        interior only above a tip (else it bounds the bottom disk); the top ring never is."""
+        layout = self
+        while len(layout.rings) > (1 if layout.tip else 2):
+            bulges = layout.ring_edge_bulges()
+            worst = int(np.argmin(bulges))
+            if bulges[worst] > _RING_MARGIN:
+                break
+            rings = list(layout.rings)
+            rings.pop(worst + (0 if layout.tip else 1))
+            layout = _Layout.of(rings, layout.tip, layout.segments, layout.radius)
+        return layout
+
+    def deviation(self, corner_radius: float) -> float:
+        """Max over bands of `_band_deviation` (the disks lie in the true bottom / top planes)."""
+        rows = [(rho, psi, n) for (rho, _, psi), n in zip(self.rings, self.counts)]
+        if self.tip:
+            rows.insert(0, (0.0, 0.0, 1))
+        return max(_band_deviation(lo, hi, self.radius, corner_radius) for lo, hi in zip(rows[:-1], rows[1:]))
 
 
-def _drop_reflex_rings(rings, tip: bool, segments: int):
-    """Drop, worst first, interior rings whose edges would not be strictly convex. The first ring
-    is interior only above a tip (else it bounds the bottom disk); the top ring never is."""
-    rings = list(rings)
-    while True:
-        first = 0 if tip else 1
-        candidates = [(_ring_bulge(rings, tip, i, segments), i) for i in range(first, len(rings) - 1)]
-        bad = [c for c in candidates if c[0] <= _RING_MARGIN]
-        if not bad:
-            return rings
-        rings.pop(min(bad)[1])
+def _band_deviation(lower, upper, radius, corner_radius) -> float:
+    """Deviation bound of the band between two rings given as (ρ, ψ, count).
 
-
-def _deviation(rings, tip: bool, radius: float, corner_radius: float, segments: int) -> float:
-    """Max over bands of `_band_deviation` (the disks lie in the true bottom / top planes)."""
-    half = math.pi / segments
-    lower = [(0.0, 0.0, 0.0)] + rings if tip else rings
-    worst = 0.0
-    for (rho_a, _, psi_a), (rho_b, _, psi_b) in zip(lower[:-1], lower[1:]):
-        worst = max(worst, _band_deviation(rho_a, psi_a, rho_b, psi_b, radius, corner_radius, half))
-    return worst
-
-
-def _band_deviation(rho_a, psi_a, rho_b, psi_b, radius, corner_radius, half) -> float:
-    """Deviation bound of a band between two rings, each triangle against the tangent plane T at
-    its middle longitude and mid-profile point, a supporting plane of the true convex solid:
-    a vertex at arc angle ψ and longitude offset Δθ <= α/2 lies ρ sinψ_m (1 - cos Δθ)
-    + rc (1 - cos(ψ - ψ_m)) below T, and a triangle lies no further below T than its vertices.
-    Up the cylinder (upper ring on top) T is the vertical tangent plane: R - ρ cos Δθ.
-    The same choice of nearest ring vertex bounds true-surface-to-mesh distances."""
+    Mesh to true surface: each triangle is measured against the tangent plane T at the normal
+    angle of its ring edge and the mid-profile angle ψ_m, a supporting plane of the true convex
+    solid, so a point of the triangle is no further from the true surface than from T, which is
+    at most its vertices' distance. A vertex on the arc at angle ψ, longitude offset
+    Δθ <= π / count of its ring, lies exactly ρ sinψ_m (1 - cos Δθ) + rc (1 - cos(ψ - ψ_m))
+    below T. True surface to mesh: for a true point at ψ_s take the ring nearer in ψ and its
+    vertex nearest in θ; the same formula holds with ψ_s for ψ_m, and sinψ_s <= sinψ_b bounds
+    both. Up the cylinder (upper ring on top) T is the vertical tangent plane: R - ρ cos Δθ;
+    if the arc's last ring was dropped, the arc above the lower ring is bounded as above.
+    """
+    (rho_a, psi_a, n_a), (rho_b, psi_b, n_b) = lower, upper
+    chord_a, chord_b = 1 - math.cos(math.pi / n_a), 1 - math.cos(math.pi / n_b)
     if psi_b is None:
-        return radius - min(rho_a, rho_b) * math.cos(half)
-    return max(rho_a, rho_b) * (1 - math.cos(half)) + corner_radius * (1 - math.cos((psi_b - psi_a) / 2))
+        vertical = radius - min(rho_a * (1 - chord_a), rho_b * (1 - chord_b))
+        arc_rest = rho_a * chord_a + corner_radius * (1 - math.cos(math.pi / 2 - psi_a))
+        return max(vertical, arc_rest)
+    lean = math.sin(psi_b)
+    return lean * max(rho_a * chord_a, rho_b * chord_b) + corner_radius * (1 - math.cos((psi_b - psi_a) / 2))
 
 
 def _segments_for(cutter: Cutter) -> int:
@@ -273,24 +360,17 @@ def _segments_for(cutter: Cutter) -> int:
         return DEFAULT_SEGMENTS
     tol = float(cutter.chord_tolerance)
     r, rc, length = cutter.radius, cutter.corner_radius, cutter.length
+    # smallest count of the form m 2^k (m = 3..7) that meets the tolerance: such counts halve
+    # down to m vertices near the axis, and consecutive candidates differ by at most 4/3
+    for segments in _CANDIDATE_SEGMENTS:
+        if r * (1 - math.cos(math.pi / segments)) > tol:
+            continue  # the circumferential chord alone is too coarse
+        if _profile(r, rc, length, segments).deviation(rc) <= tol:
+            return segments
+    raise InputError(f"chord_tolerance {tol!r} mm needs more than {MAX_SEGMENTS} segments")
 
-    def ok(segments):
-        rings, tip = _profile(r, rc, length, segments)
-        return _deviation(rings, tip, r, rc, segments) <= tol
 
-    # the circumferential chord alone needs r (1 - cos(π / N)) <= tol; search up from there
-    low = max(3, int(math.ceil(math.pi / math.acos(1 - tol / r)))) if tol < r else 3
-    if ok(low):
-        return low
-    high = low
-    while not ok(high):
-        if high >= MAX_SEGMENTS:
-            raise InputError(f"chord_tolerance {tol!r} mm needs more than {MAX_SEGMENTS} segments")
-        low, high = high, min(MAX_SEGMENTS, int(math.ceil(high * 1.25)))
-    while high - low > 1:  # low fails, high passes
-        mid = (low + high) // 2
-        low, high = (low, mid) if ok(mid) else (mid, high)
-    return high
+_CANDIDATE_SEGMENTS = sorted({m << k for m in range(3, 8) for k in range(11) if m << k <= MAX_SEGMENTS})
 
 
 # ---------------------------------------------------------------------------------------- mesh
@@ -310,28 +390,33 @@ def _strip(polygon: np.ndarray) -> np.ndarray:
     return np.array(out, dtype=np.int64).reshape(-1, 3)
 
 
-def _build(rings, tip: bool, segments: int) -> Mesh:
-    """Mesh of staggered rings: ring i is rotated by i half-segments; bottom tip or disk, top disk."""
-    count = segments
-    alpha = 2 * math.pi / count
-    j = np.arange(count)
-    points = [np.zeros((1, 3))] if tip else []
-    for i, (rho, z, _) in enumerate(rings):
-        theta = alpha * (j + 0.5 * (i % 2))
-        points.append(np.stack([rho * np.cos(theta), rho * np.sin(theta), np.full(count, z)], axis=1))
+def _build(layout: _Layout) -> Mesh:
+    """Snapped mesh of a layout: bottom tip cone or disk, bands between rings, top disk.
+
+    Band between ring A (below) and ring B (above), both CCW seen from above: each A edge takes
+    as apex the B vertex nearest to its normal angle, each B edge the nearest A vertex; these are
+    the lateral faces of conv(A ∪ B).
+    """
+    first = 1 if layout.tip else 0
+    points = [np.zeros((1, 3))] if layout.tip else []
+    ring = []
+    for i, count in enumerate(layout.counts):
+        points.append(layout.point(i, np.arange(count)))
+        ring.append(first + sum(layout.counts[:i]) + np.arange(count))
     vertices = snap_to_grid(np.concatenate(points))
-    first = 1 if tip else 0
-    ring = [first + i * count + j for i in range(len(rings))]
     faces = []
-    if tip:  # cone from the tip to the lowest ring
-        faces.append(np.stack([np.zeros(count, dtype=np.int64), np.roll(ring[0], -1), ring[0]], axis=1))
+    if layout.tip:  # cone from the tip to the lowest ring
+        tip_index = np.zeros(len(ring[0]), dtype=np.int64)
+        faces.append(np.stack([tip_index, np.roll(ring[0], -1), ring[0]], axis=1))
     else:  # the flat bottom, CCW seen from below
         faces.append(_strip(ring[0][::-1]))
-    for i in range(len(rings) - 1):
-        a, b = ring[i], np.roll(ring[i + 1], -(i % 2))  # b[j] sits between a[j] and a[j + 1]
-        a_next, b_next = np.roll(a, -1), np.roll(b, -1)
-        faces.append(np.stack([a, a_next, b], axis=1))
-        faces.append(np.stack([b, a_next, b_next], axis=1))
+    for i in range(len(ring) - 1):
+        a, b = ring[i], ring[i + 1]
+        ja, jb = np.arange(len(a)), np.arange(len(b))
+        apex_b = b[layout.nearest(i + 1, layout.angles(i, ja + 0.5))]
+        apex_a = a[layout.nearest(i, layout.angles(i + 1, jb + 0.5))]
+        faces.append(np.stack([a, np.roll(a, -1), apex_b], axis=1))
+        faces.append(np.stack([b, apex_a, np.roll(b, -1)], axis=1))
     faces.append(_strip(ring[-1]))
     return Mesh(vertices, np.concatenate(faces).astype(np.int64))
 
@@ -341,8 +426,7 @@ def _cutter_mesh(cutter: Cutter) -> Mesh:
     from millsim.sweep import prepare  # the sweep's exact validator is the convexity check
 
     segments = _segments_for(cutter)
-    rings, tip = _profile(cutter.radius, cutter.corner_radius, cutter.length, segments)
-    mesh = _build(rings, tip, segments)
+    mesh = _build(_profile(cutter.radius, cutter.corner_radius, cutter.length, segments))
     try:
         plan = prepare(mesh)
     except InputError as exc:

@@ -19,7 +19,7 @@ argument for Minkowski sums, are:
 Every topological decision is one exact sign s_f. Face normals are exact integer vectors
 (coordinates scaled by their common power-of-two denominator), so s_f is the sign of an integer
 vector dotted with the exact difference p1 - p0: a floating-point filter with a proved error
-bound decides almost all faces, `fractions.Fraction` decides the rest (faces nearly or exactly
+bound decides almost all faces, exact integer arithmetic (Python ints) the rest (faces nearly or exactly
 parallel to d).
 
 Output vertices are `fl(c + p0)` and `fl(c + p1)` for cutter vertices c. When c and the points are
@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass
-from fractions import Fraction
 
 import numpy as np
 
@@ -58,7 +57,8 @@ class SweepPlan:
     vertices     : (n, 3) float64 cutter vertices
     faces        : (m, 3) int64 outward CCW
     normals      : (m, 3) float64 exact integer normals, rounded (for the sign filter)
-    normals_exact: list of m (int, int, int), the exact normals in units of `scale`
+    normals_exact: list of m (int, int, int), the exact normals of the integer-scaled
+                   vertices (scaled by their common power-of-two denominator)
     edges        : (E, 4) int64 rows (u, v, left face holding u->v, right face), only edges
                    between different groups (edges inside a planar facet never matter)
     face_group   : (m,) int64 planar facet of each face
@@ -86,15 +86,18 @@ class SweepPlan:
         return np.bincount(self.face_group, minlength=len(self.group_face))
 
     def face_signs(self, p0, p1) -> np.ndarray:
-        """(m,) int8 exact sign(n_f · (p1 - p0)) of every face; p0, p1 (3,) float64."""
+        """(m,) int8 exact sign(n_f · (p1 - p0)) of every face; p0, p1 (3,) float-like."""
+        return self._signs(_point(p0, "p0"), _point(p1, "p1"))
+
+    def _signs(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         d = p1 - p0
         signs = np.empty(len(self.faces), dtype=np.int8)
         ambiguous = _face_signs(self.normals, d, signs)
         if ambiguous:
-            exact_d = [Fraction(float(b)) - Fraction(float(a)) for a, b in zip(p0, p1)]
-            for f in np.flatnonzero(signs == _AMBIGUOUS):
-                n = self.normals_exact[f]
-                dot = n[0] * exact_d[0] + n[1] * exact_d[1] + n[2] * exact_d[2]
+            dx, dy, dz = _exact_difference(p0, p1)
+            for f in np.flatnonzero(signs == _AMBIGUOUS).tolist():
+                nx, ny, nz = self.normals_exact[f]
+                dot = nx * dx + ny * dy + nz * dz
                 signs[f] = (dot > 0) - (dot < 0)
         return signs
 
@@ -107,7 +110,7 @@ class SweepPlan:
         p1 = _point(p1, "p1")
         if np.array_equal(p0, p1):
             return None
-        signs = self.face_signs(p0, p1)
+        signs = self._signs(p0, p1)
         vertices, faces = _assemble(
             self.vertices, p0, p1, self.faces, signs, self.edges, self.group_face,
             self.group_ptr, self.group_verts, self.group_nbrs, self.max_polygon)
@@ -143,6 +146,14 @@ def sweep(cutter_mesh: Mesh, p0, p1) -> Mesh | None:
     return prepare(cutter_mesh).sweep(p0, p1)
 
 
+def _exact_difference(p0: np.ndarray, p1: np.ndarray) -> list:
+    """p1 - p0 exactly, as 3 Python ints times a common positive power-of-two scale."""
+    ratios = [x.as_integer_ratio() for x in p0.tolist() + p1.tolist()]
+    denominator = max(den for _, den in ratios)  # all powers of two: the max is their lcm
+    scaled = [num * (denominator // den) for num, den in ratios]
+    return [scaled[3 + i] - scaled[i] for i in range(3)]
+
+
 def _point(p, name: str) -> np.ndarray:
     try:
         p = np.asarray(p, dtype=np.float64)
@@ -155,11 +166,44 @@ def _point(p, name: str) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------------- build
 def _exact_integer_coordinates(vertices: np.ndarray) -> np.ndarray:
-    """(n, 3) object array of Python ints: vertices times their common power-of-two denominator."""
-    values = np.unique(vertices)
-    denominator = max(float(v).as_integer_ratio()[1] for v in values) if len(values) else 1
-    scaled = vertices * float(denominator)  # exact: scaling by a power of two
-    return np.vectorize(int, otypes=[object])(scaled) if scaled.size else scaled.astype(object)
+    """(n, 3) vertices times their smallest common power of two that makes them all integers:
+    int64 when every coordinate is below 2**30 in magnitude (then edge vectors stay below 2**31
+    and normals below 2**63), else an object array of Python ints."""
+    scale = 1.0
+    while scale < 2.0 ** 64:  # grid meshes finish here, in about GRID_BITS steps
+        scaled = vertices * scale  # exact: scaling by a power of two
+        if np.array_equal(scaled, np.floor(scaled)):
+            if scaled.size == 0 or np.abs(scaled).max() < 2.0 ** 30:
+                return scaled.astype(np.int64)
+            break
+        scale *= 2.0
+    ratios = [[x.as_integer_ratio() for x in row] for row in vertices.tolist()]
+    denominator = max((den for row in ratios for _, den in row), default=1)  # powers of two
+    return np.array([[num * (denominator // den) for num, den in row] for row in ratios],
+                    dtype=object).reshape(-1, 3)
+
+
+def _exact_signs_of_dots(normals, vectors) -> np.ndarray:
+    """(k,) int8 exact sign of normals[i] · vectors[i] for integer (k, 3) arrays.
+
+    int64 inputs (|normal| < 2**63, |vector| < 2**31) go through a float filter — the same bound
+    as the sweep's `_face_signs`, with vectors exact in float — and Python ints only for the
+    few it leaves undecided; object arrays are computed exactly.
+    """
+    if normals.dtype == object or vectors.dtype == object:
+        dots = (normals.astype(object) * vectors.astype(object)).sum(axis=1)
+        return np.array([(x > 0) - (x < 0) for x in dots], dtype=np.int8)
+    terms = normals.astype(np.float64) * vectors.astype(np.float64)
+    dot = terms.sum(axis=1)
+    bound = _SIGN_FILTER_RELATIVE * np.abs(terms).sum(axis=1)
+    signs = np.sign(dot).astype(np.int8)
+    exact_zero = np.all((normals == 0) | (vectors == 0), axis=1)
+    signs[exact_zero] = 0
+    unsure = np.flatnonzero(~exact_zero & (np.abs(dot) <= bound))
+    for i in unsure.tolist():
+        x = sum(int(n) * int(v) for n, v in zip(normals[i].tolist(), vectors[i].tolist()))
+        signs[i] = (x > 0) - (x < 0)
+    return signs
 
 
 def _build_plan(mesh: Mesh) -> SweepPlan:
@@ -196,19 +240,17 @@ def _build_plan(mesh: Mesh) -> SweepPlan:
     xi = _exact_integer_coordinates(vertices)
     a, b, c = xi[faces[:, 0]], xi[faces[:, 1]], xi[faces[:, 2]]
     e1, e2 = b - a, c - a
-    nx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-    ny = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-    nz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    if np.any((nx == 0) & (ny == 0) & (nz == 0)):
+    normals_int = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
+                            e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                            e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], axis=1)
+    if np.any(np.all(normals_int == 0, axis=1)):
         raise InputError("cutter mesh has a zero-area face")
 
     # convexity at every edge: the far vertex of the twin face is behind or on the face plane
     face_of = np.arange(3 * m) // 3
     twin_face = face_of[twin]
     far = faces.ravel()[3 * twin_face + (twin % 3 + 2) % 3]
-    rel = xi[far] - a[face_of]
-    side = nx[face_of] * rel[:, 0] + ny[face_of] * rel[:, 1] + nz[face_of] * rel[:, 2]
-    side = np.array([(s > 0) - (s < 0) for s in side], dtype=np.int8)
+    side = _exact_signs_of_dots(normals_int[face_of], xi[far] - a[face_of])
     if np.any(side > 0):
         raise InputError("cutter mesh is not convex")
 
@@ -225,7 +267,9 @@ def _build_plan(mesh: Mesh) -> SweepPlan:
         ra, rb = root(face_of[h]), root(twin_face[h])
         if ra != rb:
             parent[max(ra, rb)] = min(ra, rb)
-    roots = np.array([root(i) for i in range(m)])
+    roots = parent.copy()
+    for i in np.flatnonzero(parent != np.arange(m)).tolist():
+        roots[i] = root(i)
     group_face, face_group = np.unique(roots, return_inverse=True)
     face_group = face_group.astype(np.int64)
 
@@ -262,22 +306,22 @@ def _build_plan(mesh: Mesh) -> SweepPlan:
         loop = np.array(loop)
         group_verts[group_ptr[g]:group_ptr[g + 1]] = tails[loop]
         group_nbrs[group_ptr[g]:group_ptr[g + 1]] = twin_face[loop]
-        # strictly convex polygon: every corner turns towards the outward normal
-        q = xi[tails[loop]]
+        # strictly convex polygon: every corner turns towards the outward normal (Python ints)
+        q = xi[tails[loop]].astype(object)
         u = q - np.roll(q, 1, axis=0)
         w = np.roll(q, -1, axis=0) - q
-        f0 = group_face[g]
-        turn = ((u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * nx[f0]
-                + (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * ny[f0]
-                + (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]) * nz[f0])
+        nx, ny, nz = (int(x) for x in normals_int[group_face[g]])
+        turn = ((u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]) * nx
+                + (u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]) * ny
+                + (u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]) * nz)
         if not all(t > 0 for t in turn):
             raise InputError("a planar facet of the cutter mesh is not a strictly convex polygon")
 
     left = face_of
     keep = (tails < heads) & boundary
     edges = np.stack([tails[keep], heads[keep], left[keep], twin_face[keep]], axis=1).astype(np.int64)
-    normals_exact = list(zip(nx.tolist(), ny.tolist(), nz.tolist()))
-    normals = np.array([[float(x), float(y), float(z)] for x, y, z in normals_exact], dtype=np.float64)
+    normals_exact = [tuple(int(x) for x in row) for row in normals_int.tolist()]
+    normals = normals_int.astype(np.float64)  # correctly rounded
     return SweepPlan(
         vertices=vertices.copy(), faces=faces.copy(), normals=normals, normals_exact=normals_exact,
         edges=np.ascontiguousarray(edges), face_group=face_group,
