@@ -90,9 +90,19 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             continue
         mid = 0.5 * (lo + hi)
         for child in range(8):
+            # an axis without room to split (zero or one-ulp extent) keeps one child, so that
+            # the half-open ownership rule still gives every point exactly one cell
+            skip = False
+            for k in range(3):
+                if (child >> k) & 1 and not (lo[k] < mid[k] < hi[k]):
+                    skip = True
+            if skip:
+                continue
             clo = lo.copy()
             chi = hi.copy()
             for k in range(3):
+                if not (lo[k] < mid[k] < hi[k]):
+                    continue
                 if (child >> k) & 1:
                     clo[k] = mid[k]
                 else:

@@ -79,6 +79,7 @@ class _Surface:
         self.n_base = len(faces)
         self._start, self._items = vertex_faces(faces, len(vertices))
         self._inc = {}
+        self.frozen = frozenset()
 
     def face(self, f):
         t = self.faces.get(f)
@@ -170,6 +171,8 @@ def _opposite(tri, a, b):
 
 def _try_collapse(S, V, a, b, slack):
     """Merge b into a (the two are within slack). Returns True if done."""
+    if a in S.frozen or b in S.frozen:
+        return False
     on_edge = S.faces_on_edge(a, b)
     if len(on_edge) != 2:
         return False
@@ -198,7 +201,7 @@ def _try_flip(S, V, f, a, b, m, slack):
         return False
     g = others[0]
     d = _opposite(S.face(g), a, b)
-    if d is None or d == m or d in S.neighbours(m):
+    if d is None or d == m or d in S.neighbours(m) or (d in S.frozen and m in S.frozen):
         return False
     new1, new2 = (a, d, m), (d, b, m)
     if _turns_over(V, S.face(g), new1, slack) or _turns_over(V, S.face(g), new2, slack):
@@ -233,8 +236,12 @@ def _fix(S, V, f, slack):
     return False
 
 
-def cleanup(mesh: Mesh, resolve_pinches: bool = True) -> Mesh:
-    """Remove degenerate triangles by collapses and flips (see module docstring)."""
+def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
+    """Remove degenerate triangles by collapses and flips (see module docstring).
+
+    frozen : vertex ids on the open boundary of a patch (the milling fast path): their other
+    faces are not in view, so no collapse touches them and no flip joins two of them.
+    """
     if len(mesh.faces) == 0:
         return mesh
     V = mesh.vertices
@@ -243,6 +250,9 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True) -> Mesh:
     if len(bad) == 0:
         return mesh
     S = _Surface(V, mesh.faces)
+    if frozen is not None:
+        S.frozen = frozenset(int(v) for v in frozen)
+        resolve_pinches = False
     work = [int(f) for f in bad]
     for _ in range(MAX_ROUNDS):
         n_before = len(S.alive)
@@ -259,6 +269,8 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True) -> Mesh:
         work = retry + fresh
         if not changed or not work:
             break
+    if frozen is not None:
+        return Mesh(V, S.to_array())  # ids stay: the caller maps them back into the workpiece
     result = Mesh(V, S.to_array()).compact()
     if work and resolve_pinches:
         # What is left are needles whose collapse would pinch the surface: solids that touch

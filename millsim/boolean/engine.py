@@ -76,21 +76,29 @@ def _uncrossed_edges(faces, hit, keys, seqs, base):
 
 def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     """Union, intersection or difference of two valid closed meshes (already validated)."""
-    va, fa = a.vertices, a.faces
-    vb, fb = b.vertices, b.faces
+    if len(a.faces) == 0 or len(b.faces) == 0:
+        return _with_empty(a, b, op)
+    points, faces = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op)
+    return cleanup_stage.cleanup(Mesh(points, faces).compact())
+
+
+def boolean_faces(va, fa, vb, fb, op, b_inside_a=None):
+    """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3)) before compaction and
+    cleanup. Global vertex ids: A's, then B's, then one per crossing.
+
+    A may be an open patch of a larger closed mesh (the milling fast path) when every face of
+    the larger mesh whose box meets B's box is in the patch; then `b_inside_a(point)` must
+    answer whether a point of B lies inside the larger mesh (used only when B has no crossing).
+    """
     s = GROWTH[op]
-    if len(fa) == 0 or len(fb) == 0:
-        return _trivial(a, b, op, None)
+    centre = perturbation_centre(vb)
+    na, nbv = len(va), len(vb)
     lo_a, hi_a = candidates.face_boxes(va, fa)
     lo_b, hi_b = candidates.face_boxes(vb, fb)
     pairs = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
-    centre = perturbation_centre(vb)
-    ea = EdgeKeys(fa, len(va))
-    eb = EdgeKeys(fb, len(vb))
+    ea = EdgeKeys(fa, na)
+    eb = EdgeKeys(fb, nbv)
     cr = find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s)
-    if len(cr.seg) == 0:
-        return _trivial(a, b, op, centre)
-    na, nbv = len(va), len(vb)
     cross_base = na + nbv
     points = np.concatenate([va, vb, cr.point])
     seq_a = edge_sequences(0, ea, va, fb, vb, cr, cross_base, centre, s)
@@ -101,12 +109,16 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     (new_a, owner_a), (new_b, owner_b) = triangulate_pieces([pieces_a, pieces_b])
     lab_a = _vertex_labels(0, ea, va, fb, vb, cr, seq_a, 0, centre, s)
     lab_b = _vertex_labels(1, eb, vb, fa, va, cr, seq_b, na, centre, s)
+    if b_inside_a is None:
+        b_query = lambda vid: classify_stage.point_in_solid(points[vid], True, va, fa, centre, s)
+    else:
+        b_query = lambda vid: b_inside_a(points[vid])
     face_in_a, piece_in_a = classify_stage.label_parts(
         fa, 0, na, hit_a, _uncrossed_edges(fa, hit_a, ea, seq_a, 0), lab_a, pieces_a, curves_a,
         lambda vid: classify_stage.point_in_solid(points[vid], False, vb, fb, centre, s))
     face_in_b, piece_in_b = classify_stage.label_parts(
         fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, seq_b, na), lab_b, pieces_b, curves_b,
-        lambda vid: classify_stage.point_in_solid(points[vid], True, va, fa, centre, s))
+        b_query)
     tris_a = np.concatenate([fa[face_in_a >= 0], new_a])
     in_a = np.concatenate([face_in_a[face_in_a >= 0], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])
     tris_b = np.concatenate([fb[face_in_b >= 0] + na, new_b])
@@ -117,36 +129,15 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
         parts = [tris_a[in_a == 1], tris_b[in_b == 1]]
     else:
         parts = [tris_a[in_a == 0], tris_b[in_b == 1][:, ::-1]]
-    result = Mesh(points, np.concatenate(parts)).compact()
-    return cleanup_stage.cleanup(result)
+    return points, np.concatenate(parts).astype(np.int64)
 
 
-def _trivial(a, b, op, centre):
-    """No intersection curve: each mesh is wholly inside or outside the other."""
-    s = GROWTH[op]
-    if centre is None:
-        centre = perturbation_centre(b.vertices) if len(b.faces) else np.zeros(3)
-    a_in_b = len(a.faces) > 0 and len(b.faces) > 0 and classify_stage.point_in_solid(
-        a.vertices[a.faces[0, 0]], False, b.vertices, b.faces, centre, s)
-    b_in_a = len(a.faces) > 0 and len(b.faces) > 0 and classify_stage.point_in_solid(
-        b.vertices[b.faces[0, 0]], True, a.vertices, a.faces, centre, s)
-    pieces = []
+def _with_empty(a, b, op):
     if op == "union":
-        if not a_in_b:
-            pieces.append(a)
-        if not b_in_a:
-            pieces.append(b)
-    elif op == "intersection":
-        if a_in_b:
-            pieces.append(a)
-        if b_in_a:
-            pieces.append(b)
-    else:
-        if not a_in_b:
-            pieces.append(a)
-            if b_in_a:
-                pieces.append(b.reversed())
-    return concatenate(pieces)
+        return concatenate([m for m in (a, b) if len(m.faces)])
+    if op == "intersection":
+        return Mesh.empty()
+    return a.copy()
 
 
 def concatenate(meshes) -> Mesh:
