@@ -121,6 +121,13 @@ class _Surface:
         out.discard(v)
         return out
 
+    def alive_ids(self):
+        """Face ids in the order of to_array()."""
+        alive = np.asarray(self.alive, dtype=np.bool_)
+        base = np.flatnonzero(alive[:self.n_base])
+        extra = [f for f in range(self.n_base, len(self.alive)) if alive[f]]
+        return np.concatenate([base, np.array(extra, dtype=np.int64)])
+
     def to_array(self):
         alive = np.asarray(self.alive, dtype=np.bool_)
         out = [self.base[alive[:self.n_base]]]
@@ -236,6 +243,52 @@ def _fix(S, V, f, slack):
     return False
 
 
+def fold_pairs(V, F, slack):
+    """(k, 2) faces (f, g) sharing an edge whose third corners coincide within slack: a
+    zero-volume flap, folded back onto itself along the edge."""
+    if len(F) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    n = np.int64(len(V))
+    start = F.reshape(-1)
+    end = np.roll(F, -1, axis=1).reshape(-1)
+    third = np.roll(F, -2, axis=1).reshape(-1)
+    key = start * n + end
+    order = np.argsort(key)
+    twin = end * n + start
+    pos = np.minimum(np.searchsorted(key[order], twin), len(key) - 1)
+    found = key[order][pos] == twin
+    other = np.where(found, order[pos], -1)
+    half = np.flatnonzero(found & (np.arange(len(key)) < np.where(found, other, 0)))
+    d = np.abs(V[third[half]] - V[third[other[half]]]).max(axis=1)
+    hit = half[d <= slack]
+    return np.stack([hit // 3, other[hit] // 3], axis=1) if len(hit) else np.zeros((0, 2), dtype=np.int64)
+
+
+def _try_unfold(S, f, g):
+    """Remove the fold f, g (sharing edge a-b, third corners c and d at one point) and merge d
+    into c, zipping the four edges around it pairwise."""
+    if not (S.alive[f] and S.alive[g]):
+        return False
+    tf, tg = S.face(f), S.face(g)
+    shared = set(tf) & set(tg)
+    if len(shared) != 2:
+        return False
+    c = next(x for x in tf if x not in shared)
+    d = next(x for x in tg if x not in shared)
+    if c == d or c in S.frozen or d in S.frozen:
+        return False
+    lo, hi = (c, d) if c < d else (d, c)
+    if hi in S.neighbours(lo) or (S.neighbours(lo) & S.neighbours(hi)) != shared:
+        return False
+    S.remove(f)
+    S.remove(g)
+    for h in list(S.incident(hi)):
+        tri = tuple(lo if x == hi else x for x in S.face(h))
+        S.remove(h)
+        S.add(tri)
+    return True
+
+
 def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
     """Remove degenerate triangles by collapses and flips (see module docstring).
 
@@ -247,12 +300,15 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
     V = mesh.vertices
     slack = slack_of(V)
     bad = np.flatnonzero(degenerate_mask(V, mesh.faces, slack))
-    if len(bad) == 0:
+    folds = fold_pairs(V, mesh.faces, slack)
+    if len(bad) == 0 and len(folds) == 0:
         return mesh
     S = _Surface(V, mesh.faces)
     if frozen is not None:
         S.frozen = frozenset(int(v) for v in frozen)
         resolve_pinches = False
+    for f, g in folds:
+        _try_unfold(S, int(f), int(g))
     work = [int(f) for f in bad]
     for _ in range(MAX_ROUNDS):
         n_before = len(S.alive)
@@ -267,6 +323,15 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
                 retry.append(f)
         fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
         work = retry + fresh
+        if not work:
+            # flips and collapses can bring the two sides of a flap together: unfold them too
+            folded = fold_pairs(V, S.to_array(), slack) if changed else []
+            ids = S.alive_ids()
+            for f, g in folded:
+                if _try_unfold(S, int(ids[f]), int(ids[g])):
+                    changed = True
+                    work.extend(range(len(S.alive) - 8, len(S.alive)))
+            work = [f for f in work if 0 <= f < len(S.alive)]
         if not changed or not work:
             break
     if frozen is not None:

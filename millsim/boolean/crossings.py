@@ -131,6 +131,11 @@ def _crossing_points(p, q, sp, fv, tri_of_cross):
             pts[r] = p[r]
         elif t == 1.0:
             pts[r] = q[r]
+        # A plane normal to an axis (all three corners share that coordinate exactly) holds
+        # the crossing exactly: keep it on the plane, so chained cuts see exact coplanarity.
+        for k3 in range(3):
+            if a[k3] == b[k3] and b[k3] == c[k3]:
+                pts[r, k3] = a[k3]
     return pts, ts
 
 
