@@ -289,27 +289,8 @@ def _try_unfold(S, f, g):
     return True
 
 
-def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
-    """Remove degenerate triangles by collapses and flips (see module docstring).
-
-    frozen : vertex ids on the open boundary of a patch (the milling fast path): their other
-    faces are not in view, so no collapse touches them and no flip joins two of them.
-    """
-    if len(mesh.faces) == 0:
-        return mesh
-    V = mesh.vertices
-    slack = slack_of(V)
-    bad = np.flatnonzero(degenerate_mask(V, mesh.faces, slack))
-    folds = fold_pairs(V, mesh.faces, slack)
-    if len(bad) == 0 and len(folds) == 0:
-        return mesh
-    S = _Surface(V, mesh.faces)
-    if frozen is not None:
-        S.frozen = frozenset(int(v) for v in frozen)
-        resolve_pinches = False
-    for f, g in folds:
-        _try_unfold(S, int(f), int(g))
-    work = [int(f) for f in bad]
+def _degenerate_pass(S, V, slack, work):
+    """Collapse needles and flip caps until none can be fixed; returns the faces left."""
     for _ in range(MAX_ROUNDS):
         n_before = len(S.alive)
         changed = False
@@ -323,17 +304,41 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
                 retry.append(f)
         fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
         work = retry + fresh
-        if not work:
-            # flips and collapses can bring the two sides of a flap together: unfold them too
-            folded = fold_pairs(V, S.to_array(), slack) if changed else []
-            ids = S.alive_ids()
-            for f, g in folded:
-                if _try_unfold(S, int(ids[f]), int(ids[g])):
-                    changed = True
-                    work.extend(range(len(S.alive) - 8, len(S.alive)))
-            work = [f for f in work if 0 <= f < len(S.alive)]
         if not changed or not work:
             break
+    return [f for f in work if S.alive[f] and _height(V, S.face(f)) <= slack]
+
+
+def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
+    """Remove degenerate triangles by collapses and flips (see module docstring).
+
+    frozen : vertex ids on the open boundary of a patch (the milling fast path): their other
+    faces are not in view, so no collapse touches them and no flip joins two of them.
+    """
+    if len(mesh.faces) == 0:
+        return mesh
+    V = mesh.vertices
+    slack = slack_of(V)
+    bad = np.flatnonzero(degenerate_mask(V, mesh.faces, slack))
+    if len(bad) == 0 and len(fold_pairs(V, mesh.faces, slack)) == 0:
+        return mesh
+    S = _Surface(V, mesh.faces)
+    if frozen is not None:
+        S.frozen = frozenset(int(v) for v in frozen)
+        resolve_pinches = False
+    work = _degenerate_pass(S, V, slack, [int(f) for f in bad])
+    for _ in range(MAX_ROUNDS):
+        # a flap folded back onto itself (two faces with area, on one edge, third corners at
+        # one point) is not degenerate face by face: unfold it, then clean what that exposes
+        faces = S.to_array()
+        ids = S.alive_ids()
+        folds = [(ids[f], ids[g]) for f, g in fold_pairs(V, faces, slack)
+                 if _height(V, faces[f]) > slack and _height(V, faces[g]) > slack]
+        n_before = len(S.alive)
+        if not any([_try_unfold(S, int(f), int(g)) for f, g in folds]):
+            break
+        fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
+        work = _degenerate_pass(S, V, slack, work + fresh)
     if frozen is not None:
         return Mesh(V, S.to_array())  # ids stay: the caller maps them back into the workpiece
     result = Mesh(V, S.to_array()).compact()
