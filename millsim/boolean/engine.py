@@ -82,15 +82,16 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     return cleanup_stage.cleanup(Mesh(points, faces).compact())
 
 
-def boolean_faces(va, fa, vb, fb, op, b_inside_a=None):
+def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3)) before compaction and
     cleanup. Global vertex ids: A's, then B's, then one per crossing.
 
     A may be an open patch of a larger closed mesh (the milling fast path) when every face of
     the larger mesh whose box meets B's box is in the patch; then `b_inside_a(point)` must
     answer whether a point of B lies inside the larger mesh (used only when B has no crossing).
+    growth (+1 / -1) overrides the operation's default perturbation of B (GROWTH).
     """
-    s = GROWTH[op]
+    s = GROWTH[op] if growth is None else growth
     centre = perturbation_centre(vb)
     na, nbv = len(va), len(vb)
     lo_a, hi_a = candidates.face_boxes(va, fa)

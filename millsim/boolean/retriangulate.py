@@ -163,14 +163,20 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
             for li in range(n_open, len(pieces)):
                 loop = pieces[li]
                 best, best_area = None, None
-                for pi, pc in enumerate(pieces):
-                    if pi == li:
-                        continue
-                    if len(pieces) - 1 == 1 or plane.inside_polygon(loop[0], pc):
-                        if best is None or areas[pi] < best_area:
-                            best, best_area = pi, areas[pi]
+                for probe in loop:
+                    for pi, pc in enumerate(pieces):
+                        if pi == li:
+                            continue
+                        if len(pieces) - 1 == 1 or plane.inside_polygon(probe, pc):
+                            if best is None or areas[pi] < best_area:
+                                best, best_area = pi, areas[pi]
+                    if best is not None:
+                        break
                 if best is None:
-                    raise BooleanError(f"face {f}: a closed curve lies in no piece")
+                    # the loop shrinks to a point on a piece boundary in the limit and the
+                    # first-order motion does not separate it: take the nearest piece
+                    best = min((pi for pi in range(len(pieces)) if pi != li),
+                               key=lambda pi: plane.distance_to_polygon(loop, pieces[pi]))
                 holes_of[best].append(loop[::-1])
         for pi, pc in enumerate(pieces):
             poly = bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc

@@ -83,6 +83,21 @@ class PerturbedPlane:
                     winding -= 1
         return winding != 0
 
+    def distance_to_polygon(self, ring, polygon):
+        """Smallest distance between the limit positions of two rings (a last resort)."""
+        P = self.pos
+        pts = P[[self.index[i] for i in ring]]
+        best = np.inf
+        n = len(polygon)
+        for k in range(n):
+            a = P[self.index[polygon[k]]]
+            b = P[self.index[polygon[(k + 1) % n]]]
+            ab = b - a
+            t = np.clip(((pts - a) @ ab) / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+            d = np.linalg.norm(pts - (a + t[:, None] * ab[None, :]), axis=1).min()
+            best = min(best, float(d))
+        return best
+
     def _below_or_equal(self, a, v):
         """Is y(a) <= y(v) in the perturbed plane (ties by the motions, then by id)?"""
         ia, iv = self.index[a], self.index[v]

@@ -1,0 +1,165 @@
+"""The simulation loop: G-code moves -> linear cuts -> swept cutters -> local differences.
+
+    sim = Simulation(load_job("configs/demo.yaml"))
+    summary = sim.run(on_cut=print)
+
+Every linear cut (arcs are cut into chords within `machine.arc_tolerance`) yields one
+`CutRecord`, moves in air included. Toolpath points are snapped to the cutter's binary grid
+(2**-20 mm, see millsim/cutter.py), so a swept solid's vertices are exact sums and truly
+coplanar configurations stay exactly coplanar across cuts; the snapping moves a point by at
+most 2**-21 mm.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from millsim.cutter import snap_to_grid
+from millsim.errors import BooleanError, MillsimError
+from millsim.geometry.mesh import Mesh
+from millsim.sweep import prepare
+from millsim.tolerance import is_strict
+from millsim.toolpath import linearize, parse_program
+from millsim.workpiece import Workpiece
+
+
+@dataclass(frozen=True)
+class CutRecord:
+    """One linear cut. start / end: (3,) float tuples (mm, work coordinates, as cut)."""
+
+    index: int
+    line: int
+    kind: str
+    start: tuple
+    end: tuple
+    tool: int
+    triangles: int
+    vertices: int
+    volume: float
+    removed: float
+    ms: float
+
+
+@dataclass
+class Summary:
+    cuts: int = 0
+    air_moves: int = 0
+    triangles_final: int = 0
+    triangles_peak: int = 0
+    volume_initial: float = 0.0
+    volume_final: float = 0.0
+    removed: float = 0.0
+    seconds: float = 0.0
+    warnings: list = field(default_factory=list)
+
+
+class CutError(BooleanError):
+    """An internal failure during one cut; says which cut and which line."""
+
+    def __init__(self, message, cut, line):
+        super().__init__(f"cut {cut} (line {line}): {message}")
+        self.cut = cut
+        self.line = line
+
+
+def check_program_tools(job, program) -> None:
+    """Every move's tool must be one of the job's tools; without any tool the job's only one."""
+    from millsim.cli import _check_program_tools
+
+    _check_program_tools(job, program)
+
+
+class Simulation:
+    """A milling job: the stock, the program's linear cuts and the workpiece they cut."""
+
+    def __init__(self, job):
+        self.job = job
+        self.program = parse_program(job.toolpath, **job.program_options())
+        check_program_tools(job, self.program)
+        stock = job.stock.build()
+        radius = max(t.diameter for t in job.tools.values()) / 2
+        self.workpiece = Workpiece(stock, cell_size=max(radius, 0.5))
+        self.volume_initial = stock.volume
+        self.stock_bounds = stock.bounds
+        self.tool_meshes: dict[int, Mesh] = {}
+        self._plans = {}
+        self.total_cuts = sum(len(linearize(m, job.machine.arc_tolerance)) - 1 for m in self.program.moves)
+        if job.simulation.max_cuts is not None:
+            self.total_cuts = min(self.total_cuts, job.simulation.max_cuts)
+
+    def workpiece_mesh(self) -> Mesh:
+        return self.workpiece.mesh()
+
+    def _tool(self, move) -> int:
+        tool = move.effective_tool
+        return tool if tool else next(iter(self.job.tools))
+
+    def _plan(self, tool: int):
+        plan = self._plans.get(tool)
+        if plan is None:
+            mesh = self.job.tools[tool].mesh()
+            self.tool_meshes[tool] = mesh
+            plan = self._plans[tool] = prepare(mesh)
+        return plan
+
+    def linear_cuts(self):
+        """(line, kind, p0, p1, tool) for every linear cut, points snapped to the grid."""
+        tol = self.job.machine.arc_tolerance
+        for move in self.program.moves:
+            pts = snap_to_grid(linearize(move, tol))
+            for p0, p1 in zip(pts[:-1], pts[1:]):
+                yield move.line, move.kind, p0, p1, self._tool(move)
+
+    def run(self, on_cut=None) -> Summary:
+        job = self.job
+        summary = Summary(volume_initial=self.volume_initial)
+        start = time.perf_counter()
+        wp = self.workpiece
+        summary.triangles_peak = wp.n_faces
+        max_cuts = job.simulation.max_cuts
+        strict = job.simulation.strict or is_strict()
+        for line, kind, p0, p1, tool in self.linear_cuts():
+            if max_cuts is not None and summary.cuts >= max_cuts:
+                break
+            index = summary.cuts + 1
+            t0 = time.perf_counter()
+            removed = 0.0
+            if not np.array_equal(p0, p1):
+                solid = self._plan(tool).sweep(p0, p1)
+                if solid is not None:
+                    try:
+                        removed = wp.subtract(solid)
+                    except MillsimError as exc:
+                        raise CutError(str(exc), index, line) from exc
+                    except Exception as exc:  # an internal bug: say where it happened
+                        raise CutError(f"{type(exc).__name__}: {exc}", index, line) from exc
+            ms = 1000.0 * (time.perf_counter() - t0)
+            if removed == 0.0:
+                summary.air_moves += 1
+            elif kind == "rapid" and removed > 0:
+                summary.warnings.append((line, f"rapid move removes {removed:.6g} mm^3 of material"))
+            if wp.n_faces > job.simulation.max_triangles:
+                raise CutError(f"workpiece exceeds simulation.max_triangles ({wp.n_faces} > "
+                               f"{job.simulation.max_triangles})", index, line)
+            if strict:
+                from millsim.geometry.check import check_or_raise
+
+                try:
+                    check_or_raise(wp.mesh(), f"workpiece after cut {index}")
+                except MillsimError as exc:
+                    raise CutError(str(exc), index, line) from exc
+            summary.cuts = index
+            summary.removed += removed
+            summary.triangles_peak = max(summary.triangles_peak, wp.n_faces)
+            record = CutRecord(index, line, kind, tuple(float(x) for x in p0), tuple(float(x) for x in p1),
+                               tool, wp.n_faces, wp.n_vertices, wp.volume, removed, ms)
+            if on_cut is not None:
+                on_cut(record)
+        if summary.cuts and summary.removed == 0.0:
+            summary.warnings.append((0, "the program never touches the stock"))
+        summary.triangles_final = wp.n_faces
+        summary.volume_final = wp.volume
+        summary.seconds = time.perf_counter() - start
+        return summary

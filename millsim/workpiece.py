@@ -1,0 +1,216 @@
+"""The milling fast path: a workpiece that persists across cuts and is cut locally.
+
+DESIGN.md, "The milling fast path". The workpiece is kept as growable vertex and face arrays with
+a uniform grid over face boxes that is updated, not rebuilt. A cut gathers the faces whose
+closed boxes meet the sweep's box — an open patch that contains every face the sweep can
+cross, since a crossing lies in both boxes — runs the Boolean stages on that patch only, and
+writes back what changed. A move in air costs a grid lookup. The cost of one cut depends on
+the faces near it, not on the size of the workpiece.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from millsim.boolean import classify as classify_stage
+from millsim.boolean import cleanup as cleanup_stage
+from millsim.boolean.engine import GROWTH, boolean_faces, perturbation_centre
+from millsim.geometry.mesh import Mesh
+
+
+MILLING_GROWTH = -1
+
+
+class _Grow:
+    """A growable array with amortised O(1) append."""
+
+    def __init__(self, data: np.ndarray):
+        self.n = len(data)
+        self.data = np.empty((max(16, 2 * len(data)),) + data.shape[1:], dtype=data.dtype)
+        self.data[:self.n] = data
+
+    def extend(self, rows: np.ndarray) -> np.ndarray:
+        """Append rows; return their indices."""
+        k = len(rows)
+        if self.n + k > len(self.data):
+            grown = np.empty((max(2 * len(self.data), self.n + k),) + self.data.shape[1:], dtype=self.data.dtype)
+            grown[:self.n] = self.data[:self.n]
+            self.data = grown
+        self.data[self.n:self.n + k] = rows
+        self.n += k
+        return np.arange(self.n - k, self.n)
+
+    @property
+    def view(self) -> np.ndarray:
+        return self.data[:self.n]
+
+
+class Workpiece:
+    """A closed mesh cut by consecutive differences.
+
+    mesh      : the stock, a closed outward-oriented Mesh
+    cell_size : edge of the grid cells (mm), about the cutter's radius
+    """
+
+    def __init__(self, mesh: Mesh, cell_size: float):
+        self.V = _Grow(mesh.vertices.astype(np.float64))
+        self.F = _Grow(mesh.faces.astype(np.int64))
+        self.alive = _Grow(np.ones(len(mesh.faces), dtype=np.bool_))
+        t = mesh.vertices[mesh.faces]
+        self.lo = _Grow(t.min(axis=1))
+        self.hi = _Grow(t.max(axis=1))
+        self.origin = mesh.vertices.min(axis=0) if len(mesh.vertices) else np.zeros(3)
+        self.cell = float(cell_size)
+        self.grid: dict[tuple, set] = {}
+        self.n_faces = len(mesh.faces)
+        self.volume = mesh.volume
+        self.refs = _Grow(np.bincount(mesh.faces.reshape(-1), minlength=len(mesh.vertices)).astype(np.int64))
+        self.n_live_vertices = int(np.count_nonzero(self.refs.view))
+        self._insert(np.arange(len(mesh.faces)))
+
+    # ------------------------------------------------------------------ grid
+    def _cells(self, lo, hi):
+        a = np.floor((lo - self.origin) / self.cell).astype(np.int64)
+        b = np.floor((hi - self.origin) / self.cell).astype(np.int64)
+        return a, b
+
+    def _insert(self, ids):
+        lo, hi = self.lo.view, self.hi.view
+        for f in ids:
+            a, b = self._cells(lo[f], hi[f])
+            for i in range(a[0], b[0] + 1):
+                for j in range(a[1], b[1] + 1):
+                    for k in range(a[2], b[2] + 1):
+                        self.grid.setdefault((i, j, k), set()).add(int(f))
+
+    def _remove(self, ids):
+        lo, hi = self.lo.view, self.hi.view
+        for f in ids:
+            a, b = self._cells(lo[f], hi[f])
+            for i in range(a[0], b[0] + 1):
+                for j in range(a[1], b[1] + 1):
+                    for k in range(a[2], b[2] + 1):
+                        cell = self.grid.get((i, j, k))
+                        if cell is not None:
+                            cell.discard(int(f))
+                            if not cell:
+                                del self.grid[(i, j, k)]
+
+    def faces_near(self, lo, hi) -> np.ndarray:
+        """Ids of the live faces whose closed boxes meet the closed box [lo, hi]."""
+        a, b = self._cells(lo, hi)
+        found = set()
+        if (b - a + 1).prod() > len(self.grid):
+            for key, cell in self.grid.items():
+                if all(a[d] <= key[d] <= b[d] for d in range(3)):
+                    found.update(cell)
+        else:
+            for i in range(a[0], b[0] + 1):
+                for j in range(a[1], b[1] + 1):
+                    for k in range(a[2], b[2] + 1):
+                        cell = self.grid.get((i, j, k))
+                        if cell:
+                            found.update(cell)
+        if not found:
+            return np.zeros(0, dtype=np.int64)
+        ids = np.fromiter(found, dtype=np.int64, count=len(found))
+        flo, fhi = self.lo.view[ids], self.hi.view[ids]
+        keep = np.all(flo <= hi, axis=1) & np.all(fhi >= lo, axis=1)
+        return np.sort(ids[keep])
+
+    # ------------------------------------------------------------------ cutting
+    def _signed_volume(self, faces: np.ndarray) -> float:
+        t = self.V.view[faces] - self.origin
+        return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
+
+    def contains(self, p, centre, s) -> bool:
+        """Is point p of the (perturbed) tool inside the workpiece? Exact ray parity, O(n)."""
+        mesh = self.mesh()
+        return classify_stage.point_in_solid(p, True, mesh.vertices, mesh.faces, centre, s)
+
+    def subtract(self, tool: Mesh) -> float:
+        """Remove the closed convex solid `tool` from the workpiece; returns the volume removed."""
+        vb, fb = tool.vertices, tool.faces
+        blo, bhi = vb.min(axis=0), vb.max(axis=0)
+        ids = self.faces_near(blo, bhi)
+        # Shrink the tool (the general difference grows B): in milling the common coincidence is
+        # a sweep touching surfaces an earlier sweep cut (repeated passes, collinear pieces,
+        # shared wall planes, opposite normals), and a shrunk tool leaves those untouched.
+        s = MILLING_GROWTH
+        centre = perturbation_centre(vb)
+        if len(ids) == 0:
+            if self.n_faces and self.contains(vb[0], centre, s):
+                # the tool lies wholly inside material: it leaves a cavity
+                new = self.V.extend(vb)
+                self.refs.extend(np.zeros(len(vb), dtype=np.int64))
+                self._add_faces(new[fb[:, ::-1]])
+                removed = tool.volume
+                self.volume -= removed
+                return removed
+            return 0.0
+        patch = self.F.view[ids]
+        used, local = np.unique(patch, return_inverse=True)
+        fa = local.reshape(-1, 3).astype(np.int64)
+        va = self.V.view[used]
+        points, faces = boolean_faces(va, fa, vb, fb, "difference", growth=s,
+                                      b_inside_a=lambda p: self.contains(p, centre, s))
+        frozen = _open_boundary_vertices(fa, len(va))
+        cleaned = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen).faces
+        # map back: patch vertices keep their ids, the others are appended
+        na = len(va)
+        ref = np.unique(cleaned)
+        fresh = ref[ref >= na]
+        global_id = np.empty(len(points), dtype=np.int64)
+        global_id[:na] = used
+        if len(fresh):
+            global_id[fresh] = self.V.extend(points[fresh])
+            self.refs.extend(np.zeros(len(fresh), dtype=np.int64))
+        new_faces = global_id[cleaned]
+        before = self._signed_volume(patch)
+        self._kill_faces(ids)
+        self._add_faces(new_faces)
+        removed = before - self._signed_volume(new_faces)
+        self.volume -= removed
+        return removed
+
+    def _kill_faces(self, ids):
+        touched = np.unique(self.F.view[ids])
+        np.subtract.at(self.refs.view, self.F.view[ids].reshape(-1), 1)
+        self.n_live_vertices -= int(np.count_nonzero(self.refs.view[touched] == 0))
+        self._remove(ids)
+        self.alive.view[ids] = False
+        self.n_faces -= len(ids)
+
+    def _add_faces(self, faces):
+        if len(faces) == 0:
+            return
+        t = self.V.view[faces]
+        touched = np.unique(faces)
+        was_dead = self.refs.view[touched] == 0
+        np.add.at(self.refs.view, faces.reshape(-1), 1)
+        self.n_live_vertices += int(np.count_nonzero(was_dead))
+        ids = self.F.extend(faces)
+        self.alive.extend(np.ones(len(faces), dtype=np.bool_))
+        self.lo.extend(t.min(axis=1))
+        self.hi.extend(t.max(axis=1))
+        self.n_faces += len(faces)
+        self._insert(ids)
+
+    # ------------------------------------------------------------------ views
+    @property
+    def n_vertices(self) -> int:
+        return self.n_live_vertices
+
+    def mesh(self) -> Mesh:
+        return Mesh(self.V.view.copy(), self.F.view[self.alive.view].copy()).compact()
+
+
+def _open_boundary_vertices(faces: np.ndarray, n: int) -> np.ndarray:
+    """Vertices on edges of the patch whose twin is not in the patch."""
+    start = faces.reshape(-1)
+    end = np.roll(faces, -1, axis=1).reshape(-1)
+    key = start * np.int64(n) + end
+    twin = end * np.int64(n) + start
+    open_edge = ~np.isin(twin, key)
+    return np.unique(np.concatenate([start[open_edge], end[open_edge]]))
