@@ -36,7 +36,7 @@ import time
 import traceback
 from typing import Any, Callable, TextIO
 
-from millsim.errors import GCodeError, InputError, MillsimError
+from millsim.errors import BooleanError, GCodeError, InputError, MillsimError
 
 __all__ = ["main", "STATS_COLUMNS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
 
@@ -464,6 +464,12 @@ def main(argv: list[str] | None = None) -> int:
     status = _Status()
     try:
         return args.handler(args, status, out, err)
+    except BooleanError as exc:  # the engine failed: internal, not the user's input
+        if args.debug:
+            traceback.print_exc(file=err)
+        hint = "" if args.debug else " (run with --debug for the traceback)"
+        err.write(_one_line(f"millsim: internal error: {exc}") + hint + "\n")
+        return EXIT_INTERNAL
     except MillsimError as exc:
         if args.debug:
             traceback.print_exc(file=err)

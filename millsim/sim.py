@@ -53,6 +53,7 @@ class Summary:
     removed: float = 0.0
     seconds: float = 0.0
     warnings: list = field(default_factory=list)
+    final_check: str = ""
 
 
 class CutError(BooleanError):
@@ -162,4 +163,13 @@ class Simulation:
         summary.triangles_final = wp.n_faces
         summary.volume_final = wp.volume
         summary.seconds = time.perf_counter() - start
+        # The engine promises a valid workpiece; a broken one is an internal failure, never a result.
+        from millsim.geometry.check import check
+
+        report = check(wp.mesh())
+        summary.final_check = report.summary()
+        if not report.is_valid:
+            raise CutError(f"the final workpiece is invalid ({report.summary()}); run with "
+                           "simulation.strict: true to find the first cut that breaks it",
+                           summary.cuts, 0)
         return summary

@@ -1,0 +1,86 @@
+"""The milling loop end to end: G-code -> sweeps -> local differences, against manifold3d."""
+import numpy as np
+import pytest
+
+from millsim import check
+from millsim.config import load_job
+from millsim.sim import Simulation
+from millsim.sweep import sweep
+from booleans_oracle import to_manifold
+
+JOB = """
+stock:
+  box: {{min: [0, 0, -20], max: [60, 40, 0]}}
+tools:
+  1: {{type: ball, diameter: 6, length: 30, segments: 16}}
+toolpath: prog.ngc
+machine:
+  start: [0, 0, 0]
+output:
+  dir: out
+  frames_every: 0
+"""
+
+
+def run_program(tmp_path, program):
+    (tmp_path / "prog.ngc").write_text(program)
+    (tmp_path / "job.yaml").write_text(JOB.format())
+    sim = Simulation(load_job(tmp_path / "job.yaml"))
+    records = []
+    summary = sim.run(on_cut=records.append)
+    return sim, summary, records
+
+
+def manifold_volume(sim, records):
+    stock = to_manifold(sim.job.stock.build())
+    tool = sim.tool_meshes[1]
+    for r in records:
+        if r.start != r.end:
+            stock = stock - to_manifold(sweep(tool, r.start, r.end))
+    return stock.volume()
+
+
+def test_plunge_and_collinear_slot(tmp_path):
+    program = "G21 G90\nG0 Z5\nG0 X5 Y8\nG1 Z-1.5 F300\nX20 F800\nX35\nX55\nZ-3 F300\nG0 Z5\nM30\n"
+    sim, summary, records = run_program(tmp_path, program)
+    mesh = sim.workpiece_mesh()
+    assert check(mesh).is_valid, check(mesh).summary()
+    assert [r.kind for r in records][:3] == ["rapid", "rapid", "feed"]
+    assert records[0].start == (0.0, 0.0, 0.0)
+    want = manifold_volume(sim, records)
+    assert mesh.volume == pytest.approx(want, rel=1e-9)
+    assert summary.volume_final == pytest.approx(want, rel=1e-9)
+    # the volume column never increases
+    vols = [r.volume for r in records]
+    assert all(b <= a + 1e-9 for a, b in zip(vols, vols[1:]))
+
+
+def test_moves_in_air_cost_nothing(tmp_path):
+    program = "G21 G90\nG0 Z5\nG0 X50 Y30\nG0 X10\nM30\n"
+    sim, summary, records = run_program(tmp_path, program)
+    assert summary.air_moves == len(records) == 3
+    assert sim.workpiece_mesh().volume == pytest.approx(60 * 40 * 20)
+    assert any("never touches" in w for _, w in summary.warnings)
+
+
+def test_repeated_pass_same_depth(tmp_path):
+    program = "G21 G90\nG0 Z5\nG0 X5 Y8\nG1 Z-3 F300\nX55 F800\nX5\nX55\nG0 Z5\nM30\n"
+    sim, summary, records = run_program(tmp_path, program)
+    mesh = sim.workpiece_mesh()
+    assert check(mesh).is_valid
+    assert mesh.volume == pytest.approx(manifold_volume(sim, records), rel=1e-9)
+
+
+@pytest.mark.xfail(reason="open (issue 3): the demo job stops at cut 10 with a BooleanError: crossing "
+                   "points rounded in earlier cuts lie within rounding of the new sweep's faces",
+                   strict=False)
+def test_demo_job_runs_clean():
+    import os
+
+    job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
+    sim = Simulation(job)
+    records = []
+    sim.run(on_cut=records.append)
+    mesh = sim.workpiece_mesh()
+    assert check(mesh).is_valid
+    assert mesh.volume == pytest.approx(manifold_volume(sim, records), rel=1e-9)
