@@ -20,6 +20,7 @@ from millsim.geometry.mesh import Mesh
 
 
 MILLING_GROWTH = -1
+PATCH_MARGIN = 1.0  # in grid cells
 
 
 class _Grow:
@@ -133,7 +134,10 @@ class Workpiece:
         """Remove the closed convex solid `tool` from the workpiece; returns the volume removed."""
         vb, fb = tool.vertices, tool.faces
         blo, bhi = vb.min(axis=0), vb.max(axis=0)
-        ids = self.faces_near(blo, bhi)
+        # the patch reaches a margin beyond the tool's box, so that the cleanup of what the cut
+        # leaves near the box's edge has the neighbouring faces in view (its open boundary is frozen)
+        margin = PATCH_MARGIN * self.cell
+        ids = self.faces_near(blo - margin, bhi + margin)
         # Shrink the tool (the general difference grows B): in milling the common coincidence is
         # a sweep touching surfaces an earlier sweep cut (repeated passes, collinear pieces,
         # shared wall planes, opposite normals), and a shrunk tool leaves those untouched.
@@ -156,7 +160,9 @@ class Workpiece:
         points, faces = boolean_faces(va, fa, vb, fb, "difference", growth=s,
                                       b_inside_a=lambda p: self.contains(p, centre, s))
         frozen = _open_boundary_vertices(fa, len(va))
-        cleaned = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen).faces
+        cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen)
+        points = cleaned_mesh.vertices  # the cleanup may append vertex copies (pinches)
+        cleaned = cleaned_mesh.faces
         # map back: patch vertices keep their ids, the others are appended
         na = len(va)
         ref = np.unique(cleaned)

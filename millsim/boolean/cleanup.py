@@ -325,7 +325,6 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
     S = _Surface(V, mesh.faces)
     if frozen is not None:
         S.frozen = frozenset(int(v) for v in frozen)
-        resolve_pinches = False
     work = _degenerate_pass(S, V, slack, [int(f) for f in bad])
     for _ in range(MAX_ROUNDS):
         # a flap folded back onto itself (two faces with area, on one edge, third corners at
@@ -340,7 +339,13 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
         fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
         work = _degenerate_pass(S, V, slack, work + fresh)
     if frozen is not None:
-        return Mesh(V, S.to_array())  # ids stay: the caller maps them back into the workpiece
+        # ids stay (the caller maps them back into the workpiece); vertex copies are appended
+        result = Mesh(V, S.to_array())
+        if work and resolve_pinches:
+            pinched = split_pinches(result.vertices, result.faces, slack, S.frozen, compact=False)
+            if pinched is not None:
+                return cleanup(pinched, resolve_pinches=False, frozen=S.frozen)
+        return result
     result = Mesh(V, S.to_array()).compact()
     if work and resolve_pinches:
         # What is left are needles whose collapse would pinch the surface: solids that touch
@@ -351,7 +356,7 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
     return result
 
 
-def split_pinches(V, F, slack):
+def split_pinches(V, F, slack, frozen=frozenset(), compact=True):
     """Merge the short edges of degenerate triangles, drop what collapses, then make every edge
     and vertex manifold again: faces around an edge with more than two are paired across the
     material between them (so touching solids come apart, as in Manifold), and each vertex
@@ -369,6 +374,8 @@ def split_pinches(V, F, slack):
         for k in range(3):
             a, b = int(F[f, k]), int(F[f, (k + 1) % 3])
             if _norm(_sub(V[a], V[b])) <= slack:
+                if a in frozen or b in frozen:
+                    return None  # the patch boundary cuts this pinch: its other side is not in view
                 ra, rb = find(a), find(b)
                 if ra != rb:
                     parent[max(ra, rb)] = min(ra, rb)
@@ -399,6 +406,8 @@ def split_pinches(V, F, slack):
             around.setdefault((lo, hi), []).append((f, a == lo, int(t[(k + 2) % 3])))
     partner = {}
     for (lo, hi), items in around.items():
+        if len(items) == 1 and (lo in frozen or hi in frozen):
+            continue  # the open boundary of a patch
         if len(items) == 2:
             (f0, d0, _), (f1, d1, _) = items
             if d0 == d1:
@@ -440,6 +449,8 @@ def split_pinches(V, F, slack):
     next_id = len(V)
     H = G.copy()
     for v, fs in faces_of.items():
+        if v in frozen:
+            continue  # a star the patch boundary cuts has several fans in the patch by nature
         group = {f: f for f in fs}
 
         def gfind(f):
@@ -468,7 +479,10 @@ def split_pinches(V, F, slack):
             for f in extra:
                 H[f][H[f] == v] = next_id
             next_id += 1
-    out = Mesh(np.concatenate(positions), H).compact()
+    out = Mesh(np.concatenate(positions), H)
+    if not compact:
+        return out
+    out = out.compact()
     if half_edge_status(out.faces, len(out.vertices))[0] != 0:
         return None
     return out

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from millsim.errors import BooleanError
-from millsim.geometry.predicates import orient3d, orient3d_sos
+from millsim.geometry.predicates import EPS, O3D_ERRBOUND, orient3d, orient3d_sos
 from millsim.jit import njit
 
 
@@ -104,6 +104,7 @@ def _crossing_points(p, q, sp, fv, tri_of_cross):
     k = len(p)
     pts = np.empty((k, 3))
     ts = np.empty(k)
+    terr = np.empty(k)
     for r in range(k):
         a = fv[tri_of_cross[r, 0]]
         b = fv[tri_of_cross[r, 1]]
@@ -113,18 +114,33 @@ def _crossing_points(p, q, sp, fv, tri_of_cross):
         nz = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
         dp = nx * (p[r, 0] - a[0]) + ny * (p[r, 1] - a[1]) + nz * (p[r, 2] - a[2])
         dq = nx * (q[r, 0] - a[0]) + ny * (q[r, 1] - a[1]) + nz * (q[r, 2] - a[2])
+        ax_ = abs((b[1] - a[1]) * (c[2] - a[2])) + abs((b[2] - a[2]) * (c[1] - a[1]))
+        ay_ = abs((b[2] - a[2]) * (c[0] - a[0])) + abs((b[0] - a[0]) * (c[2] - a[2]))
+        az_ = abs((b[0] - a[0]) * (c[1] - a[1])) + abs((b[1] - a[1]) * (c[0] - a[0]))
+        ep = O3D_ERRBOUND * (ax_ * abs(p[r, 0] - a[0]) + ay_ * abs(p[r, 1] - a[1]) + az_ * abs(p[r, 2] - a[2]))
+        eq = O3D_ERRBOUND * (ax_ * abs(q[r, 0] - a[0]) + ay_ * abs(q[r, 1] - a[1]) + az_ * abs(q[r, 2] - a[2]))
         denom = dp - dq
+        err = np.inf
         if orient3d(a, b, c, p[r]) == 0:
             t = 0.0
+            err = 0.0
         elif orient3d(a, b, c, q[r]) == 0:
             t = 1.0
+            err = 0.0
         else:
             t = 0.5 if denom == 0.0 else dp / denom
+            # a bound on the error of t from the bounds on dp and dq (their signs are opposite)
+            mp, mq = abs(dp), abs(dq)
+            if mp > ep and mq > eq:
+                lo_t = (mp - ep) / (mp + ep + mq + eq)
+                hi_t = (mp + ep) / (mp - ep + mq - eq)
+                err = max(hi_t - t, t - lo_t) + 4.0 * EPS
         if t < 0.0:
             t = 0.0
         elif t > 1.0:
             t = 1.0
         ts[r] = t
+        terr[r] = err
         for k3 in range(3):
             pts[r, k3] = p[r, k3] + t * (q[r, k3] - p[r, k3])
         if t == 0.0:
@@ -136,7 +152,7 @@ def _crossing_points(p, q, sp, fv, tri_of_cross):
         for k3 in range(3):
             if a[k3] == b[k3] and b[k3] == c[k3]:
                 pts[r, k3] = a[k3]
-    return pts, ts
+    return pts, ts, terr
 
 
 @dataclass
@@ -148,6 +164,7 @@ class Crossings:
     face   : (c,) int64  face id in the other mesh
     point  : (c, 3) float64 position (limit of the perturbed crossing)
     t      : (c,) float64 parameter along the edge, from its lower vertex id to the higher
+    t_err  : (c,) float64 bound on the error of t (inf when the crossing is ill-conditioned)
     seg_fa, seg_fb : (s,) int64 face pairs that intersect;  seg : (s, 2) int64 crossing ids
     d_eps, d_tau : (c, 3) float64 first-order motion of each crossing under the homothety and
                    the translation of the perturbation (used only to break ties in the limit
@@ -164,6 +181,7 @@ class Crossings:
     seg: np.ndarray
     d_eps: np.ndarray = None
     d_tau: np.ndarray = None
+    t_err: np.ndarray = None
 
 
 def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
@@ -199,10 +217,10 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     both_v = np.concatenate([va, vb])
     tri = np.where((kind == 0)[:, None], fb[np.where(kind == 0, face, 0)] + len(va),
                    fa[np.where(kind == 1, face, 0)])
-    point, t = _crossing_points(p, q, None, both_v, tri)
+    point, t, t_err = _crossing_points(p, q, None, both_v, tri)
     d_eps, d_tau = crossing_motion(kind, p, q, point, both_v[tri], centre, s)
     return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg,
-                     d_eps, d_tau)
+                     d_eps, d_tau, t_err)
 
 
 # The translation direction delta = (1, eta, eta^2) made concrete for tie-breaking geometry.

@@ -15,8 +15,6 @@ from functools import cmp_to_key
 import numpy as np
 
 SQRT2 = 2 ** 0.5
-# parameters closer than this are compared exactly; far above the rounding error of t
-NEAR_TIE = 1e-9
 
 
 def _fr(p):
@@ -95,23 +93,30 @@ def g_before_h(su_g, sv_g, su_h, sv_h):
     return sk * _leading_sign(pg_u) * _leading_sign(ph_u) > 0
 
 
-def order_on_edge(ids, ts, u, v, tris, x_in_b, centre, s):
+def order_on_edge(ids, ts, errs, u, v, tris, x_in_b, centre, s):
     """Order crossing ids along edge u -> v.
 
-    ids : list of crossing ids;  ts : their float parameters from u;  tris : list of (3, 3)
+    ids : list of crossing ids;  ts : their float parameters from u;  errs : bounds on the
+    errors of ts (crossings whose intervals overlap are ordered exactly);  tris : list of (3, 3)
     triangles crossed;  x_in_b : the edge belongs to B.
     """
     order = sorted(range(len(ids)), key=lambda k: ts[k])
-    # split into runs of near-ties, order each run exactly
-    result = []
-    run = [order[0]]
-    for k in order[1:]:
-        if ts[k] - ts[run[-1]] <= NEAR_TIE:
-            run.append(k)
-        else:
-            result.append(run)
-            run = [k]
-    result.append(run)
+    # runs of crossings whose error intervals overlap are ordered exactly; an ill-conditioned
+    # crossing (infinite error) could be anywhere, so then the whole edge is
+    if not all(np.isfinite(errs[k]) for k in order):
+        result = [order]
+    else:
+        result = []
+        run = [order[0]]
+        reach = ts[order[0]] + errs[order[0]]
+        for k in order[1:]:
+            if ts[k] - errs[k] <= reach:
+                run.append(k)
+            else:
+                result.append(run)
+                run = [k]
+            reach = max(reach, ts[k] + errs[k]) if len(run) > 1 else ts[k] + errs[k]
+        result.append(run)
     final = []
     for run in result:
         if len(run) == 1:

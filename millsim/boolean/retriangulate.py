@@ -37,7 +37,8 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
         v = vertices[hi]
         tris = [vertices_other[faces_other[cr.face[c]]] for c in ids]
         try:
-            out[e] = order_on_edge(ids, [cr.t[c] for c in ids], u, v, tris, side == 1, centre, s)
+            out[e] = order_on_edge(ids, [cr.t[c] for c in ids], [cr.t_err[c] for c in ids], u, v, tris,
+                                   side == 1, centre, s)
         except ValueError as exc:
             raise BooleanError(f"cannot order crossings on edge {e}: {exc}") from exc
     return out
@@ -155,28 +156,30 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
         if loops:
             n_open = len(pieces)
             for loop in loops:
-                if plane.signed_area(loop) < 0:
+                if plane.orientation(loop) < 0:
                     loop = loop[::-1]
                 pieces.append(loop)
-            # each loop, reversed, is a hole of the smallest other piece that contains it
-            areas = [abs(plane.signed_area(pc)) for pc in pieces]
+            # each loop, reversed, is a hole of the innermost other piece that contains it
             for li in range(n_open, len(pieces)):
                 loop = pieces[li]
-                best, best_area = None, None
-                for probe in loop:
-                    for pi, pc in enumerate(pieces):
-                        if pi == li:
-                            continue
-                        if len(pieces) - 1 == 1 or plane.inside_polygon(probe, pc):
-                            if best is None or areas[pi] < best_area:
-                                best, best_area = pi, areas[pi]
-                    if best is not None:
-                        break
+                others = [pi for pi in range(len(pieces)) if pi != li]
+                best = None
+                if len(others) == 1:
+                    best = others[0]
+                else:
+                    for probe in loop:
+                        holders = [pi for pi in others if plane.inside_polygon(probe, pieces[pi])]
+                        if holders:
+                            # innermost: the holder that lies inside the others
+                            best = holders[0]
+                            for pi in holders[1:]:
+                                if plane.inside_polygon(pieces[pi][0], pieces[best]):
+                                    best = pi
+                            break
                 if best is None:
                     # the loop shrinks to a point on a piece boundary in the limit and the
                     # first-order motion does not separate it: take the nearest piece
-                    best = min((pi for pi in range(len(pieces)) if pi != li),
-                               key=lambda pi: plane.distance_to_polygon(loop, pieces[pi]))
+                    best = min(others, key=lambda pi: plane.distance_to_polygon(loop, pieces[pi]))
                 holes_of[best].append(loop[::-1])
         for pi, pc in enumerate(pieces):
             poly = bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc

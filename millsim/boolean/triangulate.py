@@ -58,6 +58,19 @@ class PerturbedPlane:
         return (np.array_equal(self.pos[a], self.pos[b]) and np.array_equal(self.d_eps[a], self.d_eps[b])
                 and np.array_equal(self.d_tau[a], self.d_tau[b]))
 
+    def _key(self, v):
+        """Perturbed lexicographic position of vertex v: limit x, y, then their motions."""
+        i = self.index[v]
+        return (self.pos[i][0], self.pos[i][1], self.d_eps[i][0], self.d_eps[i][1],
+                self.d_tau[i][0], self.d_tau[i][1], v)
+
+    def orientation(self, ring):
+        """+1 if the simple polygon `ring` runs counter-clockwise in the perturbed plane: the
+        turn at its lexicographically lowest vertex decides."""
+        n = len(ring)
+        k = min(range(n), key=lambda j: self._key(ring[j]))
+        return self.orient(ring[k - 1], ring[k], ring[(k + 1) % n])
+
     def signed_area(self, ids):
         """Area of a polygon in the limit plus its first-order motion, for ordering loops."""
         idx = [self.index[i] for i in ids]
