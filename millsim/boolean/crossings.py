@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from millsim.errors import BooleanError
-from millsim.geometry.predicates import EPS, O3D_ERRBOUND, orient3d, orient3d_sos
+from millsim.geometry.predicates import EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion, orient3d_sos
 from millsim.jit import njit
 
 
@@ -97,6 +97,35 @@ def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
     return out, side_a, side_b
 
 
+# crossings whose parameter is less certain than this are recomputed from exact determinants
+ACCURATE_T = 2.0 ** -40
+
+
+@njit
+def _expansion_value(e, n):
+    total = 0.0
+    for i in range(n):
+        total += e[i]
+    return total
+
+
+@njit
+def _exact_parameter(a, b, c, p, q):
+    """t = O(p) / (O(p) - O(q)) from exact orientations, rounded once."""
+    ep = np.empty(96)
+    eq = np.empty(96)
+    diff = np.empty(192)
+    n_p = orient3d_expansion(a, b, c, p, ep)
+    n_q = orient3d_expansion(a, b, c, q, eq)
+    for i in range(n_q):
+        eq[i] = -eq[i]
+    n_d = _expansion_sum(ep, n_p, eq, n_q, diff)
+    den = _expansion_value(diff, n_d)
+    if den == 0.0:
+        return 0.5
+    return _expansion_value(ep, n_p) / den
+
+
 @njit
 def _crossing_points(p, q, sp, fv, tri_of_cross):
     """Positions of the crossings: point where segment p->q meets the (unperturbed) plane of the
@@ -135,6 +164,11 @@ def _crossing_points(p, q, sp, fv, tri_of_cross):
                 lo_t = (mp - ep) / (mp + ep + mq + eq)
                 hi_t = (mp + ep) / (mp - ep + mq - eq)
                 err = max(hi_t - t, t - lo_t) + 4.0 * EPS
+        if err > ACCURATE_T:
+            # ill-conditioned (edge nearly parallel to the plane): the float determinants are
+            # mostly rounding, so take them exactly and round t once
+            t = _exact_parameter(a, b, c, p[r], q[r])
+            err = 4.0 * EPS
         if t < 0.0:
             t = 0.0
         elif t > 1.0:
