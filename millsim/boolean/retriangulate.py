@@ -159,10 +159,14 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
                 if plane.orientation(loop) < 0:
                     loop = loop[::-1]
                 pieces.append(loop)
-            # each loop, reversed, is a hole of the innermost other piece that contains it
-            for li in range(n_open, len(pieces)):
+            # each loop, reversed, is a hole of the innermost piece that contains it; loops are
+            # placed from the largest down, each into a piece already placed, so that the
+            # containment is a forest rooted at the pieces that touch the face's boundary
+            loop_ids = sorted(range(n_open, len(pieces)), key=lambda li: -abs(_area(plane, pieces[li])))
+            placed = list(range(n_open))
+            for li in loop_ids:
                 loop = pieces[li]
-                others = [pi for pi in range(len(pieces)) if pi != li]
+                others = placed
                 best = None
                 if len(others) == 1:
                     best = others[0]
@@ -170,7 +174,6 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
                     for probe in loop:
                         holders = [pi for pi in others if plane.inside_polygon(probe, pieces[pi])]
                         if holders:
-                            # innermost: the holder that lies inside the others
                             best = holders[0]
                             for pi in holders[1:]:
                                 if plane.inside_polygon(pieces[pi][0], pieces[best]):
@@ -180,6 +183,7 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
                     # the loop shrinks to a point on a piece boundary in the limit and the
                     # first-order motion does not separate it: take the nearest piece
                     best = min(others, key=lambda pi: plane.distance_to_polygon(loop, pieces[pi]))
+                placed.append(li)
                 holes_of[best].append(loop[::-1])
         for pi, pc in enumerate(pieces):
             poly = bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc
@@ -209,3 +213,10 @@ def triangulate_pieces(piece_lists):
             owner.extend([k] * len(new))
         out.append((np.array(tris, dtype=np.int64).reshape(-1, 3), np.array(owner, dtype=np.int64)))
     return out
+
+
+def _area(plane, ring):
+    """Area of a ring of the face in its limit positions (shoelace)."""
+    pts = plane.pos[[plane.index[i] for i in ring]]
+    x, y = pts[:, 0], pts[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
