@@ -21,6 +21,7 @@ from millsim.geometry.mesh import Mesh
 
 MILLING_GROWTH = -1
 PATCH_MARGIN = 1.0  # in grid cells
+LARGE_FACE_CELLS = 4  # faces spanning more cells than this on an axis stay out of the grid
 
 
 class _Grow:
@@ -64,6 +65,7 @@ class Workpiece:
         self.origin = mesh.vertices.min(axis=0) if len(mesh.vertices) else np.zeros(3)
         self.cell = float(cell_size)
         self.grid: dict[tuple, set] = {}
+        self.large: set = set()
         self.n_faces = len(mesh.faces)
         self.volume = mesh.volume
         self.refs = _Grow(np.bincount(mesh.faces.reshape(-1), minlength=len(mesh.vertices)).astype(np.int64))
@@ -80,6 +82,9 @@ class Workpiece:
         lo, hi = self.lo.view, self.hi.view
         for f in ids:
             a, b = self._cells(lo[f], hi[f])
+            if (b - a).max() >= LARGE_FACE_CELLS:
+                self.large.add(int(f))  # a big face would flood the grid: queried by its box
+                continue
             for i in range(a[0], b[0] + 1):
                 for j in range(a[1], b[1] + 1):
                     for k in range(a[2], b[2] + 1):
@@ -88,6 +93,9 @@ class Workpiece:
     def _remove(self, ids):
         lo, hi = self.lo.view, self.hi.view
         for f in ids:
+            if int(f) in self.large:
+                self.large.discard(int(f))
+                continue
             a, b = self._cells(lo[f], hi[f])
             for i in range(a[0], b[0] + 1):
                 for j in range(a[1], b[1] + 1):
@@ -113,6 +121,7 @@ class Workpiece:
                         cell = self.grid.get((i, j, k))
                         if cell:
                             found.update(cell)
+        found.update(self.large)
         if not found:
             return np.zeros(0, dtype=np.int64)
         ids = np.fromiter(found, dtype=np.int64, count=len(found))

@@ -63,7 +63,43 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         lb = stack_b.pop()
         if len(la) == 0 or len(lb) == 0:
             continue
-        if len(la) + len(lb) <= leaf_size or depth >= max_depth:
+        is_leaf = len(la) + len(lb) <= leaf_size or depth >= max_depth
+        if not is_leaf:
+            # large triangles overlap every child: when a split would not separate the node's
+            # triangles (the fullest child keeps nearly all of them), it only multiplies work
+            mid = 0.5 * (lo + hi)
+            fullest = 0
+            for child in range(8):
+                cnt = 0
+                for i in range(len(la)):
+                    f = la[i]
+                    inside = True
+                    for k in range(3):
+                        if lo[k] < mid[k] < hi[k]:
+                            c_lo = mid[k] if (child >> k) & 1 else lo[k]
+                            c_hi = hi[k] if (child >> k) & 1 else mid[k]
+                            if alo[f, k] > c_hi or ahi[f, k] < c_lo:
+                                inside = False
+                                break
+                    if inside:
+                        cnt += 1
+                for i in range(len(lb)):
+                    f = lb[i]
+                    inside = True
+                    for k in range(3):
+                        if lo[k] < mid[k] < hi[k]:
+                            c_lo = mid[k] if (child >> k) & 1 else lo[k]
+                            c_hi = hi[k] if (child >> k) & 1 else mid[k]
+                            if blo[f, k] > c_hi or bhi[f, k] < c_lo:
+                                inside = False
+                                break
+                    if inside:
+                        cnt += 1
+                if cnt > fullest:
+                    fullest = cnt
+            if fullest * 10 >= 9 * (len(la) + len(lb)):
+                is_leaf = True
+        if is_leaf:
             for i in range(len(la)):
                 fa = la[i]
                 for j in range(len(lb)):
