@@ -16,6 +16,7 @@ import numpy as np
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean.engine import GROWTH, boolean_faces, perturbation_centre
+from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
 
 
@@ -166,10 +167,26 @@ class Workpiece:
         used, local = np.unique(patch, return_inverse=True)
         fa = local.reshape(-1, 3).astype(np.int64)
         va = self.V.view[used]
-        points, faces = boolean_faces(va, fa, vb, fb, "difference", growth=s,
-                                      b_inside_a=lambda p: self.contains(p, centre, s))
         frozen = _open_boundary_vertices(fa, len(va))
-        cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen)
+        boundary = _open_half_edges(fa, len(va))
+        failures = []
+        for growth in (s, -s):
+            # Either sign of the perturbation is a valid rule with the same limit; the second is
+            # tried only when the first leaves a patch that fails its checks.
+            try:
+                points, faces = boolean_faces(va, fa, vb, fb, "difference", growth=growth,
+                                              b_inside_a=lambda p: self.contains(p, centre, growth))
+                cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen)
+            except BooleanError as exc:
+                failures.append(str(exc))
+                continue
+            problem = _patch_problem(cleaned_mesh, boundary, len(va))
+            if problem is None:
+                break
+            failures.append(problem)
+        else:
+            raise BooleanError("; ".join(f"with the tool {'shrunk' if g < 0 else 'grown'}: {m}"
+                                         for g, m in zip((s, -s), failures)))
         points = cleaned_mesh.vertices  # the cleanup may append vertex copies (pinches)
         cleaned = cleaned_mesh.faces
         # map back: patch vertices keep their ids, the others are appended
@@ -229,3 +246,38 @@ def _open_boundary_vertices(faces: np.ndarray, n: int) -> np.ndarray:
     twin = end * np.int64(n) + start
     open_edge = ~np.isin(twin, key)
     return np.unique(np.concatenate([start[open_edge], end[open_edge]]))
+
+
+def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
+    """Sorted keys of the directed edges of a patch whose twin is not in the patch."""
+    start = faces.reshape(-1)
+    end = np.roll(faces, -1, axis=1).reshape(-1)
+    key = start * np.int64(n) + end
+    twin = end * np.int64(n) + start
+    return np.sort(key[~np.isin(twin, key)])
+
+
+def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int):
+    """Why the cut patch is not a valid replacement, or None: it must keep the patch's open
+    boundary exactly, repeat no directed edge, and have no zero-area triangles and no
+    self-intersections (checked exactly)."""
+    from millsim.geometry.check import check
+
+    faces = mesh.faces
+    if len(faces) == 0:
+        return None if len(boundary) == 0 else "the cut left the patch boundary open"
+    n = max(int(faces.max()) + 1, n_patch)
+    start = faces.reshape(-1)
+    end = np.roll(faces, -1, axis=1).reshape(-1)
+    key = start * np.int64(n) + end
+    if len(np.unique(key)) != len(key):
+        return "a directed edge repeats"
+    twin = end * np.int64(n) + start
+    open_now = np.sort(key[~np.isin(twin, key)])
+    old = (boundary // max(n_patch, 1)) * np.int64(n) + boundary % max(n_patch, 1)
+    if not np.array_equal(open_now, np.sort(old)):
+        return "the patch boundary changed"
+    report = check(mesh.compact())
+    if report.zero_area or report.self_intersections:
+        return report.summary()
+    return None

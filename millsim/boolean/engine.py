@@ -107,7 +107,9 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     motion = perturbation_motion(va, vb, cr, centre, s)
     hit_a, pieces_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points, motion)
     hit_b, pieces_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points, motion)
-    (new_a, owner_a), (new_b, owner_b) = triangulate_pieces([pieces_a, pieces_b])
+    (new_a, owner_a), (new_b, owner_b), steiner = triangulate_pieces([pieces_a, pieces_b], points, motion[0])
+    if len(steiner):
+        points = np.concatenate([points, steiner])
     lab_a = _vertex_labels(0, ea, va, fb, vb, cr, seq_a, 0, centre, s)
     lab_b = _vertex_labels(1, eb, vb, fa, va, cr, seq_b, na, centre, s)
     if b_inside_a is None:

@@ -192,26 +192,41 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
     return faces_hit, all_pieces, curve_edges
 
 
-def triangulate_pieces(piece_lists):
+def triangulate_pieces(piece_lists, points, motion):
     """Triangulate the pieces of both meshes with one registry of edges, so that no diagonal
     repeats an edge that exists elsewhere (which would make that edge non-manifold where the
-    limit geometry is degenerate). Returns per list: (t, 3) int64 triangles and (t,) the piece
-    each came from."""
+    limit geometry is degenerate). Where the registry leaves a polygon no ear, a Steiner vertex
+    at the mean of its corners takes the rest as a fan.
+
+    points, motion : the global vertex positions and first-order motions (for Steiner vertices).
+    Returns per list: (t, 3) int64 triangles and (t,) the piece each came from; then the
+    (k, 3) positions of the Steiner vertices, whose ids follow len(points).
+    """
     taken = set()
     for pieces in piece_lists:
         for poly, _, _ in pieces:
             for i in range(len(poly)):
                 a, b = poly[i], poly[(i + 1) % len(poly)]
                 taken.add((a, b) if a < b else (b, a))
+    steiner = []
+
+    def new_vertex(ring, plane):
+        ids = np.array(ring, dtype=np.int64)
+        vid = len(points) + len(steiner)
+        steiner.append(points[ids].mean(axis=0))
+        plane.add_vertex(vid, [plane.index[int(i)] for i in ids])
+        return vid
+
     out = []
     for pieces in piece_lists:
         tris = []
         owner = []
         for k, (poly, plane, _) in enumerate(pieces):
-            new = ear_clip(poly, plane, taken)
+            new = ear_clip(poly, plane, taken, new_vertex)
             tris.extend(new)
             owner.extend([k] * len(new))
         out.append((np.array(tris, dtype=np.int64).reshape(-1, 3), np.array(owner, dtype=np.int64)))
+    out.append(np.array(steiner, dtype=np.float64).reshape(-1, 3))
     return out
 
 

@@ -29,6 +29,13 @@ class PerturbedPlane:
         self.d_tau = d_tau
         self.scale = max(float(scale), 1e-300)
 
+    def add_vertex(self, vid, rows):
+        """A new vertex at the mean of the given rows (positions and motions)."""
+        self.index[int(vid)] = len(self.pos)
+        self.pos = np.vstack([self.pos, self.pos[rows].mean(axis=0)])
+        self.d_eps = np.vstack([self.d_eps, self.d_eps[rows].mean(axis=0)])
+        self.d_tau = np.vstack([self.d_tau, self.d_tau[rows].mean(axis=0)])
+
     def orient(self, i, j, k):
         """Sign of the perturbed orientation of vertices i, j, k (global ids)."""
         a, b, c = self.index[i], self.index[j], self.index[k]
@@ -120,7 +127,7 @@ class PerturbedPlane:
         return a <= v
 
 
-def ear_clip(ids, plane: PerturbedPlane, taken=None):
+def ear_clip(ids, plane: PerturbedPlane, taken=None, new_vertex=None):
     """Triangulate a simple counter-clockwise polygon of the perturbed plane.
 
     ids : list of vertex ids in order (a vertex may repeat where a hole is bridged);
@@ -159,6 +166,14 @@ def ear_clip(ids, plane: PerturbedPlane, taken=None):
             if best >= 0:
                 break
         if best < 0:
+            if new_vertex is not None:
+                # every ear repeats an edge that exists elsewhere: fan from a new vertex
+                s = new_vertex(poly, plane)
+                for i in range(len(poly)):
+                    a, b = poly[i], poly[(i + 1) % len(poly)]
+                    out.append((a, b, s))
+                    taken.add((a, s) if a < s else (s, a))
+                return out
             best = 0  # no ear even in the perturbed plane: leave it to the checks downstream
         a, b, c = poly[best - 1], poly[best], poly[(best + 1) % n]
         taken.add((a, c) if a < c else (c, a))
