@@ -210,12 +210,25 @@ def triangulate_pieces(piece_lists, points, motion):
                 taken.add((a, b) if a < b else (b, a))
     steiner = []
 
-    def new_vertex(ring, plane):
-        ids = np.array(ring, dtype=np.int64)
-        vid = len(points) + len(steiner)
-        steiner.append(points[ids].mean(axis=0))
-        plane.add_vertex(vid, [plane.index[int(i)] for i in ids])
-        return vid
+    class NewVertex:
+        """Steiner vertices: the mean of a ring's corners, in 3-D and in the face's plane."""
+
+        def __call__(self, ring, plane):
+            ids = np.array(ring, dtype=np.int64)
+            vid = len(points) + len(steiner)
+            steiner.append(points[ids].mean(axis=0) if np.all(ids < len(points))
+                           else np.mean([_position(i) for i in ids], axis=0))
+            plane.add_vertex(vid, [plane.index[int(i)] for i in ids])
+            return vid
+
+        def discard(self, vid, plane):
+            steiner.pop()
+            plane.drop_last(vid)
+
+    def _position(i):
+        return points[i] if i < len(points) else steiner[i - len(points)]
+
+    new_vertex = NewVertex()
 
     out = []
     for pieces in piece_lists:

@@ -29,6 +29,12 @@ class PerturbedPlane:
         self.d_tau = d_tau
         self.scale = max(float(scale), 1e-300)
 
+    def drop_last(self, vid):
+        del self.index[int(vid)]
+        self.pos = self.pos[:-1]
+        self.d_eps = self.d_eps[:-1]
+        self.d_tau = self.d_tau[:-1]
+
     def add_vertex(self, vid, rows):
         """A new vertex at the mean of the given rows (positions and motions)."""
         self.index[int(vid)] = len(self.pos)
@@ -167,8 +173,20 @@ def ear_clip(ids, plane: PerturbedPlane, taken=None, new_vertex=None):
                 break
         if best < 0:
             if new_vertex is not None:
-                # every ear repeats an edge that exists elsewhere: fan from a new vertex
-                s = new_vertex(poly, plane)
+                # every ear repeats an edge that exists elsewhere: fan from a new vertex, placed
+                # where the fan is valid in the perturbed plane (the mean of the corners, or of
+                # a convex corner's triangle)
+                rings = [poly] + [[poly[i - 1], poly[i], poly[(i + 1) % n]] for i in range(n)
+                                  if plane.orient(poly[i - 1], poly[i], poly[(i + 1) % n]) > 0]
+                s = None
+                for ring in rings:
+                    s = new_vertex(ring, plane)
+                    if all(plane.orient(poly[i], poly[(i + 1) % n], s) >= 0 for i in range(n)):
+                        break
+                    new_vertex.discard(s, plane)
+                    s = None
+                if s is None:
+                    s = new_vertex(poly, plane)
                 for i in range(len(poly)):
                     a, b = poly[i], poly[(i + 1) % len(poly)]
                     out.append((a, b, s))
