@@ -45,6 +45,25 @@ def _owned(p, lo, hi, root_hi):
 
 
 @njit
+def _count_in_child(flo, fhi, ids, lo, hi, mid, child):
+    """How many of the faces `ids` meet the given child of the node [lo, hi] split at mid."""
+    cnt = 0
+    for i in range(len(ids)):
+        f = ids[i]
+        inside = True
+        for k in range(3):
+            if lo[k] < mid[k] < hi[k]:
+                c_lo = mid[k] if (child >> k) & 1 else lo[k]
+                c_hi = hi[k] if (child >> k) & 1 else mid[k]
+                if flo[f, k] > c_hi or fhi[f, k] < c_lo:
+                    inside = False
+                    break
+        if inside:
+            cnt += 1
+    return cnt
+
+
+@njit
 def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth):
     cap = 1024
     out = np.empty((cap, 2), dtype=np.int64)
@@ -70,31 +89,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             mid = 0.5 * (lo + hi)
             fullest = 0
             for child in range(8):
-                cnt = 0
-                for i in range(len(la)):
-                    f = la[i]
-                    inside = True
-                    for k in range(3):
-                        if lo[k] < mid[k] < hi[k]:
-                            c_lo = mid[k] if (child >> k) & 1 else lo[k]
-                            c_hi = hi[k] if (child >> k) & 1 else mid[k]
-                            if alo[f, k] > c_hi or ahi[f, k] < c_lo:
-                                inside = False
-                                break
-                    if inside:
-                        cnt += 1
-                for i in range(len(lb)):
-                    f = lb[i]
-                    inside = True
-                    for k in range(3):
-                        if lo[k] < mid[k] < hi[k]:
-                            c_lo = mid[k] if (child >> k) & 1 else lo[k]
-                            c_hi = hi[k] if (child >> k) & 1 else mid[k]
-                            if blo[f, k] > c_hi or bhi[f, k] < c_lo:
-                                inside = False
-                                break
-                    if inside:
-                        cnt += 1
+                cnt = _count_in_child(alo, ahi, la, lo, hi, mid, child) + _count_in_child(blo, bhi, lb, lo, hi, mid, child)
                 if cnt > fullest:
                     fullest = cnt
             if fullest * 10 >= 9 * (len(la) + len(lb)):

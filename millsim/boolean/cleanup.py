@@ -133,7 +133,6 @@ class _Surface:
         out = [self.base[alive[:self.n_base]]]
         extra = [self.faces[f] for f in range(self.n_base, len(self.alive)) if alive[f]]
         out.append(np.array(extra, dtype=np.int64).reshape(-1, 3))
-        changed = [f for f in range(self.n_base) if not alive[f]]
         return np.concatenate(out)
 
 

@@ -84,13 +84,6 @@ class PerturbedPlane:
         k = min(range(n), key=lambda j: self._key(ring[j]))
         return self.orient(ring[k - 1], ring[k], ring[(k + 1) % n])
 
-    def signed_area(self, ids):
-        """Area of a polygon in the limit plus its first-order motion, for ordering loops."""
-        idx = [self.index[i] for i in ids]
-        pts = self.pos[idx] + 1e-6 * self.scale * self.d_eps[idx] / max(np.abs(self.d_eps[idx]).max(), 1e-300)
-        x, y = pts[:, 0], pts[:, 1]
-        return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-
     def inside_polygon(self, v, ring):
         """Is vertex v inside the polygon `ring` (ids)? Winding by perturbed orientations."""
         winding = 0
