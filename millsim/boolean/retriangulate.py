@@ -59,6 +59,14 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
         segs_of[int(seg_face[k])].append(k)
     curve_edges = set()
     all_pieces = []
+    # projection of every intersected face to 2-D, counter-clockwise: drop the normal's largest axis
+    hit_list = np.array(sorted(segs_of), dtype=np.int64)
+    tri_all = point_xyz[faces[hit_list] + vbase] if len(hit_list) else np.zeros((0, 3, 3))
+    normals = np.cross(tri_all[:, 1] - tri_all[:, 0], tri_all[:, 2] - tri_all[:, 0])
+    axes = np.argmax(np.abs(normals), axis=1)
+    flips = normals[np.arange(len(hit_list)), axes] < 0
+    scales = np.abs(tri_all).max(axis=(1, 2)) if len(hit_list) else np.zeros(0)
+    projection = {int(f): (int(a), bool(fl), float(sc)) for f, a, fl, sc in zip(hit_list, axes, flips, scales)}
     for f, seg_ids in segs_of.items():
         corners = [int(vbase + x) for x in faces[f]]
         # boundary cycle: corner i, then the crossings on edge i in the direction corner i -> i+1
@@ -143,15 +151,11 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
                 prev, cur = cur, nxt
             loops.append(loop)
         # projection of the face to 2-D, counter-clockwise
-        tri = point_xyz[corners]
-        normal = np.cross(tri[1] - tri[0], tri[2] - tri[0])
-        axis = int(np.argmax(np.abs(normal)))
-        keep = [(axis + 1) % 3, (axis + 2) % 3]
-        if normal[axis] < 0:
-            keep = keep[::-1]
+        axis, flip, scale = projection[f]
+        keep = [(axis + 2) % 3, (axis + 1) % 3] if flip else [(axis + 1) % 3, (axis + 2) % 3]
         ids_here = np.array(sorted(set(corners) | set(nbrs)), dtype=np.int64)
         plane = PerturbedPlane(ids_here, point_xyz[ids_here][:, keep], motion[0][ids_here][:, keep],
-                               motion[1][ids_here][:, keep], np.abs(tri).max())
+                               motion[1][ids_here][:, keep], scale)
         holes_of = defaultdict(list)
         if loops:
             n_open = len(pieces)
@@ -188,8 +192,7 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
         for pi, pc in enumerate(pieces):
             poly = bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc
             all_pieces.append((poly, plane, f))
-    faces_hit = np.array(sorted(segs_of), dtype=np.int64)
-    return faces_hit, all_pieces, curve_edges
+    return hit_list, all_pieces, curve_edges
 
 
 def triangulate_pieces(piece_lists, points, motion):
