@@ -14,7 +14,7 @@ import numpy as np
 
 from millsim.errors import BooleanError
 from millsim.boolean.order import order_on_edge
-from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, ear_clip
+from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, ear_clip_fast
 
 
 def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_base, centre, s):
@@ -206,11 +206,16 @@ def triangulate_pieces(piece_lists, points, motion):
     (k, 3) positions of the Steiner vertices, whose ids follow len(points).
     """
     taken = set()
+    adjacency = {}
     for pieces in piece_lists:
         for poly, _, _ in pieces:
             for i in range(len(poly)):
                 a, b = poly[i], poly[(i + 1) % len(poly)]
-                taken.add((a, b) if a < b else (b, a))
+                key = (a, b) if a < b else (b, a)
+                if key not in taken:
+                    taken.add(key)
+                    adjacency.setdefault(a, set()).add(b)
+                    adjacency.setdefault(b, set()).add(a)
     steiner = []
 
     class NewVertex:
@@ -238,7 +243,7 @@ def triangulate_pieces(piece_lists, points, motion):
         tris = []
         owner = []
         for k, (poly, plane, _) in enumerate(pieces):
-            new = ear_clip(poly, plane, taken, new_vertex)
+            new = ear_clip_fast(poly, plane, taken, adjacency, new_vertex)
             tris.extend(new)
             owner.extend([k] * len(new))
         out.append((np.array(tris, dtype=np.int64).reshape(-1, 3), np.array(owner, dtype=np.int64)))

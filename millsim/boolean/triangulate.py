@@ -11,6 +11,8 @@ never overlap: at worst they have zero area, which the cleanup stage removes.
 """
 import numpy as np
 
+from millsim.jit import njit
+
 # Orientations whose magnitude is below this fraction of (scale * edge lengths) are ties in the
 # limit geometry: crossing points are rounded by about 2**-52 of the coordinate magnitude.
 TIE_SLACK = 2.0 ** -44
@@ -228,3 +230,124 @@ def bridge_holes(outer, holes, plane: PerturbedPlane):
         ring = hole[h_start:] + hole[:h_start]
         poly = poly[:chosen + 1] + ring + [hv] + poly[chosen:]
     return poly
+
+
+# ------------------------------------------------------------------ compiled fast path
+
+@njit
+def _orient_rows(P, DE, DT, scale, a, b, c):
+    """PerturbedPlane.orient on row indices (the same rule, compiled)."""
+    ux = P[b, 0] - P[a, 0]
+    uy = P[b, 1] - P[a, 1]
+    wx = P[c, 0] - P[a, 0]
+    wy = P[c, 1] - P[a, 1]
+    det = ux * wy - uy * wx
+    size = abs(ux) + abs(uy) + abs(wx) + abs(wy)
+    if abs(det) > TIE_SLACK * scale * size:
+        return 1 if det > 0 else -1
+    for level in range(2):
+        D = DE if level == 0 else DT
+        dux = D[b, 0] - D[a, 0]
+        duy = D[b, 1] - D[a, 1]
+        dwx = D[c, 0] - D[a, 0]
+        dwy = D[c, 1] - D[a, 1]
+        first = (ux * dwy - uy * dwx) + (dux * wy - duy * wx)
+        dsize = abs(dux) + abs(duy) + abs(dwx) + abs(dwy)
+        if abs(first) > TIE_SLACK * (scale * dsize + size * (dsize + scale)):
+            return 1 if first > 0 else -1
+    dux = DE[b, 0] - DE[a, 0]
+    duy = DE[b, 1] - DE[a, 1]
+    dwx = DE[c, 0] - DE[a, 0]
+    dwy = DE[c, 1] - DE[a, 1]
+    second = dux * dwy - duy * dwx
+    if second > 0.0:
+        return 1
+    if second < 0.0:
+        return -1
+    return 0
+
+
+@njit
+def _ear_clip_rows(P, DE, DT, scale, poly_in, forbidden, out):
+    """ear_clip on plane rows; forbidden (n, n) bool marks diagonals that exist elsewhere and
+    is updated with the new ones. Returns the number of triangles, or -1 when no ear is left
+    (the caller then takes the slow path, which can add a Steiner vertex)."""
+    poly = poly_in.copy()
+    n = len(poly)
+    m = 0
+    while n > 3:
+        best = -1
+        for strict in range(2):
+            for i in range(n):
+                a = poly[(i - 1) % n]
+                b = poly[i]
+                c = poly[(i + 1) % n]
+                if a == c or forbidden[a, c]:
+                    continue
+                turn = _orient_rows(P, DE, DT, scale, a, b, c)
+                if turn < 0 or (strict == 0 and turn == 0):
+                    continue
+                ok = True
+                if turn > 0:
+                    for j in range(n):
+                        v = poly[j]
+                        if v == a or v == b or v == c:
+                            continue
+                        if (_orient_rows(P, DE, DT, scale, a, b, v) >= 0
+                                and _orient_rows(P, DE, DT, scale, b, c, v) >= 0
+                                and _orient_rows(P, DE, DT, scale, c, a, v) >= 0):
+                            ok = False
+                            break
+                if ok:
+                    best = i
+                    break
+            if best >= 0:
+                break
+        if best < 0:
+            return -1
+        a = poly[(best - 1) % n]
+        b = poly[best]
+        c = poly[(best + 1) % n]
+        forbidden[a, c] = True
+        forbidden[c, a] = True
+        out[m, 0] = a
+        out[m, 1] = b
+        out[m, 2] = c
+        m += 1
+        for k in range(best, n - 1):
+            poly[k] = poly[k + 1]
+        n -= 1
+    out[m, 0] = poly[0]
+    out[m, 1] = poly[1]
+    out[m, 2] = poly[2]
+    return m + 1
+
+
+def ear_clip_fast(ids, plane: PerturbedPlane, taken, adjacency, new_vertex=None):
+    """ear_clip through the compiled kernel; the same result rules. `adjacency` maps a vertex to
+    the set of vertices it shares a registered edge with (kept in step with `taken`)."""
+    rows = np.array([plane.index[v] for v in ids], dtype=np.int64)
+    n_rows = len(plane.pos)
+    forbidden = np.zeros((n_rows, n_rows), dtype=np.bool_)
+    present = {v: plane.index[v] for v in ids}
+    for v, r in present.items():
+        for w in adjacency.get(v, ()):
+            rw = present.get(w)
+            if rw is not None:
+                forbidden[r, rw] = True
+    # the polygon's own sides are not diagonals
+    out = np.empty((max(len(ids) - 2, 1), 3), dtype=np.int64)
+    count = _ear_clip_rows(plane.pos, plane.d_eps, plane.d_tau, plane.scale, rows, forbidden, out)
+    if count < 0:
+        tris = ear_clip(ids, plane, taken, new_vertex)
+    else:
+        back = {r: v for v, r in present.items()}
+        tris = [(back[int(t[0])], back[int(t[1])], back[int(t[2])]) for t in out[:count]]
+    for a, b, c in tris:
+        for p, q in ((a, b), (b, c), (c, a)):
+            key = (p, q) if p < q else (q, p)
+            if key not in taken:
+                taken.add(key)
+                adjacency.setdefault(p, set()).add(q)
+                adjacency.setdefault(q, set()).add(p)
+    return tris
