@@ -176,7 +176,8 @@ class Workpiece:
             try:
                 points, faces = boolean_faces(va, fa, vb, fb, "difference", growth=growth,
                                               b_inside_a=lambda p: self.contains(p, centre, growth))
-                cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen)
+                cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen,
+                                                     first_new_vertex=len(va) + len(vb))
             except BooleanError as exc:
                 failures.append(str(exc))
                 continue

@@ -121,6 +121,14 @@ class _Surface:
         out.discard(v)
         return out
 
+    def to_array_all(self):
+        """(len(alive), 3) faces by id, dead ones included (for kernels with an alive mask)."""
+        out = np.empty((len(self.alive), 3), dtype=np.int64)
+        out[:self.n_base] = self.base
+        for f, t in self.faces.items():
+            out[f] = t
+        return out
+
     def alive_ids(self):
         """Face ids in the order of to_array()."""
         alive = np.asarray(self.alive, dtype=np.bool_)
@@ -308,8 +316,63 @@ def _degenerate_pass(S, V, slack, work):
     return [f for f in work if S.alive[f] and _height(V, S.face(f)) <= slack]
 
 
-def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
+@njit
+def _fold_kernel(V, F, scan, alive, flat, start, items, slack):
+    """Candidate folds among faces `scan` (see _find_folds), with the CSR incidence."""
+    out = np.empty((4 * len(scan) + 4, 2), dtype=np.int64)
+    n = 0
+    for idx in range(len(scan)):
+        f = scan[idx]
+        if not alive[f] or flat[f]:
+            continue
+        for k in range(3):
+            a = F[f, k]
+            b = F[f, (k + 1) % 3]
+            c = F[f, (k + 2) % 3]
+            for j in range(start[b], start[b + 1]):
+                g = items[j]
+                if g == f or not alive[g] or flat[g]:
+                    continue
+                d = -1
+                for kk in range(3):
+                    if F[g, kk] == b and F[g, (kk + 1) % 3] == a:
+                        d = F[g, (kk + 2) % 3]
+                if d < 0:
+                    continue
+                close = True
+                for i in range(3):
+                    if abs(V[c, i] - V[d, i]) > slack:
+                        close = False
+                if close and n < len(out):
+                    out[n, 0] = f
+                    out[n, 1] = g
+                    n += 1
+    return out[:n]
+
+
+def _find_folds(S, V, slack, faces):
+    """Pairs of live faces with area, sharing an edge, whose third corners coincide within
+    slack (a flap folded back onto itself); `faces` are the ones to look around."""
+    F = S.to_array_all()
+    alive = np.asarray(S.alive, dtype=np.bool_)
+    flat = degenerate_mask(V, F, slack) if len(F) else np.zeros(0, dtype=np.bool_)
+    start, items = vertex_faces(F, len(V))
+    pairs = _fold_kernel(V, F, np.asarray(faces, dtype=np.int64), alive, flat, start, items, slack)
+    seen = set()
+    out = []
+    for f, g in pairs:
+        key = (min(f, g), max(f, g))
+        if key not in seen:
+            seen.add(key)
+            out.append((int(f), int(g)))
+    return out
+
+
+def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_vertex: int = 0) -> Mesh:
     """Remove degenerate triangles by collapses and flips (see module docstring).
+
+    first_new_vertex : faces whose vertex ids are all below it are inputs of the operation
+    (valid already) and are only looked at as neighbours.
 
     frozen : vertex ids on the open boundary of a patch (the milling fast path): their other
     faces are not in view, so no collapse touches them and no flip joins two of them.
@@ -318,22 +381,24 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None) -> Mesh:
         return mesh
     V = mesh.vertices
     slack = slack_of(V)
-    bad = np.flatnonzero(degenerate_mask(V, mesh.faces, slack))
-    if len(bad) == 0 and len(fold_pairs(V, mesh.faces, slack)) == 0:
+    F = mesh.faces
+    # only faces with a vertex the operation made can be degenerate or folded
+    scan = np.flatnonzero(F.max(axis=1) >= first_new_vertex) if first_new_vertex else np.arange(len(F))
+    bad = scan[degenerate_mask(V, F[scan], slack)]
+    S = _Surface(V, F)
+    if len(bad) == 0 and not _find_folds(S, V, slack, scan):
         return mesh
-    S = _Surface(V, mesh.faces)
     if frozen is not None:
         S.frozen = frozenset(int(v) for v in frozen)
     work = _degenerate_pass(S, V, slack, [int(f) for f in bad])
+    touched = [int(f) for f in scan]
     for _ in range(MAX_ROUNDS):
         # a flap folded back onto itself (two faces with area, on one edge, third corners at
         # one point) is not degenerate face by face: unfold it, then clean what that exposes
-        faces = S.to_array()
-        ids = S.alive_ids()
-        folds = [(ids[f], ids[g]) for f, g in fold_pairs(V, faces, slack)
-                 if _height(V, faces[f]) > slack and _height(V, faces[g]) > slack]
+        touched = [f for f in touched if S.alive[f]] + list(range(S.n_base, len(S.alive)))
+        folds = _find_folds(S, V, slack, touched)
         n_before = len(S.alive)
-        if not any([_try_unfold(S, int(f), int(g)) for f, g in folds]):
+        if not any([_try_unfold(S, f, g) for f, g in folds]):
             break
         fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
         work = _degenerate_pass(S, V, slack, work + fresh)

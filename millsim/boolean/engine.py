@@ -79,7 +79,9 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     if len(a.faces) == 0 or len(b.faces) == 0:
         return _with_empty(a, b, op)
     points, faces = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op)
-    return cleanup_stage.cleanup(Mesh(points, faces).compact())
+    n_inputs = len(a.vertices) + len(b.vertices)
+    first_new = int(np.searchsorted(np.unique(faces), n_inputs))  # ids below it survive compaction in order
+    return cleanup_stage.cleanup(Mesh(points, faces).compact(), first_new_vertex=first_new)
 
 
 def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
