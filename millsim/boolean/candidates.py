@@ -13,10 +13,23 @@ LEAF_SIZE = 48
 MAX_DEPTH = 10
 
 
+@njit
+def _face_boxes(vertices, faces, lo, hi):
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            a = vertices[faces[f, 0], k]
+            b = vertices[faces[f, 1], k]
+            c = vertices[faces[f, 2], k]
+            lo[f, k] = min(a, b, c)
+            hi[f, k] = max(a, b, c)
+
+
 def face_boxes(vertices: np.ndarray, faces: np.ndarray):
     """(m, 3) lower and (m, 3) upper corners of each face's axis-aligned box."""
-    t = vertices[faces]
-    return t.min(axis=1), t.max(axis=1)
+    lo = np.empty((len(faces), 3))
+    hi = np.empty((len(faces), 3))
+    _face_boxes(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), lo, hi)
+    return lo, hi
 
 
 def common_box(lo_a, hi_a, lo_b, hi_b):

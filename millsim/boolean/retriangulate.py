@@ -24,21 +24,30 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
     Returns dict edge -> list of crossing ids (indices into cr).
     """
     mine = np.flatnonzero(cr.kind == side)
-    groups = defaultdict(list)
-    for c in mine:
-        groups[int(cr.edge[c])].append(int(c))
+    if len(mine) == 0:
+        return {}
+    order = mine[np.lexsort((cr.t[mine], cr.edge[mine]))]
+    edges = cr.edge[order]
+    cut = np.flatnonzero(np.diff(edges)) + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [len(order)]])
+    # a group is settled by its float parameters when consecutive error intervals are apart
+    t = cr.t[order]
+    err = cr.t_err[order]
+    apart = np.concatenate([(t[1:] - err[1:]) > (t[:-1] + err[:-1]), [True]])
+    apart &= np.isfinite(err)
     out = {}
-    for e, ids in groups.items():
-        if len(ids) == 1:
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        ids = order[a:b].tolist()
+        e = int(edges[a])
+        if b - a == 1 or (apart[a:b - 1].all() and np.isfinite(err[b - 1])):
             out[e] = ids
             continue
         lo, hi = et.ends(e)
-        u = vertices[lo]
-        v = vertices[hi]
         tris = [vertices_other[faces_other[cr.face[c]]] for c in ids]
         try:
-            out[e] = order_on_edge(ids, [cr.t[c] for c in ids], [cr.t_err[c] for c in ids], u, v, tris,
-                                   side == 1, centre, s)
+            out[e] = order_on_edge(ids, [cr.t[c] for c in ids], [cr.t_err[c] for c in ids], vertices[lo],
+                                   vertices[hi], tris, side == 1, centre, s)
         except ValueError as exc:
             raise BooleanError(f"cannot order crossings on edge {e}: {exc}") from exc
     return out

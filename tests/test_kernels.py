@@ -1,0 +1,118 @@
+"""The Boolean engine's numba kernels against slow, obviously correct references."""
+import numpy as np
+import pytest
+import trimesh
+
+import naive
+from millsim.boolean import candidates
+from millsim.boolean.classify import point_in_solid
+from millsim.boolean.cleanup import zero_area_mask
+from millsim.boolean.crossings import _pair_crossings
+from millsim.boolean.topology import half_edge_status, vertex_components, vertex_faces
+from millsim.geometry.mesh import Mesh
+
+rng = np.random.default_rng(11)
+
+
+def sphere(n=2, shift=(0, 0, 0)):
+    return Mesh.from_trimesh(trimesh.creation.icosphere(n, 1.0)).transformed(translation=shift)
+
+
+def test_face_boxes_match_numpy():
+    m = sphere(3)
+    lo, hi = candidates.face_boxes(m.vertices, m.faces)
+    t = m.vertices[m.faces]
+    assert np.array_equal(lo, t.min(axis=1)) and np.array_equal(hi, t.max(axis=1))
+
+
+@pytest.mark.parametrize("shift", [(0.3, 0.2, 0.1), (1.9, 0, 0), (0, 0, 0)])
+def test_octree_pairs_match_brute_force(shift):
+    a, b = sphere(2), sphere(2, shift)
+    lo_a, hi_a = candidates.face_boxes(a.vertices, a.faces)
+    lo_b, hi_b = candidates.face_boxes(b.vertices, b.faces)
+    got = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size=8)
+    overlap = (np.all(lo_a[:, None, :] <= hi_b[None, :, :], axis=2)
+               & np.all(hi_a[:, None, :] >= lo_b[None, :, :], axis=2))
+    want = np.argwhere(overlap)
+    assert len(got) == len(np.unique(got, axis=0)), "a pair is reported twice"
+    assert np.array_equal(np.unique(got, axis=0), want)
+
+
+def test_flat_common_box_gives_each_pair_once():
+    a, b = Mesh.box([0, 0, -1], [2, 2, 0]), Mesh.box([0.5, 0.5, 0], [1, 1, 1])
+    lo_a, hi_a = candidates.face_boxes(a.vertices, a.faces)
+    lo_b, hi_b = candidates.face_boxes(b.vertices, b.faces)
+    got = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size=1)
+    assert len(got) == len(np.unique(got, axis=0))
+
+
+def _half_edge_reference(faces):
+    count = {}
+    for f in faces:
+        for k in range(3):
+            e = (int(f[k]), int(f[(k + 1) % 3]))
+            count[e] = count.get(e, 0) + 1
+    if any(c > 1 for c in count.values()):
+        return 1
+    if any((b, a) not in count for a, b in count):
+        return 2
+    return 0
+
+
+def test_half_edge_status_matches_reference():
+    m = sphere(2)
+    cases = [m.faces, m.faces[1:], np.concatenate([m.faces, m.faces[:1]]),
+             np.concatenate([m.faces[:5], m.faces[5:6, ::-1], m.faces[6:]])]
+    for faces in cases:
+        assert half_edge_status(np.ascontiguousarray(faces), len(m.vertices))[0] == _half_edge_reference(faces)
+
+
+def test_vertex_faces_and_components_match_reference():
+    a, b = sphere(1), sphere(1, (5, 0, 0))
+    faces = np.concatenate([a.faces, b.faces + len(a.vertices)])
+    n = len(a.vertices) + len(b.vertices)
+    start, items = vertex_faces(faces, n)
+    for v in range(n):
+        assert sorted(items[start[v]:start[v + 1]]) == [f for f in range(len(faces)) if v in faces[f]]
+    root = vertex_components(faces, n, np.ones(len(faces), dtype=np.bool_))
+    assert len(np.unique(root)) == 2
+    assert len(np.unique(root[:len(a.vertices)])) == 1
+
+
+def test_zero_area_mask_matches_fractions():
+    pts = rng.integers(-2, 3, size=(40, 3)).astype(float)
+    faces = rng.integers(0, 40, size=(300, 3))
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    got = zero_area_mask(pts, faces)
+    for f, flag in zip(faces, got):
+        a, b, c = pts[f]
+        collinear = all(naive.orient2d(a[list(ax)], b[list(ax)], c[list(ax)]) == 0
+                        for ax in ((0, 1), (1, 2), (2, 0)))
+        assert flag == collinear
+
+
+def test_pair_crossings_match_fraction_segment_tests():
+    """Generic random triangle pairs: 0 or 2 crossings, exactly where the Fraction test says."""
+    for _ in range(300):
+        va = rng.normal(size=(3, 3))
+        vb = rng.normal(size=(3, 3))
+        fa = np.array([[0, 1, 2]])
+        fb = np.array([[0, 1, 2]])
+        out, _, _ = _pair_crossings(va, fa, vb, fb, np.array([[0, 0]]), vb.mean(axis=0), 1)
+        want = 0
+        for (p, q, tri) in [(va[i], va[(i + 1) % 3], vb) for i in range(3)] + \
+                           [(vb[i], vb[(i + 1) % 3], va) for i in range(3)]:
+            s1, s2 = naive.orient3d(*tri, p), naive.orient3d(*tri, q)
+            if s1 * s2 < 0:
+                e = [naive.orient3d(p, q, tri[k], tri[(k + 1) % 3]) for k in range(3)]
+                want += e[0] == e[1] == e[2]
+        assert out[0, 0] == want
+
+
+def test_point_in_solid_matches_plane_test_on_convex_mesh():
+    """Ray parity against 'behind every face plane' (exact) on a convex polytope."""
+    mesh = sphere(1)
+    pts = rng.uniform(-1.2, 1.2, size=(150, 3))
+    for p in pts:
+        want = all(naive.orient3d(*mesh.vertices[f], p) < 0 for f in mesh.faces)
+        assert point_in_solid(p, False, mesh.vertices, mesh.faces, np.zeros(3), 1) == want
