@@ -64,6 +64,8 @@ class Workpiece:
         self.lo = _Grow(t.min(axis=1))
         self.hi = _Grow(t.max(axis=1))
         self.origin = mesh.vertices.min(axis=0) if len(mesh.vertices) else np.zeros(3)
+        self.box_lo = self.origin.copy()
+        self.box_hi = mesh.vertices.max(axis=0) if len(mesh.vertices) else np.zeros(3)
         self.cell = float(cell_size)
         self.grid: dict[tuple, set] = {}
         self.large: set = set()
@@ -136,9 +138,19 @@ class Workpiece:
         return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
 
     def contains(self, p, centre, s) -> bool:
-        """Is point p of the (perturbed) tool inside the workpiece? Exact ray parity, O(n)."""
-        mesh = self.mesh()
-        return classify_stage.point_in_solid(p, True, mesh.vertices, mesh.faces, centre, s)
+        """Is point p of the (perturbed) tool inside the workpiece? Exact ray parity along +x,
+        against only the faces whose boxes meet the ray's (a face off that box cannot cross it)."""
+        p = np.asarray(p, dtype=np.float64)
+        if np.any(p < self.box_lo) or np.any(p > self.box_hi):
+            return False  # material only shrinks: outside the stock's box is outside
+        end = np.array([self.box_hi[0] + 1.0, p[1], p[2]])
+        ids = self.faces_near(p, end)
+        if len(ids) == 0:
+            return False
+        faces = self.F.view[ids]
+        used, local = np.unique(faces, return_inverse=True)
+        return bool(classify_stage._ray_parity(p, end, True, self.V.view[used],
+                                                local.reshape(-1, 3).astype(np.int64), centre, s))
 
     def subtract(self, tool: Mesh) -> float:
         """Remove the closed convex solid `tool` from the workpiece; returns the volume removed."""
@@ -154,7 +166,8 @@ class Workpiece:
         s = MILLING_GROWTH
         centre = perturbation_centre(vb)
         if len(ids) == 0:
-            if self.n_faces and self.contains(vb[0], centre, s):
+            if self.n_faces and np.all(blo >= self.box_lo) and np.all(bhi <= self.box_hi) \
+                    and self.contains(vb[0], centre, s):
                 # the tool lies wholly inside material: it leaves a cavity
                 new = self.V.extend(vb)
                 self.refs.extend(np.zeros(len(vb), dtype=np.int64))
