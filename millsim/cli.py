@@ -36,7 +36,8 @@ import time
 import traceback
 from typing import Any, Callable, TextIO
 
-from millsim.errors import BooleanError, GCodeError, InputError, MillsimError
+from millsim.config import check_program_tools
+from millsim.errors import BooleanError, InputError, MillsimError
 
 __all__ = ["main", "STATS_COLUMNS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
 
@@ -167,29 +168,6 @@ class _Progress:
             self.stream.flush()
 
 
-def _check_program_tools(job, program) -> None:
-    """Every move's tool must be one of the job's tools; a program that selects none uses the only one.
-
-    Raises GCodeError naming the program file and the first line at fault.
-    """
-    seen: set[int] = set()
-    for move in program.moves:
-        tool = move.effective_tool
-        if tool in seen:
-            continue
-        seen.add(tool)
-        if tool == 0:
-            if len(job.tools) != 1:
-                raise GCodeError(
-                    f"the program moves before selecting a tool, and the job {job.file} has "
-                    f"{len(job.tools)} tools ({', '.join(f'T{t}' for t in job.tools)}): select one with T.. M6",
-                    program.filename, move.line)
-        elif tool not in job.tools:
-            raise GCodeError(f"tool T{tool} is not among the job's tools "
-                             f"({', '.join(f'T{t}' for t in job.tools)}) in {job.file}",
-                             program.filename, move.line)
-
-
 def _tool_mesh(job, number: int):
     from millsim.errors import ConfigError
 
@@ -210,7 +188,7 @@ def _cmd_check(args, status: _Status, out: TextIO, err: TextIO) -> int:
     stock = job.stock.build()
     status.stage = "parsing the program"
     program = parse_program(job.toolpath, **job.program_options())
-    _check_program_tools(job, program)
+    check_program_tools(job, program)
     status.stage = "counting the linear cuts"
     kinds = {"rapid": 0, "feed": 0, "arc": 0}
     cuts = 0

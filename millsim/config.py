@@ -63,7 +63,7 @@ from typing import Any, Mapping
 import yaml
 
 from millsim.cutter import Cutter
-from millsim.errors import ConfigError, InputError
+from millsim.errors import ConfigError, GCodeError, InputError
 
 __all__ = ["Job", "Stock", "Machine", "SimulationOptions", "OutputOptions", "load_job",
            "WORK_OFFSET_NAMES", "FrozenDict", "display_path"]
@@ -542,3 +542,26 @@ def load_job(path) -> Job:
         simulation=_simulation(r, top.get("simulation")),
         output=_output(r, top.get("output"), os.path.join(folder, "out", stem)),
     )
+
+
+def check_program_tools(job, program) -> None:
+    """Every move's tool must be one of the job's tools; a program that selects none uses the only one.
+
+    Raises GCodeError naming the program file and the first line at fault.
+    """
+    seen: set[int] = set()
+    for move in program.moves:
+        tool = move.effective_tool
+        if tool in seen:
+            continue
+        seen.add(tool)
+        if tool == 0:
+            if len(job.tools) != 1:
+                raise GCodeError(
+                    f"the program moves before selecting a tool, and the job {job.file} has "
+                    f"{len(job.tools)} tools ({', '.join(f'T{t}' for t in job.tools)}): select one with T.. M6",
+                    program.filename, move.line)
+        elif tool not in job.tools:
+            raise GCodeError(f"tool T{tool} is not among the job's tools "
+                             f"({', '.join(f'T{t}' for t in job.tools)}) in {job.file}",
+                             program.filename, move.line)

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from millsim.config import check_program_tools
 from millsim.cutter import snap_to_grid
 from millsim.errors import BooleanError, MillsimError
 from millsim.geometry.mesh import Mesh
@@ -63,13 +64,6 @@ class CutError(BooleanError):
         super().__init__(f"cut {cut} (line {line}): {message}")
         self.cut = cut
         self.line = line
-
-
-def check_program_tools(job, program) -> None:
-    """Every move's tool must be one of the job's tools; without any tool the job's only one."""
-    from millsim.cli import _check_program_tools
-
-    _check_program_tools(job, program)
 
 
 class Simulation:

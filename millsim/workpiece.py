@@ -9,13 +9,12 @@ the faces near it, not on the size of the workpiece.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
-from millsim.boolean.engine import GROWTH, boolean_faces, perturbation_centre
+from millsim.boolean.engine import boolean_faces, perturbation_centre
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
 

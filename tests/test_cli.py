@@ -7,7 +7,6 @@ import json
 import os
 import sys
 import types
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -32,32 +31,8 @@ M30
 
 
 # ---------------------------------------------------------------------------------------- the stub
-@dataclass
-class CutRecord:
-    index: int
-    line: int
-    kind: str
-    start: tuple
-    end: tuple
-    tool: int
-    triangles: int
-    vertices: int
-    volume: float
-    removed: float
-    ms: float
-
-
-@dataclass
-class Summary:
-    cuts: int
-    air_moves: int
-    triangles_final: int
-    triangles_peak: int
-    volume_initial: float
-    volume_final: float
-    removed: float
-    seconds: float
-    warnings: list = field(default_factory=list)
+# the real record types; only the Simulation itself is faked below
+from millsim.sim import CutRecord, Summary  # noqa: E402
 
 
 class FakeSimulation:

@@ -45,15 +45,13 @@ def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vb
     """Inside (1) / outside (0) label of each endpoint of a crossed edge, from the face that edge
     crosses first as seen from the endpoint."""
     labels = {}
-    nb = 1 if side == 1 else 3
+    nb = 1 if side == 1 else 3  # the perturbed points: B's face (3) or B's vertex (1)
     for e, seq in seqs.items():
         for end, c in ((0, seq[0]), (1, seq[-1])):
             v = int(et.ends(e)[end])
             g = faces_other[cr.face[c]]
-            if side == 0:
-                sign = orient3d_sos(vertices_other[g[0]], vertices_other[g[1]], vertices_other[g[2]], vertices[v], 3, centre, s)
-            else:
-                sign = orient3d_sos(vertices_other[g[0]], vertices_other[g[1]], vertices_other[g[2]], vertices[v], 1, centre, s)
+            sign = orient3d_sos(vertices_other[g[0]], vertices_other[g[1]], vertices_other[g[2]], vertices[v],
+                                nb, centre, s)
             lab = 1 if sign < 0 else 0
             gid = vbase + v
             if labels.get(gid, lab) != lab:

@@ -6,6 +6,7 @@ whole mesh. The kernels are O(n) counting passes.
 """
 import numpy as np
 
+from millsim.geometry.check import _find  # the one compiled union-find root finder
 from millsim.jit import njit
 
 
@@ -79,14 +80,6 @@ def half_edge_status(faces, n_vertices):
     if missing:
         return 2, missing
     return 0, 0
-
-
-@njit
-def _find(parent, i):
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]
-        i = parent[i]
-    return i
 
 
 @njit
