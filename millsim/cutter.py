@@ -45,6 +45,14 @@ GRID_BITS = 20
 GRID = 2.0 ** -GRID_BITS
 
 DEFAULT_SEGMENTS = 32
+#: Angular phase of every ring, in segments. A whole or half segment would make the cutter
+#: mirror-symmetric about vertical planes through its axis (x-z and y-z among them); then two
+#: placements mirrored about a plane (neighbouring raster rows, a pass and its return) have
+#: every edge that crosses the mirror plane meet its mirror image exactly, thousands of exact
+#: edge-edge degeneracies a cut. An irrational-looking phase leaves no such mirror plane; the
+#: cutter is as round as before (the deviation bound does not depend on the phase).
+PHASE = 0.3819660112501051  # 2 - golden ratio
+
 #: Above this the tessellation is pointless for milling and meshes grow past a million triangles.
 MAX_SEGMENTS = 1024
 #: The smallest chord tolerance: 64 grid steps, so convexity margins dwarf the snapping error.
@@ -254,7 +262,7 @@ class _Layout:
         for i in range(len(shifts) - 2, -1, -1):  # at most a factor 2 between neighbours
             shifts[i] = min(shifts[i], shifts[i + 1] + 1)
         counts = [segments >> k for k in shifts]
-        offsets = [0.0]
+        offsets = [PHASE * 2 * math.pi / segments]
         for i in range(1, len(rings)):
             same = counts[i] == counts[i - 1]
             offsets.append(offsets[-1] + (math.pi / counts[i - 1] if same else 0.0))

@@ -22,6 +22,11 @@ from millsim.errors import BooleanError, MillsimError
 from millsim.geometry.mesh import Mesh
 from millsim.sweep import prepare
 from millsim.tolerance import is_strict
+
+#: Removals up to this volume (mm^3, a cube of 1 um side) are rounding, not material: a sweep
+#: that touches surfaces an earlier sweep cut trims what rounding left of them. They still change
+#: the mesh, but they raise no warning (a rapid move "cutting") and do not count as touching the stock.
+MATERIAL_VOLUME = 1e-9
 from millsim.toolpath import linearize, parse_program
 from millsim.workpiece import Workpiece
 
@@ -133,7 +138,7 @@ class Simulation:
             ms = 1000.0 * (time.perf_counter() - t0)
             if removed == 0.0:
                 summary.air_moves += 1
-            elif kind == "rapid" and removed > 0:
+            elif kind == "rapid" and removed > MATERIAL_VOLUME:
                 summary.warnings.append((line, f"rapid move removes {removed:.6g} mm^3 of material"))
             if wp.n_faces > job.simulation.max_triangles:
                 raise CutError(f"workpiece exceeds simulation.max_triangles ({wp.n_faces} > "
@@ -152,7 +157,7 @@ class Simulation:
                                tool, wp.n_faces, wp.n_vertices, wp.volume, removed, ms)
             if on_cut is not None:
                 on_cut(record)
-        if summary.cuts and summary.removed == 0.0:
+        if summary.cuts and summary.removed <= MATERIAL_VOLUME:
             summary.warnings.append((0, "the program never touches the stock"))
         summary.triangles_final = wp.n_faces
         summary.volume_final = wp.volume

@@ -71,10 +71,6 @@ def test_repeated_pass_same_depth(tmp_path):
     assert mesh.volume == pytest.approx(manifold_volume(sim, records), rel=1e-9)
 
 
-@pytest.mark.xfail(reason="open (issue 3): the demo job stops with a BooleanError (cut 24 when last "
-                   "measured): crossing points rounded in earlier cuts lie within rounding of the "
-                   "new sweep's faces",
-                   strict=False)
 def test_demo_job_runs_clean():
     import os
 
