@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from millsim.boolean import candidates as candidates_stage
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean.engine import boolean_faces, perturbation_centre
@@ -193,7 +194,7 @@ class Workpiece:
             except BooleanError as exc:
                 failures.append(str(exc))
                 continue
-            problem = _patch_problem(cleaned_mesh, boundary, len(va))
+            problem = _patch_problem(cleaned_mesh, boundary, len(va), fa)
             if problem is None:
                 break
             failures.append(problem)
@@ -270,11 +271,12 @@ def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
     return np.sort(key[~np.isin(twin, key)])
 
 
-def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int):
+def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np.ndarray):
     """Why the cut patch is not a valid replacement, or None: it must keep the patch's open
-    boundary exactly, repeat no directed edge, and have no zero-area triangles and no
-    self-intersections (checked exactly)."""
-    from millsim.geometry.check import check
+    boundary exactly, repeat no directed edge, and the faces the cut made must have no zero
+    area and cross no face of the patch (checked exactly). Faces the cut kept as they were were
+    valid before and are not re-tested against each other."""
+    from millsim.geometry.check import _improper_flags, _projection_axes
 
     faces = mesh.faces
     if len(faces) == 0:
@@ -290,7 +292,32 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int):
     old = (boundary // max(n_patch, 1)) * np.int64(n) + boundary % max(n_patch, 1)
     if not np.array_equal(open_now, np.sort(old)):
         return "the patch boundary changed"
-    report = check(mesh.compact())
-    if report.zero_area or report.self_intersections:
-        return report.summary()
-    return None
+    fresh = np.flatnonzero(~np.isin(_face_keys(faces, n), _face_keys(old_faces, n)))
+    if len(fresh) == 0:
+        return None
+    V = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    axis = _projection_axes(V, faces)
+    zero = int(np.count_nonzero(axis[fresh] < 0))
+    lo, hi = candidates_stage.face_boxes(V, faces)
+    pairs = candidates_stage.candidate_pairs(lo[fresh], hi[fresh], lo, hi)
+    pairs[:, 0] = fresh[pairs[:, 0]]
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    pairs = np.unique(np.sort(pairs, axis=1), axis=0) if len(pairs) else pairs.reshape(0, 2)
+    bad = pairs[_improper_flags(V, faces, axis, np.ascontiguousarray(pairs)).view(np.bool_)]
+    if zero == 0 and len(bad) == 0:
+        return None
+    shown = ", ".join(f"{a}-{b}" for a, b in bad[:3]) + (", ..." if len(bad) > 3 else "")
+    return (f"{zero} zero-area faces and {len(bad)} self-intersecting face pairs among the "
+            f"{len(fresh)} faces the cut made" + (f" ({shown})" if len(bad) else ""))
+
+
+def _face_keys(faces: np.ndarray, n: int) -> np.ndarray:
+    """One int64 per face, the same for the three rotations of its corner order."""
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    r = np.argmin(faces, axis=1)
+    rows = np.arange(len(faces))
+    a = faces[rows, r]
+    b = faces[rows, (r + 1) % 3]
+    c = faces[rows, (r + 2) % 3]
+    return (a * np.int64(n) + b) * np.int64(n) + c

@@ -73,9 +73,9 @@ def test_box_pairs_between_match_brute_force(kind):
 
 
 @pytest.mark.parametrize("kind", ["uniform", "integer", "cluster"])
-def test_nested_grids_for_crowded_cells(kind, monkeypatch):
-    """With a tiny crowding threshold many cells get nested grids, down to MAX_DEPTH."""
-    monkeypatch.setattr(spatial, "DENSE_RUN", 6)
+def test_deep_octrees_with_tiny_leaves(kind, monkeypatch):
+    """With tiny leaves the octree splits down to MAX_DEPTH; each pair still comes out once."""
+    monkeypatch.setattr(spatial, "LEAF_SIZE", 2)
     lo, hi = random_boxes(kind, 150)
     assert as_set(spatial.box_pairs(lo, hi)) == naive.box_pairs(lo, hi)
     lo_b, hi_b = random_boxes(kind, 100)
@@ -89,9 +89,9 @@ def test_between_a_set_and_itself_includes_the_diagonal():
     assert pairs == within | {(j, i) for i, j in within} | {(i, i) for i in range(100)}
 
 
-def test_unpacked_path_is_taken_and_correct():
-    # points spread over 2**20 cells with 2**11 boxes: a cell code and a box index do not fit
-    # in one 64-bit word together, so the codes are argsorted instead
+def test_identical_boxes_that_no_split_separates():
+    # 1,024 pairs of identical point boxes spread over the unit cube, plus two at its corners:
+    # the octree cannot separate a duplicate and must report each pair once
     lo = rng.uniform(0, 1, (2048, 3))
     lo[0] = 0.0
     lo[1] = 1.0

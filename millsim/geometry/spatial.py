@@ -1,38 +1,24 @@
 """Candidate pairs of triangles: all pairs whose closed axis-aligned bounding boxes overlap.
 
-A uniform grid kept as a sorted list: every box is entered in each grid cell it overlaps, the
-(cell, box) references are sorted by the Morton code of the cell (one radix-friendly sort of
-packed 64-bit words when cell code and box index fit together, an argsort otherwise), and the
-boxes sharing a cell are tested against each other. A pair of overlapping boxes is reported only
-by the cell holding the lower corner of the intersection of the two boxes (its *reference point*),
-so every pair comes out exactly once without a set of pairs: the cell of a coordinate is a
-monotone function of it, so that cell is one both boxes were entered in. Morton order keeps the
-work, and the pairs it writes, spatially coherent, which the exact tests downstream rely on for
-cache locality.
-
-Why a grid and not a BVH: meshes here are surfaces of fairly even triangle size, where a grid
-needs no tree and touches each box a handful of times. The cell edge is twice the median box
-extent, doubled while the total number of references exceeds a budget, so a few long triangles
-(stock faces) cannot blow it up; a cell crowded by a cluster of small boxes (fine detail in a
-coarse part) gets a finer grid of its own, so a cluster cannot make the work quadratic either.
+An octree over the common box of the two sets (seed paper section 2.1.1): a node is split at its
+centre while it holds more than `LEAF_SIZE` boxes and is shallower than `MAX_DEPTH`; the boxes of
+a leaf are tested pairwise. A pair is reported only by the leaf that owns the lower corner of the
+intersection of its two boxes (cells are half-open, closed at the root's upper faces), so every
+pair comes out exactly once without a set of pairs. Large boxes overlap every child: a split
+that would leave the fullest child with nearly all of a node's boxes is not made, so a few long
+triangles (stock faces) among many small ones (cut detail) cannot make the work quadratic.
+The engine (`millsim.boolean.candidates`) and the checker (`millsim.geometry.check`) share it.
 
 Boxes are closed: boxes that only touch (a shared face, edge or corner) do overlap, since
 triangles touching at a point must be tested.
 """
 import numpy as np
-from numba import prange
 
 from millsim.errors import InputError
 from millsim.jit import njit
 
-AXIS_BITS = 20  # at most 2**20 cells along each axis: a Morton code fits in 60 bits
-MAX_RESOLUTION = 1 << AXIS_BITS
-REFERENCE_BUDGET = 8  # average cell references per box before the cells are made coarser
-DENSE_RUN = 48  # boxes in one cell beyond which that cell gets a finer grid of its own (this also
-#                bounds the candidate flags to REFERENCE_BUDGET * DENSE_RUN / 2 bytes a box)
-MAX_DEPTH = 4  # nested grids at most this deep (identical boxes cannot be separated by any grid)
-CELL_FACTOR = 2.0  # cell edge / median box extent: ~2.5 references per box on a fine surface mesh,
-#                    the fastest setting measured on a 1.3 M-face icosphere (0.7 .. 3 tried)
+LEAF_SIZE = 48
+MAX_DEPTH = 10
 
 
 def triangle_boxes(vertices: np.ndarray, faces: np.ndarray):
@@ -44,19 +30,22 @@ def triangle_boxes(vertices: np.ndarray, faces: np.ndarray):
     faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
     if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise InputError(f"face indices must lie in [0, {len(vertices)})")
-    return _triangle_boxes(vertices, faces)
+    lo = np.empty((len(faces), 3))
+    hi = np.empty((len(faces), 3))
+    _face_boxes(vertices, faces, lo, hi)
+    return lo, hi
 
 
 def box_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """All pairs of boxes of one set whose closed boxes overlap.
 
-    lo, hi : (m, 3) float64 corners  ->  (k, 2) int64 pairs (i, j), i < j, each pair once,
-    in a spatially coherent order
+    lo, hi : (m, 3) float64 corners  ->  (k, 2) int64 pairs (i, j), i < j, each pair once
     """
     lo, hi = _as_boxes(lo, hi)
     if len(lo) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    return _grid_pairs(lo, hi, 0, 0)
+    pairs = octree_pairs(lo, hi, lo, hi, LEAF_SIZE, MAX_DEPTH)
+    return pairs[pairs[:, 0] < pairs[:, 1]]
 
 
 def box_pairs_between(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray) -> np.ndarray:
@@ -66,11 +55,7 @@ def box_pairs_between(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b
     """
     lo_a, hi_a = _as_boxes(lo_a, hi_a)
     lo_b, hi_b = _as_boxes(lo_b, hi_b)
-    if len(lo_a) == 0 or len(lo_b) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    pairs = _grid_pairs(np.concatenate([lo_a, lo_b]), np.concatenate([hi_a, hi_b]), len(lo_a), 0)
-    pairs[:, 1] -= len(lo_a)
-    return pairs
+    return octree_pairs(lo_a, hi_a, lo_b, hi_b, LEAF_SIZE, MAX_DEPTH)
 
 
 def triangle_pairs(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -83,7 +68,24 @@ def triangle_pairs_between(vertices_a, faces_a, vertices_b, faces_b) -> np.ndarr
     return box_pairs_between(*triangle_boxes(vertices_a, faces_a), *triangle_boxes(vertices_b, faces_b))
 
 
-# ------------------------------------------------------------------ grid set-up (Python)
+def octree_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size: int, max_depth: int) -> np.ndarray:
+    """(k, 2) int64 pairs (box of A, box of B) whose closed boxes overlap, each pair once.
+    Only boxes meeting the common box of the two sets take part.
+
+    lo_a, hi_a : (ma, 3) float64;  lo_b, hi_b : (mb, 3) float64 (not validated here)
+    """
+    if len(lo_a) == 0 or len(lo_b) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    box_lo = np.maximum(lo_a.min(axis=0), lo_b.min(axis=0))
+    box_hi = np.minimum(hi_a.max(axis=0), hi_b.max(axis=0))
+    if np.any(box_lo > box_hi):
+        return np.zeros((0, 2), dtype=np.int64)
+    a_ids = np.flatnonzero(np.all(lo_a <= box_hi, axis=1) & np.all(hi_a >= box_lo, axis=1))
+    b_ids = np.flatnonzero(np.all(lo_b <= box_hi, axis=1) & np.all(hi_b >= box_lo, axis=1))
+    if len(a_ids) == 0 or len(b_ids) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo.astype(np.float64),
+                         box_hi.astype(np.float64), leaf_size, max_depth)
 
 
 def _as_boxes(lo, hi):
@@ -98,314 +100,156 @@ def _as_boxes(lo, hi):
     return lo, hi
 
 
-def _grid_pairs(lo: np.ndarray, hi: np.ndarray, split: int, depth: int) -> np.ndarray:
-    """Pairs (i, j), i < j, of overlapping boxes; with split > 0, only those with i < split <= j."""
-    m = len(lo)
-    origin = lo.min(axis=0)
-    span = float((hi.max(axis=0) - origin).max())
-    cell = CELL_FACTOR * float(np.median((hi - lo).max(axis=1)))
-    # never finer than the resolution allows, and something positive for boxes that are points
-    cell = max(cell, span / (MAX_RESOLUTION - 1), float(np.finfo(np.float64).tiny))
-    if span == 0.0:
-        cell = 1.0
-    budget = REFERENCE_BUDGET * m + 1024
-    while True:
-        inv = 1.0 / cell
-        counts = _reference_counts(lo, hi, origin, inv, budget + 1)
-        if counts.sum() <= budget:
-            break
-        cell *= 2.0
-    cells = min(int(np.floor(span * inv)) + 1, MAX_RESOLUTION)
-    code_bits = 3 * max(1, (cells - 1).bit_length())
-    box_bits = np.uint64(max(1, (m - 1).bit_length()))
-    packs = code_bits + int(box_bits) <= 64
-    # renumber the boxes in Morton order of their lower corner: the pair tests then read nearby
-    # memory, and the references below come out nearly sorted
-    if packs:
-        order = _unpack(np.sort(_packed_corners(lo, origin, inv, box_bits)), box_bits)[1]
-    else:
-        order = np.argsort(_corner_codes(lo, origin, inv), kind="stable")
-    lo = lo[order]
-    hi = hi[order]
-    counts = counts[order]
-    starts = np.zeros(m + 1, dtype=np.int64)
-    np.cumsum(counts, out=starts[1:])
-    if packs:
-        codes, boxes = _unpack(np.sort(_packed_references(lo, hi, origin, inv, starts, box_bits)), box_bits)
-    else:  # too many cells and boxes to pack in one word: sort the codes, carry the boxes along
-        codes, boxes = _references(lo, hi, origin, inv, starts)
-        by_code = np.argsort(codes, kind="stable")
-        codes, boxes = codes[by_code], boxes[by_code]
-    run_starts = _run_starts(codes)
-    dense = np.diff(run_starts) > DENSE_RUN
-    if depth >= MAX_DEPTH:
-        dense[:] = False
-    hits, found = _test_runs(lo, hi, origin, inv, codes, boxes, run_starts, order, split, dense)
-    pair_starts = np.zeros(len(found) + 1, dtype=np.int64)
-    np.cumsum(found, out=pair_starts[1:])
-    pairs = _fill_pairs(boxes, run_starts, order, split, hits, pair_starts, dense)
-    if not dense.any():
-        return pairs
-    # crowded cells (a cluster of small boxes among larger ones): each gets a finer grid of its
-    # own, and keeps the pairs whose reference point lies in it
-    more = [pairs]
-    for u in np.flatnonzero(dense):
-        ids = boxes[run_starts[u]:run_starts[u + 1]]
-        if split > 0:
-            in_a = order[ids] < split
-            ids = np.concatenate([ids[in_a], ids[~in_a]])
-            sub_split = int(in_a.sum())
-            if sub_split in (0, len(ids)):
-                continue
-        else:
-            sub_split = 0
-        local = _grid_pairs(lo[ids], hi[ids], sub_split, depth + 1)
-        local = ids[local]
-        keep = _in_reference_cell(lo, origin, inv, codes[run_starts[u]], local)
-        found_here = order[local[keep]]
-        more.append(np.column_stack([found_here.min(axis=1), found_here.max(axis=1)]))
-    return np.concatenate(more)
-
-
 # ------------------------------------------------------------------ kernels
 
 
 @njit
-def _triangle_boxes(vertices, faces):
-    m = faces.shape[0]
-    lo = np.empty((m, 3))
-    hi = np.empty((m, 3))
-    for f in range(m):
+def _face_boxes(vertices, faces, lo, hi):
+    for f in range(faces.shape[0]):
         for k in range(3):
             a = vertices[faces[f, 0], k]
             b = vertices[faces[f, 1], k]
             c = vertices[faces[f, 2], k]
-            lo[f, k] = min(a, min(b, c))
-            hi[f, k] = max(a, max(b, c))
+            lo[f, k] = min(a, b, c)
+            hi[f, k] = max(a, b, c)
+
+
+def face_boxes(vertices: np.ndarray, faces: np.ndarray):
+    """(m, 3) lower and (m, 3) upper corners of each face's axis-aligned box."""
+    lo = np.empty((len(faces), 3))
+    hi = np.empty((len(faces), 3))
+    _face_boxes(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), lo, hi)
     return lo, hi
 
 
 @njit
-def _cell(x, origin, inv):
-    c = np.floor((x - origin) * inv)
-    if c < 0.0:
-        return 0
-    if c > MAX_RESOLUTION - 1:
-        return MAX_RESOLUTION - 1
-    return int(c)
-
-
-@njit
-def _spread(x):
-    """Bits of a 20-bit cell index spread to every third bit (Morton interleave)."""
-    x = np.uint64(x) & np.uint64(0x1FFFFF)
-    x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
-    x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
-    x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
-    x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
-    x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
-    return x
-
-
-@njit
-def _code(ix, iy, iz):
-    return _spread(ix) | (_spread(iy) << np.uint64(1)) | (_spread(iz) << np.uint64(2))
-
-
-@njit
-def _reference_counts(lo, hi, origin, inv, cap):
-    """Cells each box overlaps, each count capped at `cap` (the caller only compares the sum)."""
-    m = lo.shape[0]
-    counts = np.empty(m, dtype=np.int64)
-    for i in range(m):
-        n = 1
-        for k in range(3):
-            n *= _cell(hi[i, k], origin[k], inv) - _cell(lo[i, k], origin[k], inv) + 1
-        counts[i] = min(n, cap)
-    return counts
-
-
-@njit
-def _packed_corners(lo, origin, inv, box_bits):
-    """(m,) uint64 words (Morton code of the cell of the lower corner << box_bits) | box."""
-    m = lo.shape[0]
-    packed = np.empty(m, dtype=np.uint64)
-    for i in range(m):
-        code = _code(_cell(lo[i, 0], origin[0], inv), _cell(lo[i, 1], origin[1], inv),
-                     _cell(lo[i, 2], origin[2], inv))
-        packed[i] = (code << box_bits) | np.uint64(i)
-    return packed
-
-
-@njit
-def _corner_codes(lo, origin, inv):
-    """(m,) uint64 Morton codes of the cells of the lower corners."""
-    m = lo.shape[0]
-    codes = np.empty(m, dtype=np.uint64)
-    for i in range(m):
-        codes[i] = _code(_cell(lo[i, 0], origin[0], inv), _cell(lo[i, 1], origin[1], inv),
-                         _cell(lo[i, 2], origin[2], inv))
-    return codes
-
-
-@njit
-def _packed_references(lo, hi, origin, inv, starts, box_bits):
-    """(r,) uint64 words (Morton code of the cell << box_bits) | box, one per (cell, box)."""
-    m = lo.shape[0]
-    packed = np.empty(starts[m], dtype=np.uint64)
-    for i in range(m):
-        r = starts[i]
-        x0 = _cell(lo[i, 0], origin[0], inv)
-        y0 = _cell(lo[i, 1], origin[1], inv)
-        z0 = _cell(lo[i, 2], origin[2], inv)
-        x1 = _cell(hi[i, 0], origin[0], inv)
-        y1 = _cell(hi[i, 1], origin[1], inv)
-        z1 = _cell(hi[i, 2], origin[2], inv)
-        for iz in range(z0, z1 + 1):
-            for iy in range(y0, y1 + 1):
-                for ix in range(x0, x1 + 1):
-                    packed[r] = (_code(ix, iy, iz) << box_bits) | np.uint64(i)
-                    r += 1
-    return packed
-
-
-@njit
-def _unpack(packed, box_bits):
-    r = packed.shape[0]
-    codes = np.empty(r, dtype=np.uint64)
-    boxes = np.empty(r, dtype=np.int64)
-    mask = (np.uint64(1) << box_bits) - np.uint64(1)
-    for k in range(r):
-        codes[k] = packed[k] >> box_bits
-        boxes[k] = np.int64(packed[k] & mask)
-    return codes, boxes
-
-
-@njit
-def _references(lo, hi, origin, inv, starts):
-    """Unsorted (cell code, box) references: codes (r,) uint64, boxes (r,) int64."""
-    m = lo.shape[0]
-    codes = np.empty(starts[m], dtype=np.uint64)
-    boxes = np.empty(starts[m], dtype=np.int64)
-    for i in range(m):
-        r = starts[i]
-        x0 = _cell(lo[i, 0], origin[0], inv)
-        y0 = _cell(lo[i, 1], origin[1], inv)
-        z0 = _cell(lo[i, 2], origin[2], inv)
-        x1 = _cell(hi[i, 0], origin[0], inv)
-        y1 = _cell(hi[i, 1], origin[1], inv)
-        z1 = _cell(hi[i, 2], origin[2], inv)
-        for iz in range(z0, z1 + 1):
-            for iy in range(y0, y1 + 1):
-                for ix in range(x0, x1 + 1):
-                    codes[r] = _code(ix, iy, iz)
-                    boxes[r] = i
-                    r += 1
-    return codes, boxes
-
-
-@njit
-def _run_starts(codes):
-    """Start of every run of equal codes, and the end: (runs + 1,) int64."""
-    r = codes.shape[0]
-    n = 1
-    for k in range(1, r):
-        if codes[k] != codes[k - 1]:
-            n += 1
-    starts = np.empty(n + 1, dtype=np.int64)
-    starts[0] = 0
-    n = 1
-    for k in range(1, r):
-        if codes[k] != codes[k - 1]:
-            starts[n] = k
-            n += 1
-    starts[n] = r
-    return starts
-
-
-@njit
-def _reports(lo, hi, origin, inv, code, i, j, order, split):
-    """True when boxes i, j overlap and `code` is the cell of their reference point."""
-    if split > 0 and (order[i] < split) == (order[j] < split):
-        return False
+def _owned(p, lo, hi, root_hi):
+    # A point belongs to the half-open cell [lo, hi), closed at the root's upper faces.
     for k in range(3):
-        if lo[i, k] > hi[j, k] or lo[j, k] > hi[i, k]:
+        if p[k] < lo[k]:
             return False
-    rx = _cell(max(lo[i, 0], lo[j, 0]), origin[0], inv)
-    ry = _cell(max(lo[i, 1], lo[j, 1]), origin[1], inv)
-    rz = _cell(max(lo[i, 2], lo[j, 2]), origin[2], inv)
-    return _code(rx, ry, rz) == code
+        if p[k] >= hi[k] and hi[k] != root_hi[k]:
+            return False
+    return True
 
 
 @njit
-def _candidate_offsets(run_starts, dense):
-    """Where each run's L (L - 1) / 2 candidate pairs start in the flat list of all of them
-    (dense runs, handled by a finer grid, have none here)."""
-    runs = run_starts.shape[0] - 1
-    offsets = np.empty(runs + 1, dtype=np.int64)
-    offsets[0] = 0
-    for u in range(runs):
-        size = 0 if dense[u] else run_starts[u + 1] - run_starts[u]
-        offsets[u + 1] = offsets[u] + size * (size - 1) // 2
-    return offsets
-
-
-@njit(parallel=True)
-def _test_runs(lo, hi, origin, inv, codes, boxes, run_starts, order, split, dense):
-    """Test every candidate pair of every run once: hits (sum of L (L - 1) / 2,) uint8 flags in
-    run order, and the number of pairs each run reports (runs,) int64."""
-    runs = run_starts.shape[0] - 1
-    offsets = _candidate_offsets(run_starts, dense)
-    hits = np.zeros(offsets[runs], dtype=np.uint8)
-    found = np.zeros(runs, dtype=np.int64)
-    for u in prange(runs):
-        if dense[u]:
-            continue
-        n = 0
-        t = offsets[u]
-        code = codes[run_starts[u]]
-        for r in range(run_starts[u], run_starts[u + 1]):
-            for s in range(r + 1, run_starts[u + 1]):
-                if _reports(lo, hi, origin, inv, code, boxes[r], boxes[s], order, split):
-                    hits[t] = 1
-                    n += 1
-                t += 1
-        found[u] = n
-    return hits, found
-
-
-@njit(parallel=True)
-def _fill_pairs(boxes, run_starts, order, split, hits, pair_starts, dense):
-    """The reported pairs in original box numbers: (i, j), i < j (with split: i in A, j in B)."""
-    runs = run_starts.shape[0] - 1
-    pairs = np.empty((pair_starts[runs], 2), dtype=np.int64)
-    offsets = _candidate_offsets(run_starts, dense)
-    for u in prange(runs):
-        if pair_starts[u + 1] == pair_starts[u]:
-            continue
-        n = pair_starts[u]
-        t = offsets[u]
-        for r in range(run_starts[u], run_starts[u + 1]):
-            for s in range(r + 1, run_starts[u + 1]):
-                if hits[t]:
-                    i = order[boxes[r]]
-                    j = order[boxes[s]]
-                    pairs[n, 0] = min(i, j)
-                    pairs[n, 1] = max(i, j)
-                    n += 1
-                t += 1
-    return pairs
+def _count_in_child(flo, fhi, ids, lo, hi, mid, child):
+    """How many of the faces `ids` meet the given child of the node [lo, hi] split at mid."""
+    cnt = 0
+    for i in range(len(ids)):
+        f = ids[i]
+        inside = True
+        for k in range(3):
+            if lo[k] < mid[k] < hi[k]:
+                c_lo = mid[k] if (child >> k) & 1 else lo[k]
+                c_hi = hi[k] if (child >> k) & 1 else mid[k]
+                if flo[f, k] > c_hi or fhi[f, k] < c_lo:
+                    inside = False
+                    break
+        if inside:
+            cnt += 1
+    return cnt
 
 
 @njit
-def _in_reference_cell(lo, origin, inv, code, pairs):
-    """Which overlapping pairs (k, 2) have their reference point in the cell `code`: (k,) bool."""
-    keep = np.empty(pairs.shape[0], dtype=np.bool_)
-    for r in range(pairs.shape[0]):
-        i = pairs[r, 0]
-        j = pairs[r, 1]
-        rx = _cell(max(lo[i, 0], lo[j, 0]), origin[0], inv)
-        ry = _cell(max(lo[i, 1], lo[j, 1]), origin[1], inv)
-        rz = _cell(max(lo[i, 2], lo[j, 2]), origin[2], inv)
-        keep[r] = _code(rx, ry, rz) == code
-    return keep
+def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth):
+    cap = 1024
+    out = np.empty((cap, 2), dtype=np.int64)
+    n_out = 0
+    stack_lo = [root_lo.copy()]
+    stack_hi = [root_hi.copy()]
+    stack_depth = [0]
+    stack_a = [a_ids.copy()]
+    stack_b = [b_ids.copy()]
+    corner = np.empty(3)
+    while len(stack_lo) > 0:
+        lo = stack_lo.pop()
+        hi = stack_hi.pop()
+        depth = stack_depth.pop()
+        la = stack_a.pop()
+        lb = stack_b.pop()
+        if len(la) == 0 or len(lb) == 0:
+            continue
+        is_leaf = len(la) + len(lb) <= leaf_size or depth >= max_depth
+        if not is_leaf:
+            # large triangles overlap every child: when a split would not separate the node's
+            # triangles (the fullest child keeps nearly all of them), it only multiplies work
+            mid = 0.5 * (lo + hi)
+            fullest = 0
+            for child in range(8):
+                cnt = _count_in_child(alo, ahi, la, lo, hi, mid, child) + _count_in_child(blo, bhi, lb, lo, hi, mid, child)
+                if cnt > fullest:
+                    fullest = cnt
+            if fullest * 10 >= 9 * (len(la) + len(lb)):
+                is_leaf = True
+        if is_leaf:
+            for i in range(len(la)):
+                fa = la[i]
+                for j in range(len(lb)):
+                    fb = lb[j]
+                    overlap = True
+                    for k in range(3):
+                        if alo[fa, k] > bhi[fb, k] or blo[fb, k] > ahi[fa, k]:
+                            overlap = False
+                            break
+                    if not overlap:
+                        continue
+                    for k in range(3):
+                        corner[k] = max(alo[fa, k], blo[fb, k])
+                    if not _owned(corner, lo, hi, root_hi):
+                        continue
+                    if n_out == cap:
+                        cap *= 2
+                        grown = np.empty((cap, 2), dtype=np.int64)
+                        grown[:n_out] = out[:n_out]
+                        out = grown
+                    out[n_out, 0] = fa
+                    out[n_out, 1] = fb
+                    n_out += 1
+            continue
+        mid = 0.5 * (lo + hi)
+        for child in range(8):
+            # an axis without room to split (zero or one-ulp extent) keeps one child, so that
+            # the half-open ownership rule still gives every point exactly one cell
+            skip = False
+            for k in range(3):
+                if (child >> k) & 1 and not (lo[k] < mid[k] < hi[k]):
+                    skip = True
+            if skip:
+                continue
+            clo = lo.copy()
+            chi = hi.copy()
+            for k in range(3):
+                if not (lo[k] < mid[k] < hi[k]):
+                    continue
+                if (child >> k) & 1:
+                    clo[k] = mid[k]
+                else:
+                    chi[k] = mid[k]
+            sel_a = np.empty(len(la), dtype=np.int64)
+            na = 0
+            for i in range(len(la)):
+                f = la[i]
+                if (alo[f, 0] <= chi[0] and ahi[f, 0] >= clo[0] and alo[f, 1] <= chi[1]
+                        and ahi[f, 1] >= clo[1] and alo[f, 2] <= chi[2] and ahi[f, 2] >= clo[2]):
+                    sel_a[na] = f
+                    na += 1
+            if na == 0:
+                continue
+            sel_b = np.empty(len(lb), dtype=np.int64)
+            nb = 0
+            for i in range(len(lb)):
+                f = lb[i]
+                if (blo[f, 0] <= chi[0] and bhi[f, 0] >= clo[0] and blo[f, 1] <= chi[1]
+                        and bhi[f, 1] >= clo[1] and blo[f, 2] <= chi[2] and bhi[f, 2] >= clo[2]):
+                    sel_b[nb] = f
+                    nb += 1
+            if nb == 0:
+                continue
+            stack_lo.append(clo)
+            stack_hi.append(chi)
+            stack_depth.append(depth + 1)
+            stack_a.append(sel_a[:na].copy())
+            stack_b.append(sel_b[:nb].copy())
+    return out[:n_out]
