@@ -50,7 +50,7 @@ STATS_COLUMNS = ("cut", "line", "kind", "x0", "y0", "z0", "x1", "y1", "z1",
                  "triangles", "vertices", "volume", "removed", "ms")
 
 _SUMMARY_FIELDS = ("cuts", "air_moves", "triangles_final", "triangles_peak", "volume_initial",
-                   "volume_final", "removed", "seconds")
+                   "volume_final", "removed", "seconds", "nudged_cuts")
 _PROGRESS_INTERVAL = 0.1  # s between progress redraws
 
 

@@ -60,6 +60,7 @@ class Summary:
     seconds: float = 0.0
     warnings: list = field(default_factory=list)
     final_check: str = ""
+    nudged_cuts: int = 0  # cuts made with the sweep moved by a few grid steps (workpiece.NUDGES)
 
 
 class CutError(BooleanError):
@@ -160,6 +161,7 @@ class Simulation:
         if summary.cuts and summary.removed <= MATERIAL_VOLUME:
             summary.warnings.append((0, "the program never touches the stock"))
         summary.triangles_final = wp.n_faces
+        summary.nudged_cuts = wp.nudged
         summary.volume_final = wp.volume
         summary.seconds = time.perf_counter() - start
         # The engine promises a valid workpiece; a broken one is an internal failure, never a result.

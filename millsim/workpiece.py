@@ -16,6 +16,7 @@ from millsim.boolean import candidates as candidates_stage
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean.engine import boolean_faces, perturbation_centre
+from millsim.cutter import GRID
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
 
@@ -23,6 +24,10 @@ from millsim.geometry.mesh import Mesh
 MILLING_GROWTH = -1
 PATCH_MARGIN = 1.0  # in grid cells
 LARGE_FACE_CELLS = 4  # faces spanning more cells than this on an axis stay out of the grid
+#: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
+#: rounded to a valid patch with either perturbation sign; None is the sweep as given.
+NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
+MAX_NUDGE = float(np.sqrt(3.0)) * GRID  # mm, the longest of the offsets above (1.65e-6 mm)
 
 
 class _Grow:
@@ -70,6 +75,7 @@ class Workpiece:
         self.grid: dict[tuple, set] = {}
         self.large: set = set()
         self.n_faces = len(mesh.faces)
+        self.nudged = 0  # cuts made with the sweep moved by a few grid steps (see NUDGES)
         self.volume = mesh.volume
         self.refs = _Grow(np.bincount(mesh.faces.reshape(-1), minlength=len(mesh.vertices)).astype(np.int64))
         self.n_live_vertices = int(np.count_nonzero(self.refs.view))
@@ -183,24 +189,37 @@ class Workpiece:
         frozen = _open_boundary_vertices(fa, len(va))
         boundary = _open_half_edges(fa, len(va))
         failures = []
-        for growth in (s, -s):
-            # Either sign of the perturbation is a valid rule with the same limit; the second is
-            # tried only when the first leaves a patch that fails its checks.
-            try:
-                points, faces = boolean_faces(va, fa, vb, fb, "difference", growth=growth,
-                                              b_inside_a=lambda p: self.contains(p, centre, growth))
-                cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen,
-                                                     first_new_vertex=len(va) + len(vb))
-            except BooleanError as exc:
-                failures.append(str(exc))
-                continue
-            problem = _patch_problem(cleaned_mesh, boundary, len(va), fa)
-            if problem is None:
+        result = None
+        for shift in NUDGES:
+            # The exact result of a cut is sometimes not representable: where the sweep meets
+            # earlier cut surfaces or stock edges in a degenerate way, rounding the constructed
+            # points folds the patch. Either perturbation sign is a valid rule with the same
+            # limit; when both fail, the sweep is moved by a few grid steps (at most
+            # MAX_NUDGE mm), which breaks the coincidence, and the move is counted.
+            vt = vb if shift is None else vb + np.asarray(shift, dtype=np.float64) * GRID
+            for growth in (s, -s):
+                try:
+                    points, faces = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
+                                                  b_inside_a=lambda p: self.contains(p, centre, growth))
+                    cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen,
+                                                         first_new_vertex=len(va) + len(vt))
+                except BooleanError as exc:
+                    failures.append((shift, growth, str(exc)))
+                    continue
+                problem = _patch_problem(cleaned_mesh, boundary, len(va), fa)
+                if problem is None:
+                    result = cleaned_mesh
+                    break
+                failures.append((shift, growth, problem))
+            if result is not None:
                 break
-            failures.append(problem)
-        else:
-            raise BooleanError("; ".join(f"with the tool {'shrunk' if g < 0 else 'grown'}: {m}"
-                                         for g, m in zip((s, -s), failures)))
+        if result is None:
+            raise BooleanError("; ".join(
+                f"with the tool {'shrunk' if g < 0 else 'grown'}{'' if d is None else ' and moved by ' + str(d) + ' grid steps'}: {m}"
+                for d, g, m in failures[:2]) + f" (and {len(failures) - 2} more attempts)")
+        if shift is not None:
+            self.nudged += 1
+        cleaned_mesh = result
         points = cleaned_mesh.vertices  # the cleanup may append vertex copies (pinches)
         cleaned = cleaned_mesh.faces
         # map back: patch vertices keep their ids, the others are appended
