@@ -320,8 +320,10 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np
     lo, hi = candidates_stage.face_boxes(V, faces)
     pairs = candidates_stage.candidate_pairs(lo[fresh], hi[fresh], lo, hi)
     pairs[:, 0] = fresh[pairs[:, 0]]
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    pairs = np.unique(np.sort(pairs, axis=1), axis=0) if len(pairs) else pairs.reshape(0, 2)
+    is_fresh = np.zeros(len(faces), dtype=np.bool_)
+    is_fresh[fresh] = True
+    # a pair of two fresh faces comes out both ways: keep it once
+    pairs = pairs[~is_fresh[pairs[:, 1]] | (pairs[:, 0] < pairs[:, 1])]
     bad = pairs[_improper_flags(V, faces, axis, np.ascontiguousarray(pairs)).view(np.bool_)]
     if zero == 0 and len(bad) == 0:
         return None
