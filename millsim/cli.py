@@ -1,6 +1,6 @@
 """The `millsim` command: `millsim run JOB.yaml` simulates a job, `millsim check JOB.yaml` validates one.
 
-    millsim run JOB.yaml [--out DIR] [--no-render] [--max-cuts N] [--frames-every N] [--debug]
+    millsim run JOB.yaml [--out DIR] [--no-render] [--max-cuts N] [--frames-every N] [--resume] [--debug]
     millsim check JOB.yaml [--debug]
 
 `run` writes into the output folder (the job's `output.dir`, or `--out`):
@@ -13,14 +13,25 @@
     frames/cut_NNNNNN.png     every `frames_every` cuts (NNNNNN = CutRecord.index), and frames/final.png;
                               an earlier run's frames there are removed first
     growth.png                triangles and volume against the cut number
+    checkpoint.npz            while a run is unfinished (millsim/checkpoint.py): every
+                              `simulation.checkpoint_every` cuts, on Ctrl-C and at a resource
+                              limit; removed once every other output is written
 
-Every file is written to a temporary name and renamed into place. `--no-render` writes no images
-at all (no frames, no growth.png), so timing runs measure the simulation only.
+Every file is written to a temporary name and renamed into place; temporaries a killed run left
+are removed when the next run starts. Nothing is written before the job and its program have been
+read and checked. `--no-render` writes no images at all (no frames, no growth.png), so timing runs
+measure the simulation only.
+
+`--resume` carries on from the checkpoint (refused if the job, program, stock or tools changed):
+the outputs are those of an uninterrupted run, `final.*` bit for bit and `stats.csv` row for row
+except the `ms` column, which is timing.
 
 Exit codes, decided in one place (`main`): 0 success; 2 bad input (any `MillsimError`: job file,
-G-code, meshes; or an OS error reading / writing files), reported as one line on stderr,
+G-code, meshes, checkpoint; or an OS error reading / writing files), reported as one line on stderr,
 `FILE:LINE: message` or `FILE: key.path: message`; 3 an internal error, reported with the cut and
-program line being processed; 130 interrupted. `--debug` adds the traceback.
+program line being processed, or a resource limit (`simulation.max_triangles`, memory), reported
+with its cut and line after a checkpoint; 130 interrupted (Ctrl-C: the current cut is finished and
+a checkpoint written). `--debug` adds the traceback.
 """
 from __future__ import annotations
 
@@ -31,13 +42,15 @@ import json
 import math
 import os
 import re
+import signal
 import sys
+import threading
 import time
 import traceback
 from typing import Any, Callable, TextIO
 
 from millsim.config import check_program_tools
-from millsim.errors import BooleanError, InputError, MillsimError
+from millsim.errors import BooleanError, InputError, LimitError, MillsimError
 
 __all__ = ["main", "STATS_COLUMNS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
 
@@ -111,6 +124,7 @@ class _Status:
     def __init__(self):
         self.stage = "starting"
         self.record = None      # the last CutRecord completed
+        self.checkpoint = None  # (path, cut) of the last checkpoint written
 
     def where(self, exc: BaseException) -> str:
         cut = getattr(exc, "cut", None)
@@ -230,6 +244,49 @@ def _apply_overrides(job, args):
     return dataclasses.replace(job, output=output, simulation=simulation)
 
 
+class _InterruptRequest:
+    """Ctrl-C during the cuts asks for a stop at the end of the current cut, where the workpiece is
+    whole and a checkpoint can be written (an interrupt in the middle of a cut would leave it half
+    changed); a second Ctrl-C stops at once. Installed only in the main thread (signals reach no
+    other)."""
+
+    def __init__(self, err: TextIO):
+        self.err = err
+        self.requested = False
+        self.previous = None
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        self.err.write("\nmillsim: interrupted: finishing the current cut to write a checkpoint "
+                       "(Ctrl-C again to stop at once)\n")
+        self.err.flush()
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+
+
+#: Temporary names this command and the mesh / image writers use (`name.tmpPID`, `.name.tmpPID`,
+#: `.stem.tmpPID.png`); a run killed while writing leaves one behind.
+_TEMPORARY = re.compile(r"\.?[^/]+\.tmp[0-9]+(\.png)?")
+
+
+def _remove_leftover_temporaries(folder: str) -> None:
+    """Delete the temporary files a killed run left in `folder` (they are never complete files)."""
+    if not os.path.isdir(folder):
+        return
+    for name in os.listdir(folder):
+        if _TEMPORARY.fullmatch(name) and os.path.isfile(os.path.join(folder, name)):
+            os.remove(os.path.join(folder, name))
+
+
 def _remove_stale_frames(frames_dir: str) -> None:
     """Delete the frames an earlier run left (only names this command writes), so that frames/
     holds this run's frames alone even when frames_every changed."""
@@ -250,6 +307,7 @@ def _summary_dict(summary) -> dict[str, Any]:
 
 def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     from millsim.config import display_path, load_job
+    from millsim.errors import CheckpointError
     from millsim.sim import Simulation
 
     wall_start = time.perf_counter()
@@ -261,12 +319,24 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     frames_every = job.output.frames_every if render else 0
     image_size = tuple(job.output.image_size)
     frames_dir = os.path.join(out_dir, "frames")
-    os.makedirs(frames_dir if render else out_dir, exist_ok=True)
-    if render:
-        _remove_stale_frames(frames_dir)
 
     status.stage = "setting up the simulation"
-    sim = Simulation(job)
+    sim = Simulation(job)     # parses the program: bad input fails here, before any file is written
+    resumed = None
+    if args.resume:
+        from millsim import checkpoint
+
+        status.stage = "reading the checkpoint"
+        resumed = checkpoint.load(out_dir, job)
+        if job.simulation.max_cuts is not None and resumed.cuts > job.simulation.max_cuts:
+            raise CheckpointError(f"{display_path(resumed.path)}: the checkpoint is after cut "
+                                  f"{resumed.cuts}, beyond max_cuts ({job.simulation.max_cuts})")
+        checkpoint.restore(sim, resumed)
+    os.makedirs(frames_dir if render else out_dir, exist_ok=True)
+    for folder in (out_dir, frames_dir):
+        _remove_leftover_temporaries(folder)
+    if render and resumed is None:
+        _remove_stale_frames(frames_dir)
     renderer = None
     bounds = volume0 = None
     if render:
@@ -277,13 +347,28 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         volume0 = start_mesh.volume
 
     rows: list[str] = []
-    cut_numbers: list[int] = []
-    triangle_counts: list[int] = []
-    volumes: list[float] = []
     frames: list[str] = []
+    if resumed is not None:
+        rows = list(resumed.extra["rows"])
+        frames = list(resumed.extra["frames"])
+    columns = [row.split(",") for row in rows]
+    cut_numbers: list[int] = [int(c[0]) for c in columns]
+    triangle_counts: list[int] = [int(c[9]) for c in columns]
+    volumes: list[float] = [float(c[11]) for c in columns]
     render_seconds = 0.0
     total = getattr(sim, "total_cuts", None) or job.simulation.max_cuts
     progress = _Progress(err, total, enabled=err.isatty() if hasattr(err, "isatty") else False)
+    progress.done = len(rows)
+    checkpoint_every = job.simulation.checkpoint_every
+    interrupt = _InterruptRequest(err)
+
+    def write_checkpoint() -> None:
+        from millsim import checkpoint
+
+        stage, status.stage = status.stage, "writing a checkpoint"
+        path = checkpoint.save(out_dir, sim, sim.summary, {"rows": rows, "frames": frames})
+        status.checkpoint = (path, int(sim.summary.cuts))
+        status.stage = stage
 
     def frame(name: str, cut: int, triangles: int, removed: float, tool_mesh=None) -> None:
         nonlocal render_seconds
@@ -308,10 +393,20 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
             frame(f"cut_{int(record.index):06d}.png", int(record.index), int(record.triangles),
                   volume0 - float(record.volume), placed)
             status.stage = "simulating"
+        if checkpoint_every and record.index % checkpoint_every == 0:
+            write_checkpoint()
+        if interrupt.requested:
+            write_checkpoint()
+            raise KeyboardInterrupt
 
     status.stage = "simulating"
     try:
-        summary = sim.run(on_cut=on_cut)
+        with interrupt:
+            summary = (sim.run(on_cut=on_cut) if resumed is None else
+                       sim.run(on_cut=on_cut, resume=resumed.summary))
+    except LimitError:
+        write_checkpoint()   # the limit is checked after a complete cut: the state is whole
+        raise
     finally:
         progress.finish()
 
@@ -350,6 +445,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         "toolpath": job.toolpath,
         "output_dir": out_dir,
         "started": started,
+        "resumed_after_cut": None if resumed is None else resumed.cuts,
         "records": len(rows),
         "triangles_final_mesh": len(final.faces),
         "vertices_final_mesh": len(final.compact().vertices),
@@ -363,6 +459,11 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     })
     _write_atomic(os.path.join(out_dir, "summary.json"),
                   lambda h: (json.dump(data, h, indent=2, default=_json_default), h.write("\n")))
+    # every output is complete: the checkpoint would only resume a finished run
+    from millsim.checkpoint import FILE_NAME
+
+    if os.path.exists(os.path.join(out_dir, FILE_NAME)):
+        os.remove(os.path.join(out_dir, FILE_NAME))
 
     program_name = display_path(job.toolpath)
     for w in warnings:
@@ -418,6 +519,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--max-cuts", type=_positive, metavar="N", help="stop after N cuts")
     run.add_argument("--frames-every", type=_non_negative, metavar="N",
                      help="a frame every N cuts (0: none; default: the job's output.frames_every)")
+    run.add_argument("--resume", action="store_true",
+                     help="carry on from the checkpoint in the output folder (same job, same program)")
     run.set_defaults(handler=_cmd_run)
     check = commands.add_parser("check", parents=[common], help="validate a job and parse its program",
                                 description="Validate a job file, its stock, tools and G-code program "
@@ -442,6 +545,13 @@ def main(argv: list[str] | None = None) -> int:
     status = _Status()
     try:
         return args.handler(args, status, out, err)
+    except LimitError as exc:  # a resource limit after a complete cut: stopped with a checkpoint
+        if args.debug:
+            traceback.print_exc(file=err)
+        saved = f"; checkpoint {status.checkpoint[0]}" if status.checkpoint else ""
+        err.write(_one_line(f"millsim: stopped at {exc}{saved} (raise the limit or free memory, "
+                            "then run again with --resume)") + "\n")
+        return EXIT_INTERNAL
     except BooleanError as exc:  # the engine failed: internal, not the user's input
         if args.debug:
             traceback.print_exc(file=err)
@@ -461,7 +571,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     except KeyboardInterrupt:
         done = f" after cut {status.record.index}" if status.record is not None else ""
-        err.write(f"\nmillsim: interrupted{done}\n")
+        saved = ""
+        if status.checkpoint:
+            path, cut = status.checkpoint
+            saved = f"; checkpoint after cut {cut} in {path} (continue with --resume)"
+        err.write(f"\nmillsim: interrupted{done}{saved}\n")
         return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - the one place internal errors become an exit code
         if args.debug:

@@ -13,6 +13,22 @@ class BooleanError(MillsimError, RuntimeError):
     """The Boolean engine failed internally; no broken mesh is returned."""
 
 
+class LimitError(MillsimError):
+    """A run stopped at a resource limit (simulation.max_triangles, the machine's memory) after a
+    complete cut; carries the cut and the program line. Not bad input and not a bug: the run can
+    carry on from its checkpoint with a higher limit or on a bigger machine."""
+
+    def __init__(self, message: str, cut: int, line: int):
+        super().__init__(f"cut {cut} (line {line}): {message}")
+        self.message = message
+        self.cut = cut
+        self.line = line
+
+
+class CheckpointError(MillsimError):
+    """A checkpoint cannot be resumed: missing, unreadable, or written for a different job."""
+
+
 class GCodeError(MillsimError):
     """A G-code program cannot be interpreted; carries the file and the line."""
 

@@ -11,6 +11,7 @@ most 2**-21 mm.
 """
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
 
@@ -18,8 +19,9 @@ import numpy as np
 
 from millsim.config import check_program_tools
 from millsim.cutter import snap_to_grid
-from millsim.errors import BooleanError, MillsimError
+from millsim.errors import BooleanError, LimitError, MillsimError
 from millsim.geometry.mesh import Mesh
+from millsim.limits import Limits
 from millsim.sweep import prepare
 from millsim.tolerance import is_strict
 
@@ -97,7 +99,8 @@ class Simulation:
         tool = move.effective_tool
         return tool if tool else next(iter(self.job.tools))
 
-    def _plan(self, tool: int):
+    def tool_plan(self, tool: int):
+        """The sweep plan of a tool number; builds its cutter mesh (`tool_meshes`) on first use."""
         plan = self._plans.get(tool)
         if plan is None:
             mesh = self.job.tools[tool].mesh()
@@ -113,22 +116,35 @@ class Simulation:
             for p0, p1 in zip(pts[:-1], pts[1:]):
                 yield move.line, move.kind, p0, p1, self._tool(move)
 
-    def run(self, on_cut=None) -> Summary:
+    def run(self, on_cut=None, resume=None) -> Summary:
+        """Cut every linear move; `on_cut(record)` after each, with `self.summary` up to date.
+
+        resume : the Summary of a checkpoint already restored into this simulation
+                 (millsim.checkpoint.restore): the run skips the cuts it holds and carries it on.
+
+        Raises CutError (the engine failed) and LimitError (too many triangles, or too little
+        memory for the workpiece to grow); a LimitError comes after `on_cut` of its cut, so the
+        workpiece and the summary are those of a complete cut, fit for a checkpoint.
+        """
         job = self.job
-        summary = Summary(volume_initial=self.volume_initial)
-        start = time.perf_counter()
         wp = self.workpiece
-        summary.triangles_peak = wp.n_faces
+        if resume is None:
+            summary = Summary(volume_initial=self.volume_initial, triangles_peak=wp.n_faces)
+        else:
+            summary = resume
+        self.summary = summary
+        start = time.perf_counter() - summary.seconds
         max_cuts = job.simulation.max_cuts
         strict = job.simulation.strict or is_strict()
-        for line, kind, p0, p1, tool in self.linear_cuts():
+        limits = Limits(job.simulation.max_triangles)
+        for line, kind, p0, p1, tool in itertools.islice(self.linear_cuts(), summary.cuts, None):
             if max_cuts is not None and summary.cuts >= max_cuts:
                 break
             index = summary.cuts + 1
             t0 = time.perf_counter()
             removed = 0.0
             if not np.array_equal(p0, p1):
-                solid = self._plan(tool).sweep(p0, p1)
+                solid = self.tool_plan(tool).sweep(p0, p1)
                 if solid is not None:
                     try:
                         removed = wp.subtract(solid)
@@ -141,9 +157,6 @@ class Simulation:
                 summary.air_moves += 1
             elif kind == "rapid" and removed > MATERIAL_VOLUME:
                 summary.warnings.append((line, f"rapid move removes {removed:.6g} mm^3 of material"))
-            if wp.n_faces > job.simulation.max_triangles:
-                raise CutError(f"workpiece exceeds simulation.max_triangles ({wp.n_faces} > "
-                               f"{job.simulation.max_triangles})", index, line)
             if strict:
                 from millsim.geometry.check import check_or_raise
 
@@ -152,12 +165,16 @@ class Simulation:
                 except MillsimError as exc:
                     raise CutError(str(exc), index, line) from exc
             summary.cuts = index
+            summary.seconds = time.perf_counter() - start  # so that a checkpoint carries the time
             summary.removed += removed
             summary.triangles_peak = max(summary.triangles_peak, wp.n_faces)
             record = CutRecord(index, line, kind, tuple(float(x) for x in p0), tuple(float(x) for x in p1),
                                tool, wp.n_faces, wp.n_vertices, wp.volume, removed, ms)
             if on_cut is not None:
                 on_cut(record)
+            problem = limits.problem(wp)
+            if problem is not None:
+                raise LimitError(problem, index, line)
         if summary.cuts and summary.removed <= MATERIAL_VOLUME:
             summary.warnings.append((0, "the program never touches the stock"))
         summary.triangles_final = wp.n_faces

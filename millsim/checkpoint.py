@@ -1,0 +1,234 @@
+"""Checkpoints of a running simulation: the workpiece and the progress, written atomically and
+read back exactly, so that a resumed run ends bit for bit where an uninterrupted one would.
+
+A checkpoint is one uncompressed `.npz` file (`FILE_NAME` in the output folder) holding
+
+- the workpiece's raw growable arrays (vertices, faces, alive flags, face boxes, vertex reference
+  counts), dead faces included: face and vertex ids then stay what they were, and every later cut,
+  whose patch is gathered and ordered by those ids, does exactly what it would have done;
+- its vectors and scalars (origin, stock box, grid cell, counts, volume), and the run's progress
+  (the `Summary` so far and the tools used), in JSON: Python writes floats as `repr`, which reads
+  back to the same float64;
+- `extra`, what the caller needs to carry on (the CLI: its stats rows and frame list);
+- a fingerprint, per part, of everything that decides the result (program, stock, tools and
+  their meshes, machine, simulation geometry options), so that resuming a changed job is refused
+  with the parts that changed. Run-length options (max_cuts, max_triangles, checkpoint_every,
+  strict, output) may change between the run and its resumption.
+
+The spatial grid and the set of large faces are not stored: they are rebuilt from the live faces
+(`Workpiece._insert`), which gives the same cells holding the same face ids.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import zipfile
+
+import numpy as np
+
+from millsim import __version__
+from millsim.errors import CheckpointError
+
+__all__ = ["FILE_NAME", "Checkpoint", "save", "load", "restore", "fingerprint"]
+
+FILE_NAME = "checkpoint.npz"
+FORMAT = 1
+
+#: The workpiece's state, by kind: growable arrays (millsim.workpiece._Grow, stored as their
+#: live rows) and the index rebuilt from the live faces on restore. Every other attribute must be
+#: a numpy array (stored as is) or a bool / int / float scalar (stored with its type): `save`
+#: refuses anything else, since state it cannot store would be lost silently and the resumed run
+#: would differ.
+_GROWN = ("V", "F", "alive", "lo", "hi", "refs")
+_REBUILT = ("grid", "large")
+_SCALAR_TYPES = {"bool": bool, "int": int, "float": float}
+
+
+@dataclasses.dataclass
+class Checkpoint:
+    """A checkpoint read back (`load`); `restore` puts it into a fresh Simulation of the same job.
+
+    summary : millsim.sim.Summary, the run up to and including cut `summary.cuts`
+    extra   : the caller's JSON data, as given to `save`
+    """
+
+    path: str
+    summary: object
+    tools_used: list
+    extra: dict
+    arrays: dict
+    scalars: dict
+
+    @property
+    def cuts(self) -> int:
+        return int(self.summary.cuts)
+
+
+def _digest(*chunks: bytes) -> str:
+    h = hashlib.sha256()
+    for chunk in chunks:
+        h.update(len(chunk).to_bytes(8, "little"))
+        h.update(chunk)
+    return h.hexdigest()
+
+
+def _file_bytes(path: str) -> bytes:
+    with open(path, "rb") as handle:
+        return handle.read()
+
+
+def fingerprint(job) -> dict[str, str]:
+    """{part: sha256 hex} of what decides a run's result, part by part (see the module docstring)."""
+    stock = job.stock
+    tool_chunks = []
+    for number in sorted(job.tools):
+        mesh = job.tools[number].mesh()
+        tool_chunks += [repr((number, dataclasses.asdict(job.tools[number]))).encode(),
+                        np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes(),
+                        np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes()]
+    return {
+        "millsim": _digest(__version__.encode()),
+        "program": _digest(_file_bytes(job.toolpath)),
+        "stock": _digest(_file_bytes(stock.mesh)) if stock.mesh is not None
+        else _digest(repr((stock.box_min, stock.box_max)).encode()),
+        "tools": _digest(*tool_chunks),
+        "machine": _digest(repr(job.machine).encode()),
+        "simulation": _digest(repr(job.simulation.simplify_tolerance).encode()),
+    }
+
+
+def _scalar_type(value) -> str | None:
+    """'bool', 'int' or 'float' for a Python or numpy scalar of that kind, else None."""
+    if isinstance(value, (bool, np.bool_)):
+        return "bool"
+    if isinstance(value, (int, np.integer)):
+        return "int"
+    if isinstance(value, (float, np.floating)):
+        return "float"
+    return None
+
+
+def _split_state(workpiece) -> tuple[dict, dict]:
+    """The workpiece's attributes other than _GROWN and _REBUILT: ({name: array}, {name: [type, value]})."""
+    arrays, scalars, unknown = {}, {}, []
+    for name, value in vars(workpiece).items():
+        if name in _GROWN or name in _REBUILT:
+            continue
+        if isinstance(value, np.ndarray):
+            arrays[name] = value
+        elif _scalar_type(value) is not None:
+            kind = _scalar_type(value)
+            scalars[name] = [kind, _SCALAR_TYPES[kind](value)]
+        else:
+            unknown.append(f"{name} ({type(value).__name__})")
+    if unknown:
+        raise RuntimeError(f"the workpiece has state millsim/checkpoint.py cannot store "
+                           f"({', '.join(unknown)}); a resumed run would differ")
+    return arrays, scalars
+
+
+def save(folder: str, sim, summary, extra: dict) -> str:
+    """Write the checkpoint of `sim` after cut `summary.cuts` into `folder`; return its path.
+
+    Written to a temporary name, flushed to disk and renamed into place, so a kill at any moment
+    leaves either the previous checkpoint or this one, never a torn file.
+    """
+    wp = sim.workpiece
+    vectors, scalars = _split_state(wp)
+    meta = {
+        "format": FORMAT,
+        "fingerprint": fingerprint(sim.job),
+        "summary": dataclasses.asdict(summary),
+        "tools_used": sorted(int(t) for t in sim.tool_meshes),
+        "workpiece": scalars,
+        "extra": extra,
+    }
+    arrays = {f"grown_{name}": getattr(wp, name).view for name in _GROWN}
+    arrays.update({f"array_{name}": value for name, value in vectors.items()})
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+    path = os.path.join(folder, FILE_NAME)
+    tmp = os.path.join(folder, f".{FILE_NAME}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as handle:
+            np.savez(handle, **arrays)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    _sync_folder(folder)
+    return path
+
+
+def _sync_folder(folder: str) -> None:
+    """Make the rename durable (a power cut after it must not bring the old file back)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # folders cannot be opened on some platforms; the rename stands regardless
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def load(folder: str, job) -> Checkpoint:
+    """Read the checkpoint in `folder` and check it was written for `job`.
+
+    Raises CheckpointError (missing, unreadable, another format, or a job that changed).
+    """
+    from millsim.config import display_path
+    from millsim.sim import Summary
+
+    path = os.path.join(folder, FILE_NAME)
+    shown = display_path(path)
+    if not os.path.exists(path):
+        raise CheckpointError(f"{shown}: no checkpoint to resume from (run without --resume)")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files if name != "meta"}
+            meta = json.loads(data["meta"].tobytes().decode("utf-8"))
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{shown}: cannot read the checkpoint ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{shown}: checkpoint format {meta.get('format')!r}, this millsim "
+                              f"reads format {FORMAT}; run without --resume to start again")
+    now = fingerprint(job)
+    changed = [part for part, digest in now.items() if meta["fingerprint"].get(part) != digest]
+    if changed:
+        raise CheckpointError(f"{shown}: the job changed since this checkpoint was written "
+                              f"({', '.join(changed)}); run without --resume to start again")
+    fields = meta["summary"]
+    fields["warnings"] = [(int(line), str(message)) for line, message in fields["warnings"]]
+    return Checkpoint(path=path, summary=Summary(**fields), tools_used=meta["tools_used"],
+                      extra=meta["extra"], arrays=arrays, scalars=meta["workpiece"])
+
+
+def restore(sim, checkpoint: Checkpoint) -> None:
+    """Put the checkpoint's workpiece and tools into `sim`, a fresh Simulation of the same job;
+    then `sim.run(on_cut, resume=checkpoint.summary)` carries on after cut `checkpoint.cuts`."""
+    from millsim.config import display_path
+    from millsim.workpiece import _Grow
+
+    wp = sim.workpiece
+    vectors, scalars = _split_state(wp)
+    stored_arrays = {key[len("array_"):] for key in checkpoint.arrays if key.startswith("array_")}
+    if set(vectors) != stored_arrays or set(scalars) != set(checkpoint.scalars):
+        raise CheckpointError(f"{display_path(checkpoint.path)}: written by a millsim whose workpiece "
+                              "holds other state; run without --resume to start again")
+    for name in _GROWN:
+        setattr(wp, name, _Grow(checkpoint.arrays[f"grown_{name}"]))
+    for name in vectors:
+        setattr(wp, name, checkpoint.arrays[f"array_{name}"].copy())
+    for name, (kind, value) in checkpoint.scalars.items():
+        setattr(wp, name, _SCALAR_TYPES[kind](value))
+    wp.grid = {}
+    wp.large = set()
+    wp._insert(np.flatnonzero(wp.alive.view))
+    for tool in checkpoint.tools_used:
+        sim.tool_plan(tool)

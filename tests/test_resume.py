@@ -1,0 +1,198 @@
+"""Checkpoints and `--resume`: a run killed anywhere (SIGKILL, Ctrl-C, a resource limit) and
+resumed ends with the same final.ply, byte for byte, and the same stats.csv (but for the `ms`
+timing column) as a run never interrupted. Every run here is the real CLI in a subprocess."""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from millsim.limits import Limits, growth_bytes
+
+JOB = """
+stock:
+  box: {{min: [0, 0, -10], max: [40, 30, 0]}}
+tools:
+  1: {{type: ball, diameter: 6, length: 30, segments: 16}}
+toolpath: prog.ngc
+simulation:
+  checkpoint_every: 5
+  max_triangles: {max_triangles}
+output:
+  dir: out
+  frames_every: 0
+"""
+
+
+def program() -> str:
+    """A raster of four rows of six collinear pieces at Z-1, and a quarter arc away from it."""
+    lines = ["G21 G90", "G0 Z5", "G0 X4 Y5", "G1 Z-1 F300"]
+    for row in range(4):
+        xs = [4 + 5 * i for i in range(1, 7)]
+        for x in xs if row % 2 == 0 else xs[::-1][1:] + [4]:
+            lines.append(f"G1 X{x}")
+        if row < 3:
+            lines.append(f"G1 Y{5 + 6 * (row + 1)}")
+    lines += ["G0 Z5", "G0 X26 Y27", "G1 Z-0.5", "G2 X28 Y29 I2 J0", "G0 Z5", "M30"]
+    return "\n".join(lines) + "\n"
+
+
+def write_job(folder, max_triangles=20_000_000):
+    folder.mkdir(exist_ok=True)
+    (folder / "prog.ngc").write_text(program())
+    (folder / "job.yaml").write_text(JOB.format(max_triangles=max_triangles))
+    return folder / "job.yaml"
+
+
+def command(job, *extra):
+    return [sys.executable, "-m", "millsim", "run", str(job), "--no-render", *extra]
+
+
+def run(job, *extra):
+    return subprocess.run(command(job, *extra), capture_output=True, text=True, timeout=120)
+
+
+def stats_without_ms(folder) -> list[str]:
+    lines = (folder / "stats.csv").read_text().splitlines()
+    assert lines[0].endswith(",ms")
+    return [line.rsplit(",", 1)[0] for line in lines]
+
+
+def checkpoint_state(path):
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return (st.st_mtime_ns, st.st_size, st.st_ino)
+
+
+def wait_for_checkpoints(process, path, count, deadline=60.0):
+    """Block until `process` has renamed `count` new checkpoints into place (each a new inode)."""
+    seen, last = 0, checkpoint_state(path)
+    end = time.monotonic() + deadline
+    while seen < count:
+        assert process.poll() is None, "the run ended before its checkpoints"
+        assert time.monotonic() < end, "no checkpoint in time"
+        now = checkpoint_state(path)
+        if now is not None and now != last:
+            seen += 1
+            last = now
+        time.sleep(0.002)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted run: its final.ply bytes and stats rows."""
+    folder = tmp_path_factory.mktemp("reference")
+    job = write_job(folder)
+    result = run(job)
+    assert result.returncode == 0, result.stderr
+    out = folder / "out"
+    assert not (out / "checkpoint.npz").exists()     # removed once the outputs are complete
+    rows = stats_without_ms(out)
+    assert len(rows) - 1 == 42
+    return (out / "final.ply").read_bytes(), rows
+
+
+def assert_same_as_reference(out, reference):
+    final, rows = reference
+    assert (out / "final.ply").read_bytes() == final
+    assert stats_without_ms(out) == rows
+    assert not (out / "checkpoint.npz").exists()
+    assert not [n for n in os.listdir(out) if ".tmp" in n]
+
+
+def test_sigkill_at_checkpoints_and_random_points_then_resume(tmp_path, reference):
+    job = write_job(tmp_path)
+    out = tmp_path / "out"
+    ckpt = out / "checkpoint.npz"
+    rng = random.Random(5)
+    # right after the run's 2nd checkpoint (cut 10) is in place; then at random moments after the
+    # resumed runs' 1st (cut 15) and 2nd (cut 25) checkpoints
+    for count, delay in ((2, 0.0), (1, rng.uniform(0.0, 0.25)), (2, rng.uniform(0.0, 0.25))):
+        extra = ("--resume",) if ckpt.exists() else ()
+        process = subprocess.Popen(command(job, *extra), stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL)
+        try:
+            wait_for_checkpoints(process, ckpt, count)
+            time.sleep(delay)
+        finally:
+            process.send_signal(signal.SIGKILL)
+            process.wait(timeout=30)
+        assert process.returncode == -signal.SIGKILL
+        assert ckpt.exists()
+    result = run(job, "--resume")
+    assert result.returncode == 0, result.stderr
+    assert_same_as_reference(out, reference)
+
+
+def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, reference):
+    job = write_job(tmp_path)
+    out = tmp_path / "out"
+    process = subprocess.Popen(command(job), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_checkpoints(process, out / "checkpoint.npz", 1)
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert "interrupted after cut" in last and "checkpoint after cut" in last and "--resume" in last
+    assert (out / "checkpoint.npz").exists() and not (out / "final.ply").exists()
+    result = run(job, "--resume")
+    assert result.returncode == 0, result.stderr
+    assert_same_as_reference(out, reference)
+
+
+def test_max_triangles_stops_with_a_checkpoint_then_resumes(tmp_path, reference):
+    job = write_job(tmp_path, max_triangles=600)
+    out = tmp_path / "out"
+    result = run(job)
+    assert result.returncode == 3
+    [line] = result.stderr.splitlines()
+    assert line.startswith("millsim: stopped at cut ") and "(line " in line
+    assert "simulation.max_triangles (600)" in line and "checkpoint" in line
+    assert (out / "checkpoint.npz").exists() and not (out / "final.ply").exists()
+    # the limit is a run-length option: raising it does not change the job's fingerprint
+    write_job(tmp_path)
+    result = run(job, "--resume")
+    assert result.returncode == 0, result.stderr
+    assert_same_as_reference(out, reference)
+
+
+def test_resume_refuses_a_changed_job_or_a_missing_checkpoint(tmp_path):
+    job = write_job(tmp_path)
+    result = run(job, "--resume")
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == [
+        f"{tmp_path / 'out' / 'checkpoint.npz'}: no checkpoint to resume from (run without --resume)"]
+    # a checkpoint from a run stopped by its triangle limit, then a changed program
+    write_job(tmp_path, max_triangles=200)
+    assert run(job).returncode == 3
+    (tmp_path / "prog.ngc").write_text(program().replace("Z-1 ", "Z-1.5 "))
+    result = run(job, "--resume")
+    assert result.returncode == 2
+    [line] = result.stderr.splitlines()
+    assert "the job changed since this checkpoint was written (program)" in line
+
+
+def test_memory_guard_stops_before_the_workpiece_outgrows_the_machine():
+    from millsim.geometry.mesh import Mesh
+    from millsim.workpiece import Workpiece
+
+    wp = Workpiece(Mesh.box([0, 0, 0], [1, 1, 1]), cell_size=1.0)
+    need = growth_bytes(wp)
+    assert need > 0
+    assert Limits(100, available=lambda: 4 * need).problem(wp) is None
+    problem = Limits(100, available=lambda: need).problem(wp)
+    assert problem.startswith("out of memory") and "GiB available" in problem
+    assert Limits(100, available=lambda: None).problem(wp) is None   # no /proc/meminfo: no guard
+    assert "more than simulation.max_triangles (11)" in Limits(11).problem(wp)
