@@ -15,6 +15,7 @@ import numpy as np
 from millsim.boolean import candidates as candidates_stage
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
+from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.engine import boolean_faces, perturbation_centre
 from millsim.cutter import GRID
 from millsim.errors import BooleanError
@@ -59,9 +60,10 @@ class Workpiece:
 
     mesh      : the stock, a closed outward-oriented Mesh
     cell_size : edge of the grid cells (mm), about the cutter's radius
+    simplify_tolerance : how far growth control may move the surface (mm); 0 turns it off
     """
 
-    def __init__(self, mesh: Mesh, cell_size: float):
+    def __init__(self, mesh: Mesh, cell_size: float, simplify_tolerance: float = 0.0):
         self.V = _Grow(mesh.vertices.astype(np.float64))
         self.F = _Grow(mesh.faces.astype(np.int64))
         self.alive = _Grow(np.ones(len(mesh.faces), dtype=np.bool_))
@@ -72,6 +74,7 @@ class Workpiece:
         self.box_lo = self.origin.copy()
         self.box_hi = mesh.vertices.max(axis=0) if len(mesh.vertices) else np.zeros(3)
         self.cell = float(cell_size)
+        self.simplify_tolerance = float(simplify_tolerance)
         self.grid: dict[tuple, set] = {}
         self.large: set = set()
         self.n_faces = len(mesh.faces)
@@ -206,6 +209,11 @@ class Workpiece:
                 except BooleanError as exc:
                     failures.append((shift, growth, str(exc)))
                     continue
+                if self.simplify_tolerance > 0:
+                    simple = self._simplified(cleaned_mesh, fa, frozen)
+                    if simple is not None and _patch_problem(simple, boundary, len(va), fa) is None:
+                        result = simple
+                        break
                 problem = _patch_problem(cleaned_mesh, boundary, len(va), fa)
                 if problem is None:
                     result = cleaned_mesh
@@ -238,6 +246,19 @@ class Workpiece:
         removed = before - self._signed_volume(new_faces)
         self.volume -= removed
         return removed
+
+    def _simplified(self, mesh: Mesh, old_faces: np.ndarray, frozen: np.ndarray):
+        """The cut patch with growth control applied to the vertices of the faces the cut made
+        (simplify.py), or None when nothing could be removed."""
+        faces = mesh.faces
+        n = max(int(faces.max()) + 1, len(mesh.vertices)) if len(faces) else 1
+        fresh = ~np.isin(_face_keys(faces, n), _face_keys(old_faces, n))
+        if not fresh.any():
+            return None
+        candidates = np.unique(faces[fresh])
+        simple = simplify_stage.simplify(mesh.vertices, faces, candidates, self.simplify_tolerance,
+                                         frozenset(int(v) for v in frozen))
+        return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
 
     def _kill_faces(self, ids):
         touched = np.unique(self.F.view[ids])
