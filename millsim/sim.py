@@ -24,13 +24,19 @@ from millsim.geometry.mesh import Mesh
 from millsim.limits import Limits
 from millsim.sweep import prepare
 from millsim.tolerance import is_strict
-
-#: Removals up to this volume (mm^3, a cube of 1 um side) are rounding, not material: a sweep
-#: that touches surfaces an earlier sweep cut trims what rounding left of them. They still change
-#: the mesh, but they raise no warning (a rapid move "cutting") and do not count as touching the stock.
-MATERIAL_VOLUME = 1e-9
 from millsim.toolpath import linearize, parse_program
-from millsim.workpiece import Workpiece
+from millsim.workpiece import MAX_NUDGE, Workpiece
+
+#: Removals up to this volume (mm^3, a cube of 1 um side) are rounding, not material (see
+#: `_noise_volume`); they still change the mesh but raise no warning.
+MATERIAL_VOLUME = 1e-9
+
+
+def _noise_volume(solid: Mesh, workpiece) -> float:
+    """The most a sweep can remove from surfaces an earlier sweep of the same tool cut, without
+    touching new material: growth control may leave the surface up to simplify_tolerance inside
+    the solid, and a nudged cut moves by up to MAX_NUDGE, over at most the solid's area."""
+    return MATERIAL_VOLUME + solid.area * (workpiece.simplify_tolerance + MAX_NUDGE)
 
 
 @dataclass(frozen=True)
@@ -83,7 +89,8 @@ class Simulation:
         check_program_tools(job, self.program)
         stock = job.stock.build()
         radius = max(t.diameter for t in job.tools.values()) / 2
-        self.workpiece = Workpiece(stock, cell_size=max(radius, 0.5))
+        self.workpiece = Workpiece(stock, cell_size=max(radius, 0.5),
+                                   simplify_tolerance=job.simulation.simplify_tolerance)
         self.volume_initial = stock.volume
         self.stock_bounds = stock.bounds
         self.tool_meshes: dict[int, Mesh] = {}
@@ -143,9 +150,11 @@ class Simulation:
             index = summary.cuts + 1
             t0 = time.perf_counter()
             removed = 0.0
+            noise = MATERIAL_VOLUME
             if not np.array_equal(p0, p1):
                 solid = self.tool_plan(tool).sweep(p0, p1)
                 if solid is not None:
+                    noise = _noise_volume(solid, wp)
                     try:
                         removed = wp.subtract(solid)
                     except MillsimError as exc:
@@ -155,7 +164,7 @@ class Simulation:
             ms = 1000.0 * (time.perf_counter() - t0)
             if removed == 0.0:
                 summary.air_moves += 1
-            elif kind == "rapid" and removed > MATERIAL_VOLUME:
+            elif kind == "rapid" and removed > noise:
                 summary.warnings.append((line, f"rapid move removes {removed:.6g} mm^3 of material"))
             if strict:
                 from millsim.geometry.check import check_or_raise
