@@ -3,9 +3,13 @@ read back exactly, so that a resumed run ends bit for bit where an uninterrupted
 
 A checkpoint is one uncompressed `.npz` file (`FILE_NAME` in the output folder) holding
 
-- the workpiece's raw growable arrays (vertices, faces, alive flags, face boxes, vertex reference
-  counts), dead faces included: face and vertex ids then stay what they were, and every later cut,
-  whose patch is gathered and ordered by those ids, does exactly what it would have done;
+- the workpiece's growable arrays (vertices, faces, alive flags, face boxes, vertex reference
+  counts) with their full length, so that face and vertex ids stay what they were and every later
+  cut, whose patch is gathered and ordered by those ids, does exactly what it would have done. Only
+  the rows of live faces and of referenced vertices are stored (bit masks say which): the arrays
+  are never compacted, so most of their rows are dead after a few hundred cuts, and no cut reads a
+  dead row again (patches, point queries and the final mesh see live faces only, and a vertex no
+  live face references is never referenced again). Dead rows come back as zeros;
 - its vectors and scalars (origin, stock box, grid cell, counts, volume), and the run's progress
   (the `Summary` so far and the tools used), in JSON: Python writes floats as `repr`, which reads
   back to the same float64;
@@ -37,11 +41,14 @@ FILE_NAME = "checkpoint.npz"
 FORMAT = 1
 
 #: The workpiece's state, by kind: growable arrays (millsim.workpiece._Grow, stored as their
-#: live rows) and the index rebuilt from the live faces on restore. Every other attribute must be
+#: live rows: faces by `alive`, vertices by `refs`) and the index rebuilt from the live faces.
+#: Other growable arrays are stored whole. Every other attribute must be
 #: a numpy array (stored as is) or a bool / int / float scalar (stored with its type): `save`
 #: refuses anything else, since state it cannot store would be lost silently and the resumed run
 #: would differ.
 _GROWN = ("V", "F", "alive", "lo", "hi", "refs")
+_FACE_ROWS = ("F", "lo", "hi")
+_VERTEX_ROWS = ("V", "refs")
 _REBUILT = ("grid", "large")
 _SCALAR_TYPES = {"bool": bool, "int": int, "float": float}
 
@@ -111,12 +118,17 @@ def _scalar_type(value) -> str | None:
 
 
 def _split_state(workpiece) -> tuple[dict, dict]:
-    """The workpiece's attributes other than _GROWN and _REBUILT: ({name: array}, {name: [type, value]})."""
+    """The workpiece's attributes other than _GROWN and _REBUILT: ({name: array}, {name: [type, value]});
+    the arrays include other growable arrays' live slices (restored as growable arrays)."""
+    from millsim.workpiece import _Grow
+
     arrays, scalars, unknown = {}, {}, []
     for name, value in vars(workpiece).items():
         if name in _GROWN or name in _REBUILT:
             continue
-        if isinstance(value, np.ndarray):
+        if isinstance(value, _Grow):
+            arrays[name] = value.view
+        elif isinstance(value, np.ndarray):
             arrays[name] = value
         elif _scalar_type(value) is not None:
             kind = _scalar_type(value)
@@ -145,7 +157,7 @@ def save(folder: str, sim, summary, extra: dict) -> str:
         "workpiece": scalars,
         "extra": extra,
     }
-    arrays = {f"grown_{name}": getattr(wp, name).view for name in _GROWN}
+    arrays = _live_rows(wp)
     arrays.update({f"array_{name}": value for name, value in vectors.items()})
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
     path = os.path.join(folder, FILE_NAME)
@@ -175,6 +187,34 @@ def _sync_folder(folder: str) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def _live_rows(wp) -> dict[str, np.ndarray]:
+    """The growable arrays as their live rows and two bit masks (see the module docstring)."""
+    alive = wp.alive.view
+    referenced = wp.refs.view != 0
+    if len(wp.V.view) != len(referenced) or any(len(getattr(wp, n).view) != len(alive) for n in _FACE_ROWS):
+        raise RuntimeError("the workpiece's vertex or face arrays differ in length")
+    arrays = {"live_faces": np.packbits(alive), "live_vertices": np.packbits(referenced),
+              "rows": np.array([len(alive), len(referenced)], dtype=np.int64)}
+    arrays.update({f"grown_{name}": getattr(wp, name).view[alive] for name in _FACE_ROWS})
+    arrays.update({f"grown_{name}": getattr(wp, name).view[referenced] for name in _VERTEX_ROWS})
+    return arrays
+
+
+def _full_rows(arrays) -> dict[str, np.ndarray]:
+    """Inverse of _live_rows: full-length arrays, dead rows zero."""
+    n_faces, n_vertices = (int(n) for n in arrays["rows"])
+    alive = np.unpackbits(arrays["live_faces"], count=n_faces).astype(np.bool_)
+    referenced = np.unpackbits(arrays["live_vertices"], count=n_vertices).astype(np.bool_)
+    full = {"alive": alive}
+    for names, mask in ((_FACE_ROWS, alive), (_VERTEX_ROWS, referenced)):
+        for name in names:
+            live = arrays[f"grown_{name}"]
+            rows = np.zeros((len(mask),) + live.shape[1:], dtype=live.dtype)
+            rows[mask] = live
+            full[name] = rows
+    return full
 
 
 def load(folder: str, job) -> Checkpoint:
@@ -221,10 +261,11 @@ def restore(sim, checkpoint: Checkpoint) -> None:
     if set(vectors) != stored_arrays or set(scalars) != set(checkpoint.scalars):
         raise CheckpointError(f"{display_path(checkpoint.path)}: written by a millsim whose workpiece "
                               "holds other state; run without --resume to start again")
-    for name in _GROWN:
-        setattr(wp, name, _Grow(checkpoint.arrays[f"grown_{name}"]))
-    for name in vectors:
-        setattr(wp, name, checkpoint.arrays[f"array_{name}"].copy())
+    for name, rows in _full_rows(checkpoint.arrays).items():
+        setattr(wp, name, _Grow(rows))
+    for name, value in vectors.items():
+        stored = checkpoint.arrays[f"array_{name}"]
+        setattr(wp, name, _Grow(stored) if isinstance(getattr(wp, name), _Grow) else stored.copy())
     for name, (kind, value) in checkpoint.scalars.items():
         setattr(wp, name, _SCALAR_TYPES[kind](value))
     wp.grid = {}

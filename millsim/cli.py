@@ -308,7 +308,6 @@ def _summary_dict(summary) -> dict[str, Any]:
 def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     from millsim.config import display_path, load_job
     from millsim.errors import CheckpointError
-    from millsim.sim import Simulation
 
     wall_start = time.perf_counter()
     started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
@@ -321,6 +320,8 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     frames_dir = os.path.join(out_dir, "frames")
 
     status.stage = "setting up the simulation"
+    from millsim.sim import Simulation   # after the job is read: a bad job fails without numba
+
     sim = Simulation(job)     # parses the program: bad input fails here, before any file is written
     resumed = None
     if args.resume:

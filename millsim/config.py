@@ -125,6 +125,16 @@ class Stock:
             raise ConfigError(str(exc), self.file, "stock.mesh") from exc
         if mesh.is_empty:
             raise ConfigError(f"{self.mesh}: the mesh has no triangles", self.file, "stock.mesh")
+        from millsim.boolean import as_mesh, validate
+
+        # the workpiece trusts its stock: check here what every cut relies on
+        try:
+            validate(as_mesh(mesh, display_path(self.mesh)), display_path(self.mesh))
+        except InputError as exc:
+            raise ConfigError(str(exc), self.file, "stock.mesh") from exc
+        if not mesh.volume > 0:
+            raise ConfigError(f"{display_path(self.mesh)}: the faces point inward (volume "
+                              f"{mesh.volume:.6g}); flip them", self.file, "stock.mesh")
         return mesh
 
 
@@ -545,10 +555,15 @@ def load_job(path) -> Job:
 
 
 def check_program_tools(job, program) -> None:
-    """Every move's tool must be one of the job's tools; a program that selects none uses the only one.
+    """The program must move, and every move's tool must be one of the job's tools; a program that
+    selects none uses the only one.
 
-    Raises GCodeError naming the program file and the first line at fault.
+    Raises GCodeError naming the program file and the first line at fault (for a program without
+    moves: its end, or line 1 of an empty file).
     """
+    if not program.moves:
+        raise GCodeError("the program has no moves: nothing to simulate", program.filename,
+                         program.end_line or 1)
     seen: set[int] = set()
     for move in program.moves:
         tool = move.effective_tool

@@ -152,14 +152,23 @@ def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, reference):
     assert_same_as_reference(out, reference)
 
 
+def triangle_limit(reference) -> tuple[int, int]:
+    """A max_triangles the reference run exceeds midway, and the first cut that exceeds it."""
+    rows = [row.split(",") for row in reference[1][1:]]
+    limit = max(int(r[9]) for r in rows[:len(rows) // 2])
+    first = next(int(r[0]) for r in rows if int(r[9]) > limit)
+    return limit, first
+
+
 def test_max_triangles_stops_with_a_checkpoint_then_resumes(tmp_path, reference):
-    job = write_job(tmp_path, max_triangles=600)
+    limit, first = triangle_limit(reference)
+    job = write_job(tmp_path, max_triangles=limit)
     out = tmp_path / "out"
     result = run(job)
     assert result.returncode == 3
     [line] = result.stderr.splitlines()
-    assert line.startswith("millsim: stopped at cut ") and "(line " in line
-    assert "simulation.max_triangles (600)" in line and "checkpoint" in line
+    assert line.startswith(f"millsim: stopped at cut {first} (line ")
+    assert f"simulation.max_triangles ({limit:,})" in line and "checkpoint" in line
     assert (out / "checkpoint.npz").exists() and not (out / "final.ply").exists()
     # the limit is a run-length option: raising it does not change the job's fingerprint
     write_job(tmp_path)
@@ -168,14 +177,14 @@ def test_max_triangles_stops_with_a_checkpoint_then_resumes(tmp_path, reference)
     assert_same_as_reference(out, reference)
 
 
-def test_resume_refuses_a_changed_job_or_a_missing_checkpoint(tmp_path):
+def test_resume_refuses_a_changed_job_or_a_missing_checkpoint(tmp_path, reference):
     job = write_job(tmp_path)
     result = run(job, "--resume")
     assert result.returncode == 2
     assert result.stderr.splitlines() == [
         f"{tmp_path / 'out' / 'checkpoint.npz'}: no checkpoint to resume from (run without --resume)"]
     # a checkpoint from a run stopped by its triangle limit, then a changed program
-    write_job(tmp_path, max_triangles=200)
+    write_job(tmp_path, max_triangles=triangle_limit(reference)[0])
     assert run(job).returncode == 3
     (tmp_path / "prog.ngc").write_text(program().replace("Z-1 ", "Z-1.5 "))
     result = run(job, "--resume")
