@@ -256,8 +256,9 @@ class Workpiece:
         if not fresh.any():
             return None
         candidates = np.unique(faces[fresh])
-        simple = simplify_stage.simplify(mesh.vertices, faces, candidates, self.simplify_tolerance,
-                                         frozenset(int(v) for v in frozen))
+        mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
+        mask[frozen] = True
+        simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
 
     def _kill_faces(self, ids):

@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from millsim.geometry.predicates import orient2d
+from millsim.jit import njit
 
 
 def simplify(V: np.ndarray, F: np.ndarray, candidates, tol: float, frozen=frozenset()) -> np.ndarray:
@@ -259,3 +260,333 @@ def _clip_side(V, v, ring, n, closed):
         return None
     out.append(tuple(poly))
     return out
+
+
+# ------------------------------------------------------------------ compiled kernel
+# The same removals as `simplify` above (which stays as the readable reference the tests compare
+# against), on flat arrays: faces in a growable table, each vertex's faces in a singly linked
+# list of corner slots (dead faces are skipped, not unlinked), the queue a stack.
+
+MAX_RING = 48  # vertices with more faces than this are left alone
+
+
+@njit
+def _fan_normal_k(V, v, ring, lo, hi, closed):
+    """Unit area-weighted normal of the fan v-ring[lo..hi] (closed: all of ring), or zeros."""
+    n0 = 0.0
+    n1 = 0.0
+    n2 = 0.0
+    k = len(ring)
+    count = k if closed else hi - lo
+    for t in range(count):
+        i = (lo + t) % k
+        j = (lo + t + 1) % k
+        a = ring[i]
+        b = ring[j]
+        ux = V[a, 0] - V[v, 0]
+        uy = V[a, 1] - V[v, 1]
+        uz = V[a, 2] - V[v, 2]
+        wx = V[b, 0] - V[v, 0]
+        wy = V[b, 1] - V[v, 1]
+        wz = V[b, 2] - V[v, 2]
+        n0 += uy * wz - uz * wy
+        n1 += uz * wx - ux * wz
+        n2 += ux * wy - uy * wx
+    length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    out = np.zeros(3)
+    if length > 0.0 and math.isfinite(length):
+        out[0] = n0 / length
+        out[1] = n1 / length
+        out[2] = n2 / length
+    return out
+
+
+@njit
+def _deviation_k(V, v, ids, n):
+    d = 0.0
+    for x in ids:
+        e = abs((V[x, 0] - V[v, 0]) * n[0] + (V[x, 1] - V[v, 1]) * n[1] + (V[x, 2] - V[v, 2]) * n[2])
+        if e > d:
+            d = e
+    return d
+
+
+@njit
+def _clip_k(V, v, poly, n, closed, out, n_out):
+    """Ear-clip `poly` in the projection along n (see _clip_side); appends triangles to out
+    from row n_out. Returns the new row count, or -1."""
+    axis = 0
+    if abs(n[1]) > abs(n[axis]):
+        axis = 1
+    if abs(n[2]) > abs(n[axis]):
+        axis = 2
+    if n[axis] > 0:
+        kx, ky = (axis + 1) % 3, (axis + 2) % 3
+    else:
+        kx, ky = (axis + 2) % 3, (axis + 1) % 3
+    k = len(poly)
+    m = k if closed else k - 1
+    for i in range(m):
+        a = poly[i]
+        b = poly[(i + 1) % k]
+        if orient2d(V[v, kx], V[v, ky], V[a, kx], V[a, ky], V[b, kx], V[b, ky]) <= 0:
+            return -1
+    work = poly.copy()
+    size = k
+    while size > 3:
+        cut = -1
+        for i in range(size):
+            a = work[(i - 1) % size]
+            b = work[i]
+            c = work[(i + 1) % size]
+            if orient2d(V[a, kx], V[a, ky], V[b, kx], V[b, ky], V[c, kx], V[c, ky]) <= 0:
+                continue
+            blocked = False
+            for j in range(size):
+                x = work[j]
+                if x == a or x == b or x == c:
+                    continue
+                if (orient2d(V[a, kx], V[a, ky], V[b, kx], V[b, ky], V[x, kx], V[x, ky]) >= 0
+                        and orient2d(V[b, kx], V[b, ky], V[c, kx], V[c, ky], V[x, kx], V[x, ky]) >= 0
+                        and orient2d(V[c, kx], V[c, ky], V[a, kx], V[a, ky], V[x, kx], V[x, ky]) >= 0):
+                    blocked = True
+                    break
+            if not blocked:
+                cut = i
+                break
+        if cut < 0:
+            return -1
+        out[n_out, 0] = work[(cut - 1) % size]
+        out[n_out, 1] = work[cut]
+        out[n_out, 2] = work[(cut + 1) % size]
+        n_out += 1
+        for j in range(cut, size - 1):
+            work[j] = work[j + 1]
+        size -= 1
+    a, b, c = work[0], work[1], work[2]
+    if orient2d(V[a, kx], V[a, ky], V[b, kx], V[b, ky], V[c, kx], V[c, ky]) <= 0:
+        return -1
+    out[n_out, 0] = a
+    out[n_out, 1] = b
+    out[n_out, 2] = c
+    return n_out + 1
+
+
+@njit
+def _removal_k(V, v, ring, band, out):
+    """Flat, then crease removal of v (see _flat_removal, _crease_removal): the number of new
+    triangles written to out and the deviation, or (-1, 0)."""
+    k = len(ring)
+    n = _fan_normal_k(V, v, ring, 0, k, True)
+    if n[0] != 0.0 or n[1] != 0.0 or n[2] != 0.0:
+        dev = _deviation_k(V, v, ring, n)
+        if dev <= band:
+            count = _clip_k(V, v, ring, n, True, out, 0)
+            if count > 0:
+                return count, dev
+    for i in range(k):
+        u = ring[i]
+        dux = V[u, 0] - V[v, 0]
+        duy = V[u, 1] - V[v, 1]
+        duz = V[u, 2] - V[v, 2]
+        stop = k - 1 if i == 0 else k
+        for j in range(i + 2, stop):
+            w = ring[j]
+            dwx = V[w, 0] - V[v, 0]
+            dwy = V[w, 1] - V[v, 1]
+            dwz = V[w, 2] - V[v, 2]
+            if dux * dwx + duy * dwy + duz * dwz >= 0.0:
+                continue
+            ex = V[w, 0] - V[u, 0]
+            ey = V[w, 1] - V[u, 1]
+            ez = V[w, 2] - V[u, 2]
+            el = math.sqrt(ex * ex + ey * ey + ez * ez)
+            cx = ey * (-duz) - ez * (-duy)
+            cy = ez * (-dux) - ex * (-duz)
+            cz = ex * (-duy) - ey * (-dux)
+            dev = math.sqrt(cx * cx + cy * cy + cz * cz) / el
+            if not dev <= band:
+                continue
+            side1 = ring[i:j + 1].copy()
+            side2 = np.concatenate((ring[j:], ring[:i + 1]))
+            n1 = _fan_normal_k(V, v, side1, 0, len(side1) - 1, False)
+            n2 = _fan_normal_k(V, v, side2, 0, len(side2) - 1, False)
+            if (n1[0] == 0.0 and n1[1] == 0.0 and n1[2] == 0.0) or (n2[0] == 0.0 and n2[1] == 0.0 and n2[2] == 0.0):
+                continue
+            dev = max(dev, _deviation_k(V, v, side1, n1), _deviation_k(V, v, side2, n2))
+            if dev > band:
+                continue
+            c1 = _clip_k(V, v, side1, n1, False, out, 0)
+            if c1 < 0:
+                continue
+            c2 = _clip_k(V, v, side2, n2, False, out, c1)
+            if c2 < 0:
+                continue
+            return c2, dev
+    return -1, 0.0
+
+
+@njit
+def _simplify_kernel(V, F, candidates, frozen, tol):
+    m = F.shape[0]
+    n = V.shape[0]
+    cap = 2 * m + 64
+    T = np.empty((cap, 3), dtype=np.int64)
+    T[:m] = F
+    alive = np.zeros(cap, dtype=np.bool_)
+    alive[:m] = True
+    moved = np.zeros(cap)
+    head = np.full(n, -1, dtype=np.int64)
+    nxt = np.full(3 * cap, -1, dtype=np.int64)
+    for f in range(m):
+        for c in range(3):
+            s = 3 * f + c
+            nxt[s] = head[T[f, c]]
+            head[T[f, c]] = s
+    nf = m
+    stack = np.empty(n + 3 * cap, dtype=np.int64)
+    queued = np.zeros(n, dtype=np.bool_)
+    top = 0
+    for i in range(len(candidates)):
+        v = candidates[i]
+        if not frozen[v] and not queued[v]:
+            stack[top] = v
+            top += 1
+            queued[v] = True
+    fan = np.empty(MAX_RING + 1, dtype=np.int64)
+    first = np.empty(MAX_RING + 1, dtype=np.int64)
+    second = np.empty(MAX_RING + 1, dtype=np.int64)
+    new = np.empty((2 * MAX_RING, 3), dtype=np.int64)
+    while top > 0:
+        top -= 1
+        v = stack[top]
+        queued[v] = False
+        # the fan of v: its live faces, each as (next corner, corner after)
+        deg = 0
+        s = head[v]
+        ok = True
+        while s >= 0:
+            f = s // 3
+            if alive[f]:
+                if deg == MAX_RING:
+                    ok = False
+                    break
+                c = s % 3
+                fan[deg] = f
+                first[deg] = T[f, (c + 1) % 3]
+                second[deg] = T[f, (c + 2) % 3]
+                deg += 1
+            s = nxt[s]
+        if not ok or deg < 3:
+            continue
+        ring = np.empty(deg, dtype=np.int64)
+        ring[0] = first[0]
+        cur = 0
+        for t in range(1, deg + 1):
+            found = -1
+            for q in range(deg):
+                if first[q] == second[cur]:
+                    found = q
+                    break
+            if found < 0:
+                ok = False
+                break
+            if t == deg:
+                ok = found == 0
+                break
+            if found == 0:
+                ok = False
+                break
+            ring[t] = first[found]
+            cur = found
+        if not ok:
+            continue
+        budget = 0.0
+        for q in range(deg):
+            if moved[fan[q]] > budget:
+                budget = moved[fan[q]]
+        if budget >= tol:
+            continue
+        count, dev = _removal_k(V, v, ring, 0.5 * (tol - budget), new)
+        if count < 0:
+            continue
+        # new interior edges must not exist already, nor join two frozen vertices
+        fine = True
+        for r in range(count):
+            for c in range(3):
+                a = new[r, c]
+                b = new[r, (c + 1) % 3]
+                interior = False
+                for r2 in range(count):
+                    for c2 in range(3):
+                        if new[r2, c2] == b and new[r2, (c2 + 1) % 3] == a:
+                            interior = True
+                if not interior:
+                    continue
+                if frozen[a] and frozen[b]:
+                    fine = False
+                s = head[a]
+                while s >= 0 and fine:
+                    g = s // 3
+                    if alive[g] and (T[g, 0] == b or T[g, 1] == b or T[g, 2] == b):
+                        fine = False
+                    s = nxt[s]
+        if not fine:
+            continue
+        if nf + count > cap:
+            # the table is full of dead faces: keep the live ones (grown if need be), relink
+            keep = np.flatnonzero(alive[:nf])
+            cap = max(cap, 2 * (len(keep) + count))
+            T2 = np.empty((cap, 3), dtype=np.int64)
+            moved2 = np.zeros(cap)
+            T2[:len(keep)] = T[keep]
+            moved2[:len(keep)] = moved[keep]
+            T, moved = T2, moved2
+            nf = len(keep)
+            alive = np.zeros(cap, dtype=np.bool_)
+            alive[:nf] = True
+            nxt = np.full(3 * cap, -1, dtype=np.int64)
+            head[:] = -1
+            for f in range(nf):
+                for c in range(3):
+                    sl = 3 * f + c
+                    nxt[sl] = head[T[f, c]]
+                    head[T[f, c]] = sl
+            # the fan's faces moved with the others: their new ids are their ranks in keep
+            for q in range(deg):
+                fan[q] = np.searchsorted(keep, fan[q])
+        for q in range(deg):
+            alive[fan[q]] = False
+        for r in range(count):
+            T[nf] = new[r]
+            alive[nf] = True
+            moved[nf] = budget + 2.0 * dev
+            for c in range(3):
+                sl = 3 * nf + c
+                nxt[sl] = head[T[nf, c]]
+                head[T[nf, c]] = sl
+            nf += 1
+        for q in range(deg):
+            x = ring[q]
+            if not frozen[x] and not queued[x]:
+                stack[top] = x
+                top += 1
+                queued[x] = True
+    return T[:nf][alive[:nf]]
+
+
+def simplify_fast(V: np.ndarray, F: np.ndarray, candidates, tol: float, frozen=None) -> np.ndarray:
+    """`simplify` through the compiled kernel (vertices with more than MAX_RING faces are left
+    alone). frozen : (n,) bool mask or an iterable of vertex ids."""
+    if tol <= 0 or len(F) == 0:
+        return F
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    mask = np.zeros(len(V), dtype=np.bool_)
+    if frozen is not None:
+        ids = np.fromiter((int(x) for x in frozen), dtype=np.int64) if not isinstance(frozen, np.ndarray) else frozen
+        if ids.dtype == np.bool_:
+            mask = ids.copy()
+        elif len(ids):
+            mask[ids] = True
+    cand = np.ascontiguousarray(np.asarray(candidates, dtype=np.int64))
+    return _simplify_kernel(V, np.ascontiguousarray(F, dtype=np.int64), cand, mask, float(tol))
