@@ -91,32 +91,42 @@ class Workpiece:
         return a, b
 
     def _insert(self, ids):
-        lo, hi = self.lo.view, self.hi.view
-        for f in ids:
-            a, b = self._cells(lo[f], hi[f])
-            if (b - a).max() >= LARGE_FACE_CELLS:
-                self.large.add(int(f))  # a big face would flood the grid: queried by its box
-                continue
-            for i in range(a[0], b[0] + 1):
-                for j in range(a[1], b[1] + 1):
-                    for k in range(a[2], b[2] + 1):
-                        self.grid.setdefault((i, j, k), set()).add(int(f))
+        ids = np.asarray(ids, dtype=np.int64)
+        if len(ids) == 0:
+            return
+        a, b = self._cells(self.lo.view[ids], self.hi.view[ids])
+        large = (b - a).max(axis=1) >= LARGE_FACE_CELLS
+        # a big face would flood the grid: it is queried by its box instead
+        self.large.update(ids[large].tolist())
+        grid = self.grid
+        for f, (i0, j0, k0), (i1, j1, k1) in zip(ids[~large].tolist(), a[~large].tolist(), b[~large].tolist()):
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    for k in range(k0, k1 + 1):
+                        cell = grid.get((i, j, k))
+                        if cell is None:
+                            grid[(i, j, k)] = {f}
+                        else:
+                            cell.add(f)
 
     def _remove(self, ids):
-        lo, hi = self.lo.view, self.hi.view
-        for f in ids:
-            if int(f) in self.large:
-                self.large.discard(int(f))
+        ids = np.asarray(ids, dtype=np.int64)
+        if len(ids) == 0:
+            return
+        a, b = self._cells(self.lo.view[ids], self.hi.view[ids])
+        grid = self.grid
+        for f, (i0, j0, k0), (i1, j1, k1) in zip(ids.tolist(), a.tolist(), b.tolist()):
+            if f in self.large:
+                self.large.discard(f)
                 continue
-            a, b = self._cells(lo[f], hi[f])
-            for i in range(a[0], b[0] + 1):
-                for j in range(a[1], b[1] + 1):
-                    for k in range(a[2], b[2] + 1):
-                        cell = self.grid.get((i, j, k))
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    for k in range(k0, k1 + 1):
+                        cell = grid.get((i, j, k))
                         if cell is not None:
-                            cell.discard(int(f))
+                            cell.discard(f)
                             if not cell:
-                                del self.grid[(i, j, k)]
+                                del grid[(i, j, k)]
 
     def faces_near(self, lo, hi) -> np.ndarray:
         """Ids of the live faces whose closed boxes meet the closed box [lo, hi]."""
