@@ -49,7 +49,7 @@ import time
 import traceback
 from typing import Any, Callable, TextIO
 
-from millsim.config import check_program_tools
+from millsim.config import check_program
 from millsim.errors import BooleanError, InputError, LimitError, MillsimError
 
 __all__ = ["main", "STATS_COLUMNS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
@@ -202,7 +202,7 @@ def _cmd_check(args, status: _Status, out: TextIO, err: TextIO) -> int:
     stock = job.stock.build()
     status.stage = "parsing the program"
     program = parse_program(job.toolpath, **job.program_options())
-    check_program_tools(job, program)
+    check_program(job, program)
     status.stage = "counting the linear cuts"
     kinds = {"rapid": 0, "feed": 0, "arc": 0}
     cuts = 0

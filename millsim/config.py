@@ -554,16 +554,25 @@ def load_job(path) -> Job:
     )
 
 
-def check_program_tools(job, program) -> None:
-    """The program must move, and every move's tool must be one of the job's tools; a program that
-    selects none uses the only one.
+def check_program(job, program) -> None:
+    """What a parsed program must be for this job: it moves; every move's tool is one of the
+    job's tools (a program that selects none uses the only one); no arc needs more than
+    `arcs.MAX_CHORDS` chords at the job's arc tolerance.
 
     Raises GCodeError naming the program file and the first line at fault (for a program without
     moves: its end, or line 1 of an empty file).
     """
+    from millsim.toolpath import arcs
+
     if not program.moves:
         raise GCodeError("the program has no moves: nothing to simulate", program.filename,
                          program.end_line or 1)
+    tolerance = job.machine.arc_tolerance
+    for move in program.moves:
+        if move.kind == "arc":
+            count = arcs.chord_count(arcs.arc_geometry(move), tolerance)
+            if count > arcs.MAX_CHORDS:
+                raise GCodeError(arcs.too_many_chords(count, tolerance), program.filename, move.line)
     seen: set[int] = set()
     for move in program.moves:
         tool = move.effective_tool

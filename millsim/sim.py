@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from millsim.config import check_program_tools
+from millsim.config import check_program
 from millsim.cutter import snap_to_grid
 from millsim.errors import BooleanError, LimitError, MillsimError
 from millsim.geometry.mesh import Mesh
@@ -86,7 +86,7 @@ class Simulation:
     def __init__(self, job):
         self.job = job
         self.program = parse_program(job.toolpath, **job.program_options())
-        check_program_tools(job, self.program)
+        check_program(job, self.program)
         stock = job.stock.build()
         radius = max(t.diameter for t in job.tools.values()) / 2
         self.workpiece = Workpiece(stock, cell_size=max(radius, 0.5),

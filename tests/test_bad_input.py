@@ -54,6 +54,7 @@ PROGRAMS = [
     ("arc radius cannot reach the end point", "G21\nG2 X50 Y0 R1 F100\nM30\n", 2),
     ("arc centre not equidistant", "G21\nG2 X10 Y0 I1 J0 F100\nM30\n", 2),
     ("arc with both R and IJK", "G21\nG2 X10 Y0 R5 I5 F100\nM30\n", 2),
+    ("arc of ten million turns", "G21\nG0 X0 Y0\nG2 X0 Y0 I10 J0 P10000000 F100\nM30\n", 3),
     ("full circle in R form", "G21\nG0 X5\nG2 X5 Y0 R3 F100\nM30\n", 3),
     ("unbalanced open bracket", "G21\nG1 X[1+2 F100\nM30\n", 2),
     ("unbalanced close bracket", "G21\nG1 X1+2] F100\nM30\n", 2),

@@ -29,7 +29,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "PLANE_AXES", "ArcGeometry", "arc_geometry", "arc_points", "linearize", "chord_count",
-    "check_center", "center_from_radius", "DEFAULT_ARC_TOLERANCE",
+    "check_center", "center_from_radius", "DEFAULT_ARC_TOLERANCE", "MAX_CHORDS", "too_many_chords",
 ]
 
 DEFAULT_ARC_TOLERANCE = 0.01  # mm, the largest allowed chord deviation
@@ -179,7 +179,14 @@ def chord_count(geometry: ArcGeometry, tolerance: float) -> int:
     return max(1, math.ceil(geometry.sweep / step))
 
 
-_MAX_POINTS = 10_000_000
+#: Most chords one arc may become. Beyond it the program is at fault (thousands of turns, or a
+#: radius of kilometres), not the tolerance, and the points alone would fill hundreds of MB.
+MAX_CHORDS = 10_000_000
+
+
+def too_many_chords(count: int, tolerance: float) -> str:
+    """The message for an arc beyond MAX_CHORDS (one wording for the linearizer and the job check)."""
+    return f"the arc needs {count:,} chords at arc tolerance {tolerance:g} mm (at most {MAX_CHORDS:,})"
 
 
 def linearize(move: "Move", tolerance: float = DEFAULT_ARC_TOLERANCE) -> np.ndarray:
@@ -196,8 +203,8 @@ def linearize(move: "Move", tolerance: float = DEFAULT_ARC_TOLERANCE) -> np.ndar
         return np.stack([start, end])
     geometry = arc_geometry(move)
     count = chord_count(geometry, tolerance)
-    if count + 1 > _MAX_POINTS:
-        raise InputError(f"arc at line {move.line} needs {count} chords at tolerance {tolerance} mm")
+    if count > MAX_CHORDS:
+        raise GCodeError(too_many_chords(count, tolerance), None, move.line)
     points = geometry.points(np.arange(count + 1) / count)
     points[0] = start
     points[-1] = end
