@@ -116,3 +116,29 @@ def test_point_in_solid_matches_plane_test_on_convex_mesh():
     for p in pts:
         want = all(naive.orient3d(*mesh.vertices[f], p) < 0 for f in mesh.faces)
         assert point_in_solid(p, False, mesh.vertices, mesh.faces, np.zeros(3), 1) == want
+
+
+def test_fold_kernel_matches_the_numpy_reference():
+    from millsim.boolean import cleanup
+    from millsim.boolean.topology import vertex_faces
+
+    rng = np.random.default_rng(3)
+    m = sphere(2)
+    V = m.vertices.copy()
+    F = m.faces.copy()
+    # fold flaps: pairs of faces on one edge whose third corners are put at one point, plus a
+    # few needles (degenerate faces, which neither side may report)
+    for f in rng.choice(len(F), 12, replace=False):
+        a, b, c = F[f]
+        g = np.flatnonzero(np.any(F == b, axis=1) & np.any(F == a, axis=1) & (np.arange(len(F)) != f))[0]
+        d = [x for x in F[g] if x not in (a, b)][0]
+        V[d] = V[c]
+    for f in rng.choice(len(F), 5, replace=False):
+        V[F[f, 1]] = V[F[f, 0]]
+    slack = cleanup.slack_of(V)
+    flat = cleanup.degenerate_mask(V, F, slack)
+    assert np.array_equal([cleanup._is_degenerate(V, F, f, slack) for f in range(len(F))], flat)
+    want = {tuple(sorted(p)) for p in cleanup.fold_pairs(V, F, slack).tolist() if not flat[p[0]] and not flat[p[1]]}
+    start, items = vertex_faces(F, len(V))
+    got = cleanup._fold_kernel(V, F, np.arange(len(F)), np.ones(len(F), dtype=np.bool_), start, items, slack)
+    assert {tuple(sorted(p)) for p in got.tolist()} == want and want

@@ -317,13 +317,33 @@ def _degenerate_pass(S, V, slack, work):
 
 
 @njit
-def _fold_kernel(V, F, scan, alive, flat, start, items, slack):
+def _is_degenerate(V, F, f, slack):
+    """degenerate_mask for one face (the same formula: height over the longest edge, or the
+    longest edge, within slack)."""
+    longest = 0.0
+    for k in range(3):
+        a = F[f, k]
+        b = F[f, (k + 1) % 3]
+        d = math.sqrt((V[b, 0] - V[a, 0]) ** 2 + (V[b, 1] - V[a, 1]) ** 2 + (V[b, 2] - V[a, 2]) ** 2)
+        if d > longest:
+            longest = d
+    if longest <= slack:
+        return True
+    p, q, r = F[f, 0], F[f, 1], F[f, 2]
+    ux, uy, uz = V[q, 0] - V[p, 0], V[q, 1] - V[p, 1], V[q, 2] - V[p, 2]
+    wx, wy, wz = V[r, 0] - V[p, 0], V[r, 1] - V[p, 1], V[r, 2] - V[p, 2]
+    cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+    return math.sqrt(cx * cx + cy * cy + cz * cz) / longest <= slack
+
+
+@njit
+def _fold_kernel(V, F, scan, alive, start, items, slack):
     """Candidate folds among faces `scan` (see _find_folds), with the CSR incidence."""
     out = np.empty((4 * len(scan) + 4, 2), dtype=np.int64)
     n = 0
     for idx in range(len(scan)):
         f = scan[idx]
-        if not alive[f] or flat[f]:
+        if not alive[f] or _is_degenerate(V, F, f, slack):
             continue
         for k in range(3):
             a = F[f, k]
@@ -331,7 +351,7 @@ def _fold_kernel(V, F, scan, alive, flat, start, items, slack):
             c = F[f, (k + 2) % 3]
             for j in range(start[b], start[b + 1]):
                 g = items[j]
-                if g == f or not alive[g] or flat[g]:
+                if g == f or not alive[g]:
                     continue
                 d = -1
                 for kk in range(3):
@@ -343,7 +363,7 @@ def _fold_kernel(V, F, scan, alive, flat, start, items, slack):
                 for i in range(3):
                     if abs(V[c, i] - V[d, i]) > slack:
                         close = False
-                if close and n < len(out):
+                if close and n < len(out) and not _is_degenerate(V, F, g, slack):
                     out[n, 0] = f
                     out[n, 1] = g
                     n += 1
@@ -355,9 +375,8 @@ def _find_folds(S, V, slack, faces):
     slack (a flap folded back onto itself); `faces` are the ones to look around."""
     F = S.to_array_all()
     alive = np.asarray(S.alive, dtype=np.bool_)
-    flat = degenerate_mask(V, F, slack) if len(F) else np.zeros(0, dtype=np.bool_)
     start, items = vertex_faces(F, len(V))
-    pairs = _fold_kernel(V, F, np.asarray(faces, dtype=np.int64), alive, flat, start, items, slack)
+    pairs = _fold_kernel(V, F, np.asarray(faces, dtype=np.int64), alive, start, items, slack)
     seen = set()
     out = []
     for f, g in pairs:
