@@ -5,10 +5,11 @@ file and the line (`prog.ngc:3: ...`) or the key path (`job.yaml: tools.1.diamet
 no traceback, and leave no file in the output folder: nothing is written before the job and its
 program have been read and checked. `millsim check` must reject the same inputs with the same
 line (called in-process through `cli.main`, the function the entry point runs, to keep the
-battery fast: a subprocess costs about a second of imports).
+battery fast: a subprocess costs about half a second of imports).
 """
 from __future__ import annotations
 
+import concurrent.futures
 import os
 import subprocess
 import sys
@@ -230,28 +231,56 @@ def write(path, data):
         path.write_text(data)
 
 
+def _prepare_program_case(folder, program):
+    write(folder / "prog.ngc", program)
+    write(folder / "job.yaml", _job())
+
+
+def _prepare_job_case(folder, job, prepare):
+    write(folder / "prog.ngc", GOOD_PROGRAM)
+    write(folder / "job.yaml", job)
+    if prepare is not None:
+        prepare(folder)
+
+
+@pytest.fixture(scope="module")
+def battery(tmp_path_factory):
+    """Every case's folder, its files before the run, and the result of `millsim run` there.
+
+    The subprocesses run a few at a time (each is mostly a second of imports)."""
+    cases = {}
+    for name, program, _ in PROGRAMS:
+        folder = tmp_path_factory.mktemp("program")
+        _prepare_program_case(folder, program)
+        cases["program", name] = folder
+    for name, job, prepare, _ in JOBS:
+        folder = tmp_path_factory.mktemp("job")
+        _prepare_job_case(folder, job, prepare)
+        cases["job", name] = folder
+    before = {key: files_under(folder) for key, folder in cases.items()}
+    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        futures = {key: pool.submit(millsim, folder, "run", "job.yaml", "--no-render")
+                   for key, folder in cases.items()}
+        return {key: (cases[key], before[key], futures[key].result()) for key in cases}
+
+
 @pytest.mark.parametrize("name, program, line", PROGRAMS, ids=[c[0] for c in PROGRAMS])
-def test_bad_program(tmp_path, monkeypatch, capsys, name, program, line):
-    write(tmp_path / "prog.ngc", program)
-    write(tmp_path / "job.yaml", _job())
-    message = assert_one_line_error(millsim(tmp_path, "run", "job.yaml", "--no-render"), f"prog.ngc:{line}: ")
-    assert not (tmp_path / "out").exists() or files_under(tmp_path / "out") == []
+def test_bad_program(battery, monkeypatch, capsys, name, program, line):
+    folder, before, result = battery["program", name]
+    message = assert_one_line_error(result, f"prog.ngc:{line}: ")
+    assert files_under(folder) == before, "the failed run wrote files"
     # `check` finds the same fault and says the same
-    assert assert_one_line_error(check_in_process(tmp_path, monkeypatch, capsys), f"prog.ngc:{line}: ") == message
+    assert assert_one_line_error(check_in_process(folder, monkeypatch, capsys), f"prog.ngc:{line}: ") == message
 
 
 @pytest.mark.parametrize("name, job, prepare, where", JOBS, ids=[c[0] for c in JOBS])
-def test_bad_job(tmp_path, monkeypatch, capsys, name, job, prepare, where):
-    write(tmp_path / "prog.ngc", GOOD_PROGRAM)
-    write(tmp_path / "job.yaml", job)
-    if prepare is not None:
-        prepare(tmp_path)
-    before = files_under(tmp_path)
+def test_bad_job(battery, monkeypatch, capsys, name, job, prepare, where):
+    folder, before, result = battery["job", name]
     # the one case whose fault lies in the program: it names the program's first move
     prefix = "prog.ngc:2: " if where is None else f"job.yaml{where}"
-    message = assert_one_line_error(millsim(tmp_path, "run", "job.yaml", "--no-render"), prefix)
-    assert files_under(tmp_path) == before, "the failed run wrote files"
-    assert assert_one_line_error(check_in_process(tmp_path, monkeypatch, capsys), prefix) == message
+    message = assert_one_line_error(result, prefix)
+    assert files_under(folder) == before, "the failed run wrote files"
+    assert assert_one_line_error(check_in_process(folder, monkeypatch, capsys), prefix) == message
 
 
 def test_debug_adds_the_traceback(tmp_path):
