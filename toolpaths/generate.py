@@ -1,12 +1,12 @@
 """Write millsim's own example G-code programs into this folder (LinuxCNC dialect, mm).
 
-    python toolpaths/generate.py            # rewrites demo.ngc, finish_1200.ngc, arcs.ngc
+    python toolpaths/generate.py            # rewrites every program below
     python toolpaths/generate.py --check    # fails if a committed file differs from what it would write
 
-All three are for a 60 x 40 x 20 mm stock with its top at Z0 and its corner at the origin
+All are for a 60 x 40 x 20 mm stock with its top at Z0 and its corner at the origin
 (stock box (0, 0, -20) - (60, 40, 0)) and a 6 mm ball end mill, T1; the jobs are in ../configs.
 The output is deterministic (fixed number formatting, no dates), so regenerating changes nothing
-unless this script changes.
+unless this script changes (or, for coincide_1200.ngc, the cutter's tessellation: see there).
 
 demo.ngc         a few dozen moves: slots (one split into collinear pieces, one repeated at the
                  same depth), a pocket outline, a zig-zag, ramps, a G91 section; runs in seconds
@@ -18,6 +18,34 @@ arcs.ngc         G2 / G3 in the XY plane with I J offsets and the R form (a mino
                  R < 0, arc), full circles (incremental and G90.1 absolute centres), a three-turn
                  helix (P3) and a partial helix in R form, then arcs in the G18 (XZ) and G19 (YZ)
                  planes, with I K, J K and R forms
+
+The regression suite's programs (tests/regression), each exactly 1,200 linear cuts (moves in
+air included), each a different stress:
+
+raster_1200.ngc    1,200 moves: a zig-zag ball-end raster finish, 40 rows along X 1 mm apart,
+                   each at its own constant depth and split into 28 or 29 collinear G1 pieces
+                   of uneven length, rows joined by feeds in Y and Z at the row ends
+rough_1200.ngc     1,200 moves: multi-depth roughing; a pocket cleared at 8 depths (z = -1 to -8),
+                   each level entered by a plunge (G1 Z straight down) and two ramps descending
+                   in X and Z, then zig-zag rows 1.5 mm apart and a contour; then a 9 x 13 grid of
+                   plunges 2 mm apart, pecked to z = -2.5, -5, -7.5, and zig-zag rows over their
+                   floor
+surface_1200.ngc   158 moves that millsim cuts into exactly 1,200 linear cuts at arc_tolerance
+                   0.01 mm (counted after arc linearization; the job also caps at max_cuts 1200):
+                   a dome by a spiral of ten helical G3 half-turns in I J form and a full circle,
+                   nine wave rows of G2 / G3 arcs in the XZ plane (G18, R form), three contour laps
+                   with helical quarter-circle corners in R form (SURFACE_SIDE_PIECES tunes the
+                   count)
+coincide_1200.ngc  1,200 moves of coincidences, five rounds of the same passes (split into
+                   different collinear pieces each round) and a last repeat: the top skimmed with
+                   the tool tip exactly at Z0 and the exact reverse of that path; a slot, its exact
+                   reverse, the same line again, lifted and deepened; crossing slots at the same
+                   depth; pocket laps repeated at one depth and reversed; repeated plunges; the
+                   flank exactly tangent to the walls x = 60 and y = 0 (the cutter mesh's outermost
+                   vertex on the face: the placement is computed from millsim.cutter for
+                   REGRESSION_SEGMENTS and written to 10 decimals, which the grid snapping
+                   recovers exactly); cuts ending exactly on stock edges and corners; two slots
+                   whose flanks touch exactly
 """
 from __future__ import annotations
 
@@ -208,7 +236,401 @@ def arcs() -> Program:
     return p
 
 
-PROGRAMS = {"demo.ngc": demo, "finish_1200.ngc": finish_1200, "arcs.ngc": arcs}
+
+# ------------------------------------------------------------------ the regression suite's programs
+# Each makes exactly REGRESSION_CUTS linear cuts (moves in air included) on the 60 x 40 x 20 stock
+# with T1; tests/regression runs them with configs/<name>.yaml.
+REGRESSION_CUTS = 1200
+#: The ball's tessellation in the regression jobs (configs/{raster,rough,surface,coincide}_1200.yaml);
+#: coincide_1200.ngc places the cutter's outermost vertices exactly on stock faces for this mesh.
+REGRESSION_SEGMENTS = 16
+
+
+def exact(x: float) -> str:
+    """A grid coordinate (a multiple of 2**-20 mm) with 10 decimals: millsim's snapping to the
+    grid (millsim/cutter.py) recovers it exactly, as the error is far below half a grid step."""
+    text = f"{x:.10f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+RASTER_ROWS = 40                   # y = 0.5, 1.5, ..., 39.5: a 1 mm step-over for a 6 mm ball
+RASTER_X = (1.0, 59.0)             # each row from x = 1 to 59 (or back)
+
+
+def raster_depth(row: int) -> float:
+    """Constant tip height of a row, 4 decimals (written and cut alike)."""
+    return round(-1.5 + 0.75 * math.cos(row / 5.0), 4)
+
+
+def raster_pieces(row: int) -> int:
+    """Collinear pieces of a row: 29, and 28 on every tenth row, so the rows sum to 1,156."""
+    return 28 if row % 10 == 9 else 29
+
+
+def raster_1200() -> Program:
+    p = Program("raster_1200.ngc", [
+        "ball-end zig-zag raster finish, exactly 1200 moves",
+        "40 rows along X 1 mm apart, each at its own constant depth and cut as 28 or 29 collinear",
+        "pieces of uneven length; each row joined to the next by a feed in Y and Z at the row end",
+    ])
+    x0, x1 = RASTER_X
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    p.move(f"G0 X{num(x0)} Y0.5")
+    p.move(f"G1 Z{num(raster_depth(0))} F{num(PLUNGE)}")
+    for row in range(RASTER_ROWS):
+        y = 0.5 + row
+        n = raster_pieces(row)
+        # uneven breakpoints: the i-th is moved by under 0.4 of a piece, so they stay increasing
+        ts = [(i + 0.4 * math.sin(1.7 * i + row)) / n for i in range(1, n)] + [1.0]
+        xs = [x0 + (x1 - x0) * t for t in ts]
+        if row % 2:
+            xs = [x1 + x0 - x for x in xs]
+        p.comment(f"row {row + 1} of {RASTER_ROWS}: y = {num(y)}, z = {num(raster_depth(row))}, {n} pieces")
+        for k, x in enumerate(xs):
+            p.move(f"G1 X{num(x)}" + (f" F{num(FEED)}" if row == 0 and k == 0 else ""))
+        if row + 1 < RASTER_ROWS:
+            p.move(f"G1 Y{num(y + 1)} Z{num(raster_depth(row + 1))}")
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    p.move("G0 X0 Y0")
+    assert p.moves == REGRESSION_CUTS, p.moves
+    return p
+
+
+ROUGH_LEVELS = [-1.0 * k for k in range(1, 9)]     # pocket floors z = -1 ... -8
+ROUGH_POCKET = (9.0, 35.0, 8.0, 32.0)              # tool centre box of the pocket (x0, x1, y0, y1)
+ROUGH_STEP = 1.5                                   # pocket step-over
+ROUGH_PLUNGE_XS = [41.0 + 2.0 * i for i in range(9)]
+ROUGH_PLUNGE_YS = [8.0 + 2.0 * j for j in range(13)]
+ROUGH_PECKS = [-2.5, -5.0, -7.5]
+
+
+def rough_1200() -> Program:
+    p = Program("rough_1200.ngc", [
+        "multi-depth roughing with plunges and ramps, exactly 1200 moves",
+        "left: a pocket cleared at 8 depths, each entered by a plunge and two ramps descending",
+        "in X and Z, then zig-zag rows and a contour; right: a grid of pecked plunges 2 mm apart",
+        "to three depths, then zig-zag floor rows over the plunged area",
+    ])
+    px0, px1, py0, py1 = ROUGH_POCKET
+    rows = int(round((py1 - py0) / ROUGH_STEP)) + 1
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    previous = 0.0
+    for level, depth in enumerate(ROUGH_LEVELS):
+        p.comment(f"pocket level {level + 1} of {len(ROUGH_LEVELS)}: z = {num(depth)}")
+        if level:
+            p.move(f"G0 Z{num(SAFE_Z)}")
+        p.move(f"G0 X{num(px0)} Y{num(py0)}")
+        p.move(f"G1 Z{num(previous - 0.4)} F{num(PLUNGE)}")            # plunge into the floor
+        p.move(f"G1 X{num(px0 + 12)} Z{num((previous - 0.4 + depth) / 2)} F{num(FEED)}")  # ramp on
+        p.move(f"G1 X{num(px0)} Z{num(depth)}")                        # and back down
+        for row in range(rows):
+            y = py0 + ROUGH_STEP * row
+            if row:
+                p.move(f"G1 Y{num(y)}")
+            p.move(f"G1 X{num(px1 if row % 2 == 0 else px0)}")
+        x_end = px1 if (rows - 1) % 2 == 0 else px0
+        x_far = px0 - 1 if x_end == px1 else px1 + 1
+        x_near = px1 + 1 if x_end == px1 else px0 - 1
+        p.move(f"G1 X{num(x_near)} Y{num(py1 + 1)}")                   # the contour, 1 mm out
+        p.move(f"G1 X{num(x_far)}")
+        p.move(f"G1 Y{num(py0 - 1)}")
+        p.move(f"G1 X{num(x_near)}")
+        p.move(f"G1 Y{num(py1 + 1)}")
+        previous = depth
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    p.comment(f"plunge roughing: {len(ROUGH_PLUNGE_XS)} x {len(ROUGH_PLUNGE_YS)} points, pecks to "
+              + ", ".join(num(z) for z in ROUGH_PECKS))
+    for j, y in enumerate(ROUGH_PLUNGE_YS):
+        xs = ROUGH_PLUNGE_XS if j % 2 == 0 else ROUGH_PLUNGE_XS[::-1]
+        for x in xs:
+            p.move(f"G0 X{num(x)} Y{num(y)}")
+            for k, z in enumerate(ROUGH_PECKS):
+                p.move(f"G1 Z{num(z)} F{num(PLUNGE)}")
+                p.move(f"G0 Z{num(0.5 if k + 1 < len(ROUGH_PECKS) else 1.0)}")
+    floor = ROUGH_PECKS[-1]
+    x0, x1 = ROUGH_PLUNGE_XS[0], ROUGH_PLUNGE_XS[-1]
+    # the floor rows fill the program up to 1,200 moves: entry, rows and step-overs, exit
+    remaining = REGRESSION_CUTS - p.moves - 2 - 2
+    p.comment(f"floor of the plunged area at z = {num(floor)}: zig-zag of {remaining} feeds")
+    p.move(f"G0 X{num(x0)} Y{num(ROUGH_PLUNGE_YS[0])}")
+    p.move(f"G1 Z{num(floor)} F{num(PLUNGE)}")
+    y, row = ROUGH_PLUNGE_YS[0], 0
+    y_step = (ROUGH_PLUNGE_YS[-1] - ROUGH_PLUNGE_YS[0]) / (remaining // 2)
+    for k in range(remaining):
+        if k % 2 == 0:
+            row += 1
+            p.move(f"G1 X{num(x1 if row % 2 else x0)}" + (f" F{num(FEED)}" if k == 0 else ""))
+        else:
+            y += y_step
+            p.move(f"G1 Y{num(y)}")
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    p.move("G0 X0 Y0")
+    assert p.moves == REGRESSION_CUTS, p.moves
+    return p
+
+
+SURFACE_CENTRE = (30.0, 20.0)
+SURFACE_SPIRAL = (1.5, 16.5, 1.5)   # half-turn extents: first, last, growth per half-turn
+SURFACE_WAVE_YS = [4.0 + 4.0 * k for k in range(9)]
+SURFACE_WAVE_XS = [2.0 + 7.0 * k for k in range(9)]
+SURFACE_WAVE_R = 12.5               # each wave arc: chord 7 mm, sagitta 0.5 mm
+SURFACE_LAPS = [(-1.0, -2.0), (-2.0, -3.0), (-3.0, -4.0)]   # contour laps: z at start and end
+#: Linear pieces of each straight side of the last contour lap; chosen so that the program makes
+#: exactly 1,200 linear cuts at arc_tolerance 0.01 mm as millsim linearizes arcs today
+#: (tests/regression checks the count).
+SURFACE_SIDE_PIECES = 9
+
+
+def dome(e: float) -> float:
+    """Tool tip height at distance e from SURFACE_CENTRE: a dome from z = -1 down to -5.5."""
+    return round(-1.0 - 4.5 * (e / SURFACE_SPIRAL[1]) ** 2, 4)
+
+
+def surface_1200() -> Program:
+    p = Program("surface_1200.ngc", [
+        "3-D surface finish with arcs, 1200 linear cuts at arc tolerance 0.01 mm",
+        "a dome by a helical spiral of G3 half-turns with I J, then wave rows of G2 / G3 arcs",
+        "in the XZ plane, G18, R form, then contour laps with helical R-form corners",
+    ])
+    cx, cy = SURFACE_CENTRE
+    first, last, growth = SURFACE_SPIRAL
+    turns = int(round((last - first) / growth))
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    p.comment(f"dome: {turns} helical half-turns around X{num(cx)} Y{num(cy)}, each {num(growth)} mm wider")
+    p.move(f"G0 X{num(cx + first)} Y{num(cy)}")
+    p.move(f"G1 Z{num(dome(first))} F{num(PLUNGE)}")
+    for k in range(turns):
+        e0, e1 = first + growth * k, first + growth * (k + 1)
+        side = 1.0 if k % 2 == 0 else -1.0            # start on +X, end on -X, and back
+        start_x, end_x = cx + side * e0, cx - side * e1
+        centre_x = (start_x + end_x) / 2
+        p.move(f"G3 X{num(end_x)} Y{num(cy)} Z{num(dome(e1))} I{num(centre_x - start_x)} J0"
+               + (f" F{num(FEED)}" if k == 0 else ""))
+    rim_x = cx + last if turns % 2 == 0 else cx - last  # an even count of half-turns ends on +X
+    p.comment("the dome's rim: a full circle at the last height, I J, end = start")
+    p.move(f"G3 X{num(rim_x)} Y{num(cy)} I{num(cx - rim_x)} J0")
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    p.comment("wave rows along X in the XZ plane: arcs of R12.5, alternately up and down")
+    p.code("G18")
+    for row, y in enumerate(SURFACE_WAVE_YS):
+        base = round(-2.5 + 0.5 * math.cos(y / 6.0), 4)
+        xs = SURFACE_WAVE_XS if row % 2 == 0 else SURFACE_WAVE_XS[::-1]
+        if row == 0:
+            p.move(f"G0 X{num(xs[0])} Y{num(y)}")
+            p.move(f"G1 Z{num(base)} F{num(PLUNGE)}")
+        else:
+            p.move(f"G1 Y{num(y)} Z{num(base)}")
+        for k, x in enumerate(xs[1:]):
+            arc = "G2" if (k + row) % 2 == 0 else "G3"
+            p.move(f"{arc} X{num(x)} Z{num(base)} R{num(SURFACE_WAVE_R)}"
+                   + (f" F{num(FEED)}" if row == 0 and k == 0 else ""))
+    p.code("G17")
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    corner = 4.0
+    x0, x1, y0, y1 = 5.0, 55.0, 5.0, 35.0
+    p.comment("contour laps: straight sides, quarter-circle corners in R form descending 0.25 mm each")
+    p.move(f"G0 X{num(x0 + corner)} Y{num(y0)}")
+    p.move(f"G1 Z{num(SURFACE_LAPS[0][0])} F{num(PLUNGE)}")
+    for lap, (z_start, z_end) in enumerate(SURFACE_LAPS):
+        pieces = SURFACE_SIDE_PIECES if lap + 1 == len(SURFACE_LAPS) else 1
+        z = z_start
+        dz = (z_end - z_start) / 4
+        sides = [((x1 - corner, y0), (x1, y0 + corner)), ((x1, y1 - corner), (x1 - corner, y1)),
+                 ((x0 + corner, y1), (x0, y1 - corner)), ((x0, y0 + corner), (x0 + corner, y0))]
+        at = (x0 + corner, y0)
+        for (sx, sy), (ex, ey) in sides:
+            for i in range(1, pieces + 1):
+                t = i / pieces
+                p.move(f"G1 X{num(at[0] + (sx - at[0]) * t)} Y{num(at[1] + (sy - at[1]) * t)}"
+                       + (f" F{num(FEED)}" if lap == 0 and at == (x0 + corner, y0) and i == 1 else ""))
+            z = round(z + dz, 4)
+            p.move(f"G3 X{num(ex)} Y{num(ey)} Z{num(z)} R{num(corner)}")
+            at = (ex, ey)
+    p.move(f"G0 Z{num(SAFE_Z)}")
+    p.move("G0 X0 Y0")
+    return p
+
+
+
+class Path:
+    """Writes feeds and rapids with full X Y Z words and remembers where the tool is, so that a
+    pass can be repeated or reversed point for point. Coordinates go through `exact`, which
+    leaves 4-decimal values as `num` writes them and keeps grid values (tangent placements)."""
+
+    def __init__(self, program: Program):
+        self.p = program
+        self.at = (0.0, 0.0, 0.0)               # machine.start of the jobs
+        self.feed_rate = ""                     # " F..." on the first feed only
+
+    def _words(self, point) -> str:
+        return " ".join(f"{axis}{exact(v)}" for axis, v in zip("XYZ", point))
+
+    def rapid(self, point) -> None:
+        self.p.move(f"G0 {self._words(point)}")
+        self.at = tuple(point)
+
+    def feed(self, point, pieces: int = 1) -> None:
+        """`pieces` collinear feeds from the current point to `point` (breakpoints rounded to 4
+        decimals along axis-parallel lines only, where rounding keeps them on the line)."""
+        start = self.at
+        varying = [a != b for a, b in zip(start, point)]
+        if pieces > 1 and sum(varying) != 1:
+            raise ValueError("split only axis-parallel feeds")
+        for i in range(1, pieces + 1):
+            if i == pieces:
+                q = tuple(point)
+            else:
+                q = tuple(round(a + (b - a) * i / pieces, 4) if moving else a
+                          for a, b, moving in zip(start, point, varying))
+            self._feed_to(q)
+
+    def _feed_to(self, point) -> None:
+        self.p.move(f"G1 {self._words(point)}{self.feed_rate}")
+        self.feed_rate = ""
+        self.at = tuple(point)
+
+    def retrace(self, points) -> None:
+        """Feeds back through `points` (a pass's points, last first): the exact reverse."""
+        for q in points:
+            self._feed_to(q)
+
+    def enter(self, point) -> None:
+        """Rapid up to safe height, over `point`, and feed straight down to it."""
+        if self.at[2] != SAFE_Z:
+            self.rapid((self.at[0], self.at[1], SAFE_Z))
+        self.rapid((point[0], point[1], SAFE_Z))
+        self.feed(point)
+
+
+def coincide_passes(path: Path, tool, repeat: int) -> None:
+    """One round of coincide_1200's passes; `repeat` (0, 1, ...) varies how the repeated lines
+    are split into pieces. tool : (n, 3) float64 vertices of the cutter mesh."""
+    x_wall = 60.0 - tool[:, 0].max()      # tool centre whose outermost vertex lies on x = 60
+    y_wall = 0.0 - tool[:, 1].min()       # ... on y = 0
+    width = tool[:, 1].max() - tool[:, 1].min()
+    p = path.p
+    r = repeat
+
+    p.comment(f"round {r + 1}: the top skimmed by the tool tip at exactly Z0, then the exact reverse")
+    path.enter((-4.0, 5.0, 0.0))
+    skim = []
+    for k, y in enumerate(5.0 + 5.0 * i for i in range(7)):
+        if k:
+            skim.append((skim[-1][0], y, 0.0))
+        skim.append((64.0 if k % 2 == 0 else -4.0, y, 0.0))
+    for q in skim:
+        path.feed(q)
+    path.retrace(skim[-2::-1] + [(-4.0, 5.0, 0.0)])
+
+    p.comment("a slot along X at y = 20, z = -2 in collinear pieces, its exact reverse, again forward;")
+    p.comment("the same line lifted to z = -1 and to the top, then deepened to z = -3")
+    path.enter((-4.0, 20.0, -2.0))
+    path.feed((64.0, 20.0, -2.0), pieces=8 + r)
+    path.feed((-4.0, 20.0, -2.0), pieces=8 + r)
+    path.feed((64.0, 20.0, -2.0), pieces=5 + 2 * r)
+    path.feed((64.0, 20.0, -1.0))
+    path.feed((-4.0, 20.0, -1.0))
+    path.feed((-4.0, 20.0, 0.0))
+    path.feed((64.0, 20.0, 0.0))
+    path.feed((64.0, 20.0, -3.0))
+    path.feed((-4.0, 20.0, -3.0), pieces=5 + r)
+
+    p.comment("slots along Y at x = 15, 30, 45 at the same depth z = -2: their bottoms cross the first")
+    for k, x in enumerate((15.0, 30.0, 45.0)):
+        y0, y1 = (-4.0, 44.0) if k % 2 == 0 else (44.0, -4.0)
+        path.enter((x, y0, -2.0))
+        path.feed((x, y1, -2.0), pieces=6 + r)
+        path.feed((x, y0, -2.0))
+
+    p.comment("a square pocket lap at z = -4, three laps at the same depth, then the reverse lap")
+    lap = [(40.0, 10.0, -4.0), (40.0, 30.0, -4.0), (20.0, 30.0, -4.0), (20.0, 10.0, -4.0)]
+    path.enter(lap[-1])
+    for _ in range(3):
+        for q in lap:
+            path.feed(q, pieces=1 + (r % 2))
+    path.retrace(lap[-2::-1] + [lap[-1]])
+
+    p.comment("plunges repeated at one point, then deeper along the same line")
+    path.enter((50.0, 30.0, -5.0))
+    path.rapid((50.0, 30.0, 0.5))
+    path.feed((50.0, 30.0, -5.0))
+    path.rapid((50.0, 30.0, 0.5))
+    path.feed((50.0, 30.0, -7.0))
+
+    p.comment("the flank exactly tangent to the wall x = 60: its outermost vertex slides on the face")
+    path.enter((x_wall, -4.0, -4.0))
+    path.feed((x_wall, 44.0, -4.0))
+    path.feed((x_wall, 44.0, -8.0))
+    path.feed((x_wall, -4.0, -8.0), pieces=2 + r)
+    path.feed((x_wall, 20.0, -8.0))
+    path.feed((x_wall, 20.0, -15.0))
+    path.feed((x_wall, 20.0, 0.0))
+    p.comment("and exactly tangent to the wall y = 0")
+    path.enter((-4.0, y_wall, -4.0))
+    path.feed((64.0, y_wall, -4.0), pieces=3 + r)
+    path.feed((64.0, y_wall, -9.0))
+    path.feed((-4.0, y_wall, -9.0))
+
+    p.comment("cuts that end exactly on stock edges and corners, some with their exact reverse")
+    path.enter((48.0, 28.0, -3.0))
+    path.feed((60.0, 28.0, 0.0))
+    path.enter((45.0, 12.0, -3.0))
+    path.feed((45.0, 0.0, 0.0))
+    path.enter((52.0, 8.0, -6.0))
+    path.feed((60.0, 0.0, -6.0))
+    path.feed((52.0, 8.0, -6.0))
+    path.enter((0.0, 25.0, 0.0))
+    path.feed((0.0, 25.0, -20.0))
+    path.feed((0.0, 25.0, 0.0))
+    path.enter((0.0, 40.0, 0.0))
+    path.feed((60.0, 40.0, 0.0), pieces=2 + r)
+    path.feed((60.0, 40.0, -5.0))
+    path.feed((60.0, 0.0, -5.0))
+    path.retrace([(60.0, 40.0, -5.0), (60.0, 40.0, 0.0)])
+
+    p.comment("two deep slots whose flanks touch exactly: the second is one tool width over")
+    path.enter((-4.0, 7.0, -6.0))
+    path.feed((64.0, 7.0, -6.0), pieces=1 + r)
+    path.enter((64.0, 7.0 + width, -6.0))
+    path.feed((-4.0, 7.0 + width, -6.0))
+
+
+def coincide_1200() -> Program:
+    p = Program("coincide_1200.ngc", [
+        "coincidences, exactly 1200 moves: rounds of passes repeated at the same depth and along",
+        "the same lines, split differently each round, passes and their exact reverses, the top",
+        "skimmed at Z0, the flank tangent to the walls x = 60 and y = 0, cuts ending on stock",
+        "edges, slots whose flanks touch exactly",
+    ])
+    from millsim.cutter import ball_end  # the walls are touched by the very mesh the jobs cut with
+
+    tool = ball_end(6.0, 30.0, segments=REGRESSION_SEGMENTS).vertices
+    path = Path(p)
+    path.feed_rate = f" F{num(FEED)}"
+    path.rapid((0.0, 0.0, SAFE_Z))
+    tail = 3 + 2 + 1        # the last pass: enter (3 moves), at least one piece, two rapids
+    rounds = 0
+    while True:
+        trial = Path(Program("trial", []))
+        trial.at = path.at
+        coincide_passes(trial, tool, rounds)
+        if p.moves + trial.p.moves > REGRESSION_CUTS - tail:
+            break
+        coincide_passes(path, tool, rounds)
+        rounds += 1
+    # the rest: the slot at z = -3 once more, along the same line, in the pieces left
+    pieces = REGRESSION_CUTS - p.moves - tail + 1
+    p.comment(f"the slot at z = -3 once more, in {pieces} pieces")
+    path.enter((64.0, 20.0, -3.0))
+    path.feed((-4.0, 20.0, -3.0), pieces=pieces)
+    path.rapid((-4.0, 20.0, SAFE_Z))
+    path.rapid((0.0, 0.0, SAFE_Z))
+    assert p.moves == REGRESSION_CUTS, p.moves
+    return p
+
+PROGRAMS = {"demo.ngc": demo, "finish_1200.ngc": finish_1200, "arcs.ngc": arcs,
+            "raster_1200.ngc": raster_1200, "rough_1200.ngc": rough_1200,
+            "surface_1200.ngc": surface_1200, "coincide_1200.ngc": coincide_1200}
 
 
 def main(argv=None) -> int:
