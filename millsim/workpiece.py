@@ -28,6 +28,7 @@ LARGE_FACE_CELLS = 4  # faces spanning more cells than this on an axis stay out 
 #: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
 #: rounded to a valid patch with either perturbation sign; None is the sweep as given.
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
+FIN_COSINE = 1.0 - 1e-12  # back-to-back faces: dihedral angle below about 1.4e-6 rad
 MAX_NUDGE = float(np.sqrt(3.0)) * GRID  # mm, the longest of the offsets above (1.65e-6 mm)
 
 
@@ -203,43 +204,58 @@ class Workpiece:
         boundary = _open_half_edges(fa, len(va))
         failures = []
         result = None
+        finned = None  # a valid patch that leaves a zero-thickness fin: taken only if nothing better
         for shift in NUDGES:
             # The exact result of a cut is sometimes not representable: where the sweep meets
             # earlier cut surfaces or stock edges in a degenerate way, rounding the constructed
             # points folds the patch. Either perturbation sign is a valid rule with the same
             # limit; when both fail, the sweep is moved by a few grid steps (at most
             # MAX_NUDGE mm), which breaks the coincidence, and the move is counted.
+            # A shrunk tool whose face lies on the workpiece's surface from the material side
+            # (a flank exactly on a stock face) leaves an infinitesimal skin there, a fin of two
+            # nearly coincident faces back to back; the grown tool cuts it away. A finned result
+            # is taken only when no sign and no nudge gives a clean one.
             vt = vb if shift is None else vb + np.asarray(shift, dtype=np.float64) * GRID
             for growth in (s, -s):
                 try:
                     points, faces = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
                                                   b_inside_a=lambda p: self.contains(p, centre, growth))
-                    cleaned_mesh = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen,
-                                                         first_new_vertex=len(va) + len(vt))
+                    cleaned = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen,
+                                                    first_new_vertex=len(va) + len(vt))
                 except BooleanError as exc:
                     failures.append((shift, growth, str(exc)))
                     continue
+                options = [cleaned]
                 if self.simplify_tolerance > 0:
-                    simple = self._simplified(cleaned_mesh, fa, frozen)
-                    if simple is not None and _patch_problem(simple, boundary, len(va), fa) is None:
-                        result = simple
-                        break
-                problem = _patch_problem(cleaned_mesh, boundary, len(va), fa)
-                if problem is None:
-                    result = cleaned_mesh
+                    simple = self._simplified(cleaned, fa, frozen)
+                    if simple is not None:
+                        options.insert(0, simple)
+                problem = None
+                for option in options:
+                    problem = _patch_problem(option, boundary, len(va), fa)
+                    if problem is not None:
+                        continue
+                    if _fin_count(option, fa) == 0:
+                        result = (option, shift)
+                    elif finned is None:
+                        finned = (option, shift)
                     break
-                failures.append((shift, growth, problem))
+                if result is not None:
+                    break
+                failures.append((shift, growth, problem or "a zero-thickness fin"))
             if result is not None:
                 break
+        if result is None:
+            result = finned
         if result is None:
             raise BooleanError("; ".join(
                 f"with the tool {'shrunk' if g < 0 else 'grown'}{'' if d is None else ' and moved by ' + str(d) + ' grid steps'}: {m}"
                 for d, g, m in failures[:2]) + f" (and {len(failures) - 2} more attempts)")
+        result, shift = result
         if shift is not None:
             self.nudged += 1
-        cleaned_mesh = result
-        points = cleaned_mesh.vertices  # the cleanup may append vertex copies (pinches)
-        cleaned = cleaned_mesh.faces
+        points = result.vertices  # the cleanup may append vertex copies (pinches)
+        cleaned = result.faces
         # map back: patch vertices keep their ids, the others are appended
         na = len(va)
         ref = np.unique(cleaned)
@@ -362,6 +378,35 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np
     shown = ", ".join(f"{a}-{b}" for a, b in bad[:3]) + (", ..." if len(bad) > 3 else "")
     return (f"{zero} zero-area faces and {len(bad)} self-intersecting face pairs among the "
             f"{len(fresh)} faces the cut made" + (f" ({shown})" if len(bad) else ""))
+
+
+def _fin_count(mesh: Mesh, old_faces: np.ndarray) -> int:
+    """Edges of the faces a cut made whose two faces lie back to back (unit normals opposite to
+    within FIN_COSINE): the two sides of an infinitesimal skin or slit. A milled surface has no
+    such dihedral angle (a fraction of a microradian) otherwise."""
+    V, F = mesh.vertices, mesh.faces
+    if len(F) == 0:
+        return 0
+    n = max(int(F.max()) + 1, 1)
+    fresh = np.flatnonzero(~np.isin(_face_keys(F, n), _face_keys(old_faces, n)))
+    if len(fresh) == 0:
+        return 0
+    t = V[F]
+    normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    normal /= np.where(length > 0, length, 1.0)[:, None]
+    start = F.reshape(-1)
+    end = np.roll(F, -1, axis=1).reshape(-1)
+    key = start * np.int64(n) + end
+    order = np.argsort(key)
+    sorted_keys = key[order]
+    mine = (3 * fresh[:, None] + np.arange(3)[None, :]).reshape(-1)
+    twin = end[mine] * np.int64(n) + start[mine]
+    pos = np.minimum(np.searchsorted(sorted_keys, twin), len(key) - 1)
+    found = sorted_keys[pos] == twin
+    other = order[pos[found]] // 3
+    cosine = np.einsum("ij,ij->i", normal[mine[found] // 3], normal[other])
+    return int(np.count_nonzero(cosine < -FIN_COSINE))
 
 
 def _face_keys(faces: np.ndarray, n: int) -> np.ndarray:
