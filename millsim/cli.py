@@ -323,6 +323,14 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     from millsim.sim import Simulation   # after the job is read: a bad job fails without numba
 
     sim = Simulation(job)     # parses the program: bad input fails here, before any file is written
+    renderer = None
+    bounds = volume0 = None
+    if render:
+        from millsim import render as renderer
+
+        start_mesh = sim.workpiece_mesh()
+        bounds = start_mesh.bounds        # one camera for every frame of the run, resumed or not
+        volume0 = start_mesh.volume
     resumed = None
     if args.resume:
         from millsim import checkpoint
@@ -338,14 +346,6 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         _remove_leftover_temporaries(folder)
     if render and resumed is None:
         _remove_stale_frames(frames_dir)
-    renderer = None
-    bounds = volume0 = None
-    if render:
-        from millsim import render as renderer
-
-        start_mesh = sim.workpiece_mesh()
-        bounds = start_mesh.bounds        # one camera for every frame of the run
-        volume0 = start_mesh.volume
 
     rows: list[str] = []
     frames: list[str] = []
