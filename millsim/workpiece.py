@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from millsim.boolean import candidates as candidates_stage
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.engine import boolean_faces, perturbation_centre
 from millsim.cutter import GRID
 from millsim.errors import BooleanError
+from millsim.geometry.check import new_face_problems
 from millsim.geometry.mesh import Mesh
 
 
@@ -343,8 +343,6 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np
     boundary exactly, repeat no directed edge, and the faces the cut made must have no zero
     area and cross no face of the patch (checked exactly). Faces the cut kept as they were were
     valid before and are not re-tested against each other."""
-    from millsim.geometry.check import _improper_flags, _projection_axes
-
     faces = mesh.faces
     if len(faces) == 0:
         return None if len(boundary) == 0 else "the cut left the patch boundary open"
@@ -360,19 +358,7 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np
     if not np.array_equal(open_now, np.sort(old)):
         return "the patch boundary changed"
     fresh = np.flatnonzero(~np.isin(_face_keys(faces, n), _face_keys(old_faces, n)))
-    if len(fresh) == 0:
-        return None
-    V = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
-    axis = _projection_axes(V, faces)
-    zero = int(np.count_nonzero(axis[fresh] < 0))
-    lo, hi = candidates_stage.face_boxes(V, faces)
-    pairs = candidates_stage.candidate_pairs(lo[fresh], hi[fresh], lo, hi)
-    pairs[:, 0] = fresh[pairs[:, 0]]
-    is_fresh = np.zeros(len(faces), dtype=np.bool_)
-    is_fresh[fresh] = True
-    # a pair of two fresh faces comes out both ways: keep it once
-    pairs = pairs[~is_fresh[pairs[:, 1]] | (pairs[:, 0] < pairs[:, 1])]
-    bad = pairs[_improper_flags(V, faces, axis, np.ascontiguousarray(pairs)).view(np.bool_)]
+    zero, bad = new_face_problems(mesh.vertices, faces, fresh)
     if zero == 0 and len(bad) == 0:
         return None
     shown = ", ".join(f"{a}-{b}" for a, b in bad[:3]) + (", ..." if len(bad) > 3 else "")

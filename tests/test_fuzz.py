@@ -168,28 +168,20 @@ TILT_ANGLES = (1e-9, -1e-9, 3e-9, 1e-12)
 TILT_AXES = ((0, 0, 1), (1, 0, 0), (1, 1, 0), (1, 2, 3))
 TILT_SHIFTS = ((0, 0, 0), (0.5, 0, 0), (0.5, 0.5, 0.5), (1, 0, 0))
 OPS = ("union", "intersection", "difference")
-#: Cases where the engine returns an invalid mesh (zero-area faces, self-intersections) instead of
-#: a valid one or a BooleanError: 30 of the 192, found by this test; open in the Boolean engine.
-#: Strict xfails, so that a fix shows up as XPASS and the case moves back to the passing ones.
+#: Cases where rounding breaks the engine's result with either perturbation sign, so that it raises
+#: BooleanError instead of returning a mesh (it returned an invalid one before its output check):
+#: 18 of the 192 (30 before the engine retried the other sign); open in the Boolean engine (issue 2
+#: wants a valid result).
+#: Strict xfails in test_tilted_boxes_give_a_valid_result, so that a fix shows up as XPASS.
 TILT_BROKEN = {
     (1e-09, (1, 0, 0), (0.5, 0, 0), "union"),
     (1e-09, (1, 0, 0), (0.5, 0, 0), "difference"),
-    (1e-09, (1, 1, 0), (0.5, 0, 0), "union"),
-    (1e-09, (1, 1, 0), (0.5, 0, 0), "difference"),
-    (1e-09, (1, 2, 3), (0.5, 0, 0), "union"),
     (1e-09, (1, 2, 3), (0.5, 0, 0), "difference"),
-    (1e-09, (1, 2, 3), (0.5, 0.5, 0.5), "union"),
-    (1e-09, (1, 2, 3), (0.5, 0.5, 0.5), "difference"),
     (-1e-09, (1, 1, 0), (0.5, 0, 0), "union"),
     (3e-09, (1, 0, 0), (0.5, 0, 0), "union"),
     (3e-09, (1, 0, 0), (0.5, 0, 0), "difference"),
     (3e-09, (1, 1, 0), (0, 0, 0), "union"),
     (3e-09, (1, 1, 0), (0, 0, 0), "difference"),
-    (3e-09, (1, 1, 0), (0.5, 0, 0), "union"),
-    (3e-09, (1, 1, 0), (0.5, 0, 0), "difference"),
-    (3e-09, (1, 1, 0), (0.5, 0.5, 0.5), "union"),
-    (3e-09, (1, 1, 0), (0.5, 0.5, 0.5), "difference"),
-    (3e-09, (1, 2, 3), (0.5, 0, 0), "union"),
     (1e-12, (0, 0, 1), (0, 0, 0), "difference"),
     (1e-12, (0, 0, 1), (1, 0, 0), "intersection"),
     (1e-12, (1, 0, 0), (0, 0, 0), "difference"),
@@ -200,31 +192,42 @@ TILT_BROKEN = {
     (1e-12, (1, 1, 0), (1, 0, 0), "intersection"),
     (1e-12, (1, 2, 3), (0, 0, 0), "union"),
     (1e-12, (1, 2, 3), (0, 0, 0), "difference"),
-    (1e-12, (1, 2, 3), (0.5, 0.5, 0.5), "union"),
-    (1e-12, (1, 2, 3), (0.5, 0.5, 0.5), "difference"),
 }
 
 
-def _tilt_cases():
+def _tilt_cases(known_broken_fail):
     for angle in TILT_ANGLES:
         for axis in TILT_AXES:
             for shift in TILT_SHIFTS:
                 for op in OPS:
                     case = (angle, axis, shift, op)
-                    marks = [pytest.mark.xfail(strict=True, reason="open: the engine returns an invalid "
-                                               "mesh for this near-coplanar pair")] if case in TILT_BROKEN else []
+                    marks = [pytest.mark.xfail(strict=True, reason="open: rounding breaks the result "
+                                               "with either perturbation sign (BooleanError)")] \
+                        if known_broken_fail and case in TILT_BROKEN else []
                     yield pytest.param(*case, marks=marks, id=f"{angle:g}-{axis}-{shift}-{op}")
 
 
-@pytest.mark.parametrize("angle, axis, shift, op", _tilt_cases())
-def test_box_against_a_box_tilted_by_nanoradians(angle, axis, shift, op):
-    """Every combination (an exhaustive grid, not a sample: the faces are nearly coplanar in all)."""
+def _tilted_pair(angle, axis, shift):
     a = Mesh.box([0, 0, 0], [1, 1, 1])
     b = Mesh.box([0, 0, 0], [1, 1, 1])
     centre = np.array([0.5, 0.5, 0.5])
     vertices = (b.vertices - centre) @ _rotation(axis, angle).T + centre + np.asarray(shift)
-    tilted = Mesh(vertices, b.faces)
+    return a, Mesh(vertices, b.faces)
+
+
+@pytest.mark.parametrize("angle, axis, shift, op", _tilt_cases(False))
+def test_box_against_a_box_tilted_by_nanoradians(angle, axis, shift, op):
+    """Every combination (an exhaustive grid, not a sample: the faces are nearly coplanar in all):
+    a valid mesh or a BooleanError, never a broken mesh."""
+    a, tilted = _tilted_pair(angle, axis, shift)
     _valid_or_boolean_error(lambda: getattr(mb, op)(a, tilted))
+
+
+@pytest.mark.parametrize("angle, axis, shift, op", _tilt_cases(True))
+def test_tilted_boxes_give_a_valid_result(angle, axis, shift, op):
+    """The same grid, holding the engine to a result (issue 2's acceptance), not an error."""
+    a, tilted = _tilted_pair(angle, axis, shift)
+    assert check(getattr(mb, op)(a, tilted)).is_valid
 
 
 @fuzz_settings(30)

@@ -73,13 +73,53 @@ def _uncrossed_edges(faces, hit, keys, seqs, base):
 
 
 def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
-    """Union, intersection or difference of two valid closed meshes (already validated)."""
+    """Union, intersection or difference of two valid closed meshes (already validated).
+
+    The faces the operation made are checked exactly (zero area, improper intersections with any
+    face); when rounding the constructed points breaks them, the other sign of the perturbation,
+    an equally valid rule with the same limit, is tried; when both fail, BooleanError.
+    """
     if len(a.faces) == 0 or len(b.faces) == 0:
         return _with_empty(a, b, op)
-    points, faces = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op)
-    n_inputs = len(a.vertices) + len(b.vertices)
-    first_new = int(np.searchsorted(np.unique(faces), n_inputs))  # ids below it survive compaction in order
-    return cleanup_stage.cleanup(Mesh(points, faces).compact(), first_new_vertex=first_new)
+    problems = []
+    for growth in (GROWTH[op], -GROWTH[op]):
+        points, faces = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
+        n_inputs = len(a.vertices) + len(b.vertices)
+        first_new = int(np.searchsorted(np.unique(faces), n_inputs))  # ids below it survive compaction in order
+        result = cleanup_stage.cleanup(Mesh(points, faces).compact(), first_new_vertex=first_new)
+        problem = _new_face_problem(result, a, b)
+        if problem is None:
+            return result
+        problems.append(f"with B {'grown' if growth > 0 else 'shrunk'}: {problem}")
+    raise BooleanError(f"{op}: the rounded result is not valid ({'; '.join(problems)})")
+
+
+def _new_face_problem(result: Mesh, a: Mesh, b: Mesh):
+    """Zero-area faces or self-intersections among the faces of `result` that are not faces of
+    a or b (nor reversed faces of b), or None. Faces are matched by their corner coordinates."""
+    from millsim.geometry.check import new_face_problems
+
+    if len(result.faces) == 0:
+        return None
+    known = np.concatenate([_corner_hashes(a.vertices[a.faces]), _corner_hashes(b.vertices[b.faces]),
+                            _corner_hashes(b.vertices[b.faces[:, ::-1]])])
+    fresh = np.flatnonzero(~np.isin(_corner_hashes(result.vertices[result.faces]), known))
+    zero, bad = new_face_problems(result.vertices, result.faces, fresh)
+    if zero == 0 and len(bad) == 0:
+        return None
+    return f"{zero} zero-area faces, {len(bad)} self-intersecting face pairs among {len(fresh)} new faces"
+
+
+def _corner_hashes(tris: np.ndarray) -> np.ndarray:
+    """(m,) uint64 per triangle (m, 3, 3), the same for the three rotations of its corners, from
+    the bits of its coordinates (a collision would only make a new face go unchecked)."""
+    bits = np.ascontiguousarray(tris, dtype=np.float64).view(np.uint64).reshape(len(tris), 3, 3)
+    corner = (bits[:, :, 0] * np.uint64(0x9E3779B97F4A7C15) ^ bits[:, :, 1] * np.uint64(0xC2B2AE3D27D4EB4F)
+              ^ bits[:, :, 2] * np.uint64(0x165667B19E3779F9))
+    # rotation-invariant but order-sensitive: each corner mixed with its successor
+    succ = np.roll(corner, -1, axis=1)
+    pair = corner * np.uint64(0xFF51AFD7ED558CCD) + (succ ^ (succ >> np.uint64(29)))
+    return pair[:, 0] ^ pair[:, 1] ^ pair[:, 2]
 
 
 def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
