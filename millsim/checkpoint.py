@@ -235,18 +235,25 @@ def load(folder: str, job) -> Checkpoint:
             meta = json.loads(data["meta"].tobytes().decode("utf-8"))
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{shown}: cannot read the checkpoint ({exc})") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{shown}: checkpoint format {meta.get('format')!r}, this millsim "
-                              f"reads format {FORMAT}; run without --resume to start again")
-    now = fingerprint(job)
-    changed = [part for part, digest in now.items() if meta["fingerprint"].get(part) != digest]
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise CheckpointError(f"{shown}: checkpoint format {found!r}, this millsim reads format "
+                              f"{FORMAT}; run without --resume to start again")
+    try:
+        stored = meta["fingerprint"]
+        fields = dict(meta["summary"])
+        fields["warnings"] = [(int(line), str(message)) for line, message in fields["warnings"]]
+        summary = Summary(**fields)
+        checkpoint = Checkpoint(path=path, summary=summary, tools_used=[int(t) for t in meta["tools_used"]],
+                                extra=meta["extra"], arrays=arrays, scalars=meta["workpiece"])
+    except (KeyError, TypeError, ValueError) as exc:  # written by a millsim of another shape
+        raise CheckpointError(f"{shown}: not a checkpoint this millsim can resume ({type(exc).__name__}: "
+                              f"{exc}); run without --resume to start again") from None
+    changed = [part for part, digest in fingerprint(job).items() if stored.get(part) != digest]
     if changed:
         raise CheckpointError(f"{shown}: the job changed since this checkpoint was written "
                               f"({', '.join(changed)}); run without --resume to start again")
-    fields = meta["summary"]
-    fields["warnings"] = [(int(line), str(message)) for line, message in fields["warnings"]]
-    return Checkpoint(path=path, summary=Summary(**fields), tools_used=meta["tools_used"],
-                      extra=meta["extra"], arrays=arrays, scalars=meta["workpiece"])
+    return checkpoint
 
 
 def restore(sim, checkpoint: Checkpoint) -> None:

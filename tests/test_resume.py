@@ -191,6 +191,11 @@ def test_resume_refuses_a_changed_job_or_a_missing_checkpoint(tmp_path, referenc
     assert result.returncode == 2
     [line] = result.stderr.splitlines()
     assert "the job changed since this checkpoint was written (program)" in line
+    (tmp_path / "out" / "checkpoint.npz").write_bytes(b"PK\x03\x04 not a zip")   # a torn copy
+    result = run(job, "--resume")
+    assert result.returncode == 2
+    [line] = result.stderr.splitlines()
+    assert line.startswith(f"{tmp_path / 'out' / 'checkpoint.npz'}: cannot read the checkpoint")
 
 
 def test_memory_guard_stops_before_the_workpiece_outgrows_the_machine():
