@@ -52,6 +52,7 @@ DATA = Path(__file__).parent / "data" / "gcode"
 FIXTURE_RUNS: dict[str, tuple[str, dict]] = {
     "arcs": ("arcs.ngc", {}),
     "expressions": ("expressions.ngc", {}),
+    "linear": ("linear.ngc", {}),
     "modal": ("modal.ngc", {}),
     "offsets": ("offsets.ngc", dict(tool_table={1: 12.5, 2: 30.0})),
     "offsets_job": ("offsets.ngc", dict(
