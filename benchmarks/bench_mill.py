@@ -3,8 +3,11 @@
 For a job (default: configs/finish_1200.yaml) it runs millsim's Simulation (no rendering; run once
 before to warm the numba cache), then manifold3d on the very same swept solids one by one, and
 prints a side-by-side table: wall time, median cut, final and peak triangle counts, volumes.
+With --growth-off millsim runs a second time with growth control off
+(simulation.simplify_tolerance 0), in a column next to the first; the ratio of their median
+cuts is the cost of growth control (issue 4 asks for at most 1.2).
 
-    python benchmarks/bench_mill.py [JOB.yaml] [--max-cuts N]
+    python benchmarks/bench_mill.py [JOB.yaml] [--max-cuts N] [--growth-off]
 
 A run that millsim cannot finish is reported with the cut and the reason, not hidden.
 """
@@ -59,28 +62,53 @@ def run_manifold(sim, records):
     return stock, time.perf_counter() - start, cut_times, triangles
 
 
+def with_simulation(job, **changes):
+    return dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, **changes))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("job", nargs="?", default=os.path.join(HERE, "..", "configs", "finish_1200.yaml"))
     ap.add_argument("--max-cuts", type=int, default=None)
+    ap.add_argument("--growth-off", action="store_true",
+                    help="also run millsim with simulation.simplify_tolerance 0")
     args = ap.parse_args(argv)
     job = load_job(args.job)
     if args.max_cuts is not None:
-        job = dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=args.max_cuts))
-    sim, records, summary, t_ms, error = run_millsim(job)
+        job = with_simulation(job, max_cuts=args.max_cuts)
+    runs = [(f"millsim tol {job.simulation.simplify_tolerance:g}", run_millsim(job))]
+    if args.growth_off:
+        runs.append(("millsim tol 0", run_millsim(with_simulation(job, simplify_tolerance=0.0))))
+    sim, records = runs[0][1][0], runs[0][1][1]
     stock, t_mf, mf_cuts, mf_tris = run_manifold(sim, records)
-    ms_cuts = [r.ms / 1000 for r in records if r.start != r.end]
-    print(f"job: {args.job}  cuts: {len(records)}" + (f"  (millsim stopped: {error})" if error else ""))
-    print(f"{'':24} {'millsim':>14} {'manifold3d':>14}")
-    print(f"{'wall time, s':24} {t_ms:>14.2f} {t_mf:>14.2f}")
-    print(f"{'median cut, ms':24} {1000 * np.median(ms_cuts):>14.2f} {1000 * np.median(mf_cuts):>14.2f}")
-    final_ms = records[-1].triangles if records else 0
-    peak_ms = max((r.triangles for r in records), default=0)
-    print(f"{'final triangles':24} {final_ms:>14d} {mf_tris[-1] if mf_tris else 0:>14d}")
-    print(f"{'peak triangles':24} {peak_ms:>14d} {max(mf_tris, default=0):>14d}")
-    vol = records[-1].volume if records else float('nan')
-    print(f"{'final volume, mm^3':24} {vol:>14.6f} {stock.volume():>14.6f}")
-    return 0 if error is None else 1
+
+    print(f"job: {args.job}  cuts: {len(records)}")
+    for label, (_, _, _, _, error) in runs:
+        if error:
+            print(f"  {label} stopped: {error}")
+    names = [label for label, _ in runs] + ["manifold3d"]
+    width = max(14, *(len(n) for n in names))
+    columns = []
+    for _, (_, recs, _, seconds, _) in runs:
+        cuts = [r.ms / 1000 for r in recs if r.start != r.end]
+        columns.append({
+            "wall": seconds, "median": np.median(cuts) if cuts else float("nan"),
+            "final": recs[-1].triangles if recs else 0,
+            "peak": max((r.triangles for r in recs), default=0),
+            "volume": recs[-1].volume if recs else float("nan"), "cuts": len(recs)})
+    columns.append({"wall": t_mf, "median": np.median(mf_cuts) if mf_cuts else float("nan"),
+                    "final": mf_tris[-1] if mf_tris else 0, "peak": max(mf_tris, default=0),
+                    "volume": stock.volume(), "cuts": len(records)})
+    rows = [("cuts", "cuts", "{:d}"), ("wall time, s", "wall", "{:.2f}"),
+            ("median cut, ms", "median", "{:.2f}"), ("final triangles", "final", "{:,d}"),
+            ("peak triangles", "peak", "{:,d}"), ("final volume, mm^3", "volume", "{:.6f}")]
+    print(f"{'':24}" + "".join(f" {n:>{width}}" for n in names))
+    for title, key, fmt in rows:
+        value = [c[key] * 1000 if key == "median" else c[key] for c in columns]
+        print(f"{title:24}" + "".join(f" {fmt.format(v):>{width}}" for v in value))
+    if args.growth_off and columns[1]["median"] > 0:
+        print(f"median cut, growth control on / off: {columns[0]['median'] / columns[1]['median']:.2f}")
+    return 0 if all(error is None for _, (_, _, _, _, error) in runs) else 1
 
 
 if __name__ == "__main__":
