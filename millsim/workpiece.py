@@ -227,7 +227,7 @@ class Workpiece:
                     continue
                 options = [cleaned]
                 if self.simplify_tolerance > 0:
-                    simple = self._simplified(cleaned, fa, frozen)
+                    simple = self._simplified(cleaned, fa, frozen, blo - margin, bhi + margin)
                     if simple is not None:
                         options.insert(0, simple)
                 problem = None
@@ -273,9 +273,15 @@ class Workpiece:
         self.volume -= removed
         return removed
 
-    def _simplified(self, mesh: Mesh, old_faces: np.ndarray, frozen: np.ndarray):
+    def _simplified(self, mesh: Mesh, old_faces: np.ndarray, frozen: np.ndarray, lo, hi):
         """The cut patch with growth control applied to the vertices of the faces the cut made
-        (simplify.py), or None when nothing could be removed."""
+        (simplify.py), or None when nothing could be removed.
+
+        [lo, hi] is the box the patch was gathered with: every workpiece face meeting it is in the
+        patch. A removal re-triangulates a vertex's fan within the tolerance, so its new faces
+        stay within tol of the fan's boxes; only vertices whose faces all lie at least 2 tol inside
+        that box are removed, so that any face the new ones could touch is in the patch (and in
+        its exact check). The others are frozen like the patch's open boundary."""
         faces = mesh.faces
         n = max(int(faces.max()) + 1, len(mesh.vertices)) if len(faces) else 1
         fresh = ~np.isin(_face_keys(faces, n), _face_keys(old_faces, n))
@@ -284,6 +290,10 @@ class Workpiece:
         candidates = np.unique(faces[fresh])
         mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
         mask[frozen] = True
+        inset = 2.0 * self.simplify_tolerance
+        t = mesh.vertices[faces]
+        near_edge = np.any(t.min(axis=1) < lo + inset, axis=1) | np.any(t.max(axis=1) > hi - inset, axis=1)
+        mask[faces[near_edge].reshape(-1)] = True
         simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
 
