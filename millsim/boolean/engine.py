@@ -103,7 +103,10 @@ def _new_face_problem(result: Mesh, a: Mesh, b: Mesh):
         return None
     known = np.concatenate([_corner_hashes(a.vertices[a.faces]), _corner_hashes(b.vertices[b.faces]),
                             _corner_hashes(b.vertices[b.faces[:, ::-1]])])
-    fresh = np.flatnonzero(~np.isin(_corner_hashes(result.vertices[result.faces]), known))
+    known.sort()
+    mine = _corner_hashes(result.vertices[result.faces])
+    at = np.minimum(np.searchsorted(known, mine), len(known) - 1)
+    fresh = np.flatnonzero(known[at] != mine)
     zero, bad = new_face_problems(result.vertices, result.faces, fresh)
     if zero == 0 and len(bad) == 0:
         return None
