@@ -183,6 +183,29 @@ def finish_1200() -> Program:
     return p
 
 
+def finish_5000() -> Program:
+    """The finishing pass of finish_1200 over a 100 x 80 stock, 50 rows of 100 moves: the long
+    run for the kill-and-resume check (benchmarks/kill_resume.py, configs/finish_5000.yaml)."""
+    rows, pieces = 50, 97
+    p = Program("finish_5000.ngc", [
+        "ball-end raster finishing pass, exactly 5000 moves, for stock 0,0,-20 to 100,80,0",
+        "surface z = -2 + 1.5 * sin[x/8] * cos[y/10] traced by the tool tip, 50 rows along X",
+        "each row: rapid above its start, plunge, 97 feeds of 1 mm in X, rapid retract",
+    ])
+    for row in range(rows):
+        y = 1.0 + 1.6 * row
+        xs = [1.5 + k for k in range(pieces + 1)]
+        p.comment(f"row {row + 1} of {rows}: y = {num(y)}")
+        p.move(f"G0 X{num(xs[0])} Y{num(y)} Z{num(SAFE_Z)}" if row == 0 else f"G0 X{num(xs[0])} Y{num(y)}")
+        p.move(f"G1 Z{num(surface(xs[0], y))} F{num(PLUNGE)}")
+        for k, x in enumerate(xs[1:]):
+            feed = f" F{num(FEED)}" if k == 0 else ""
+            p.move(f"G1 X{num(x)} Z{num(surface(x, y))}{feed}")
+        p.move(f"G0 Z{num(SAFE_Z)}")
+    assert p.moves == 5000, p.moves
+    return p
+
+
 def arcs() -> Program:
     p = Program("arcs.ngc", ["arcs: G2/G3 with I J and R forms, full circles, helices, G18 and G19 planes"])
     p.move(f"G0 Z{num(SAFE_Z)}")
@@ -628,7 +651,7 @@ def coincide_1200() -> Program:
     assert p.moves == REGRESSION_CUTS, p.moves
     return p
 
-PROGRAMS = {"demo.ngc": demo, "finish_1200.ngc": finish_1200, "arcs.ngc": arcs,
+PROGRAMS = {"demo.ngc": demo, "finish_1200.ngc": finish_1200, "finish_5000.ngc": finish_5000, "arcs.ngc": arcs,
             "raster_1200.ngc": raster_1200, "rough_1200.ngc": rough_1200,
             "surface_1200.ngc": surface_1200, "coincide_1200.ngc": coincide_1200}
 
