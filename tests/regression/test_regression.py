@@ -17,8 +17,8 @@ commit:
 
     python tests/regression/regenerate.py [NAME ...]      # default: all four jobs
 
-The four jobs take about a minute each (16-segment cutters so that the suite stays within
-5 minutes on a 2-core machine).
+The four jobs took 30 to 60 s each at commit bcad0a4 (16-segment cutters so that the suite
+stays within 5 minutes on a 2-core machine).
 """
 from __future__ import annotations
 
@@ -35,11 +35,15 @@ from millsim.sim import CutError
 #: before it against the golden data); once the engine is fixed it fails (strict) until the
 #: golden data are regenerated.
 KNOWN_FAILURES: dict[str, str] = {
-    "coincide_1200": "the workpiece fails millsim.check at cut 300 (line 325): 24 self-intersecting "
-                     "face pairs; it is first invalid after cut 266 (line 290, the crossing slot "
-                     "at x = 45 repeated in round 2), which growth control leaves with faces "
-                     "overlapping a sliver on the wall y = 0 outside the cut's patch (valid with "
-                     "simplify_tolerance 0); no CutError is raised",
+    # since 2d31be4 (growth control spares vertices near the patch box); before it this job ran
+    # on but went invalid after cut 266 without a CutError
+    "coincide_1200": "CutError at cut 123 (line 140, the flank exactly tangent to the wall x = 60, "
+                     "moving along Y at z = -4): 5 zero-area faces and 52 self-intersecting face "
+                     "pairs among the faces the cut made with the tool shrunk, 190 and 246 with it "
+                     "grown, and 10 more attempts",
+    "surface_1200": "CutError at cut 557 (line 49, a G18 R-form wave arc): 218 self-intersecting "
+                    "face pairs among the faces the cut made with the tool shrunk, 211 with it "
+                    "grown, and 10 more attempts",
 }
 
 
