@@ -227,12 +227,14 @@ class Workpiece:
                     continue
                 options = [cleaned]
                 if self.simplify_tolerance > 0:
-                    simple = self._simplified(cleaned, fa, frozen, blo - margin, bhi + margin)
+                    simple = self._simplified(cleaned, fa, frozen)
                     if simple is not None:
                         options.insert(0, simple)
                 problem = None
                 for option in options:
                     problem = _patch_problem(option, boundary, len(va), fa)
+                    if problem is None and option is not cleaned:
+                        problem = self._outside_problem(option, fa, ids, blo - margin, bhi + margin)
                     if problem is not None:
                         continue
                     if _fin_count(option, fa) == 0:
@@ -273,15 +275,9 @@ class Workpiece:
         self.volume -= removed
         return removed
 
-    def _simplified(self, mesh: Mesh, old_faces: np.ndarray, frozen: np.ndarray, lo, hi):
+    def _simplified(self, mesh: Mesh, old_faces: np.ndarray, frozen: np.ndarray):
         """The cut patch with growth control applied to the vertices of the faces the cut made
-        (simplify.py), or None when nothing could be removed.
-
-        [lo, hi] is the box the patch was gathered with: every workpiece face meeting it is in the
-        patch. A removal re-triangulates a vertex's fan within the tolerance, so its new faces
-        stay within tol of the fan's boxes; only vertices whose faces all lie at least 2 tol inside
-        that box are removed, so that any face the new ones could touch is in the patch (and in
-        its exact check). The others are frozen like the patch's open boundary."""
+        (simplify.py), or None when nothing could be removed."""
         faces = mesh.faces
         n = max(int(faces.max()) + 1, len(mesh.vertices)) if len(faces) else 1
         fresh = ~np.isin(_face_keys(faces, n), _face_keys(old_faces, n))
@@ -290,12 +286,36 @@ class Workpiece:
         candidates = np.unique(faces[fresh])
         mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
         mask[frozen] = True
-        inset = 2.0 * self.simplify_tolerance
-        t = mesh.vertices[faces]
-        near_edge = np.any(t.min(axis=1) < lo + inset, axis=1) | np.any(t.max(axis=1) > hi - inset, axis=1)
-        mask[faces[near_edge].reshape(-1)] = True
         simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
+
+    def _outside_problem(self, mesh: Mesh, old_faces: np.ndarray, patch_ids: np.ndarray, lo, hi):
+        """Do the faces growth control made cross a workpiece face outside the patch? A removal
+        re-triangulates a fan within the tolerance, and a fan may reach beyond the box [lo, hi]
+        the patch was gathered with (a big face), where faces not in the patch may lie within the
+        tolerance of it. Those faces are gathered by the new faces' box and checked exactly."""
+        faces = mesh.faces
+        n = max(int(faces.max()) + 1, len(mesh.vertices))
+        fresh = np.flatnonzero(~np.isin(_face_keys(faces, n), _face_keys(old_faces, n)))
+        if len(fresh) == 0:
+            return None
+        t = mesh.vertices[faces[fresh]].reshape(-1, 3)
+        f_lo, f_hi = t.min(axis=0), t.max(axis=0)
+        if np.all(f_lo > lo) and np.all(f_hi < hi):
+            return None  # every face the new ones can touch meets [lo, hi]: it is in the patch
+        outside = np.setdiff1d(self.faces_near(f_lo, f_hi), patch_ids)
+        if len(outside) == 0:
+            return None
+        # the outside faces' corners are appended as vertices of their own: the exact test
+        # takes corners at one position as shared, so contact along the patch boundary is fine
+        extra = self.F.view[outside]
+        used, local = np.unique(extra, return_inverse=True)
+        V = np.concatenate([mesh.vertices, self.V.view[used]])
+        F = np.concatenate([faces, local.reshape(-1, 3).astype(np.int64) + len(mesh.vertices)])
+        zero, bad = new_face_problems(V, F, fresh)
+        if len(bad) == 0:
+            return None
+        return f"growth control crosses {len(bad)} faces outside the patch"
 
     def _kill_faces(self, ids):
         touched = np.unique(self.F.view[ids])
