@@ -35,15 +35,8 @@ from millsim.sim import CutError
 #: before it against the golden data); once the engine is fixed it fails (strict) until the
 #: golden data are regenerated.
 KNOWN_FAILURES: dict[str, str] = {
-    # since 2d31be4 (growth control spares vertices near the patch box); before it this job ran
-    # on but went invalid after cut 266 without a CutError
-    "coincide_1200": "CutError at cut 123 (line 140, the flank exactly tangent to the wall x = 60, "
-                     "moving along Y at z = -4): 5 zero-area faces and 52 self-intersecting face "
-                     "pairs among the faces the cut made with the tool shrunk, 190 and 246 with it "
-                     "grown, and 10 more attempts",
-    "surface_1200": "CutError at cut 557 (line 49, a G18 R-form wave arc): 218 self-intersecting "
-                    "face pairs among the faces the cut made with the tool shrunk, 211 with it "
-                    "grown, and 10 more attempts",
+    "coincide_1200": "CutError at cut 741 (line 789): self-intersecting face pairs among the faces "
+                     "the cut made with the tool shrunk and grown, and in the 10 nudged attempts",
 }
 
 
