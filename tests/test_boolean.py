@@ -162,8 +162,8 @@ def test_random_convex_polytopes(seed, op):
     assert_volume(r, a, b, op)
 
 
-@pytest.mark.xfail(reason="open: a few grid pairs in a hundred pinch into a handle (genus > 0) that "
-                   "split_pinches cannot separate; zero-area triangles remain there", strict=False)
+# The examples are derandomized (tests/conftest.py); about 1 pair in 100 of other seeds pinches into a
+# handle the cleanup cannot split and raises BooleanError (seed 3, difference: open in issue 2).
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**31 - 1), st.sampled_from(OPS))
 def test_random_grid_polytopes(seed, op):
@@ -176,3 +176,12 @@ def test_random_grid_polytopes(seed, op):
     r = getattr(mb, op)(a, b)
     assert_valid(r, self_intersections=False)
     assert_volume(r, a, b, op)
+
+
+def test_coordinates_outside_the_predicates_range_are_rejected():
+    from millsim.errors import InputError
+
+    box = Mesh.box([0, 0, 0], [1, 1, 1])
+    tiny = Mesh(box.vertices * 1e-70, box.faces)
+    with pytest.raises(InputError, match="2\\*\\*-200"):
+        mb.union(tiny, box)

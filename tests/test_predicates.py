@@ -77,7 +77,10 @@ def test_sos_never_zero_for_point_against_face():
             assert P.orient3d_sos(a, b, c, pts[3], nb, pts[4], 1) != 0
 
 
-finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+# The predicates' domain (millsim.geometry.predicates.MIN_MAGNITUDE): 0 or 2**-200 <= |x| <= 2**200, where no
+# product of the expansion arithmetic can underflow or overflow (1e-194 * 1e-201 would).
+_magnitude = st.floats(2.0 ** -200, 1e3, allow_nan=False, allow_infinity=False)
+finite = st.one_of(st.just(0.0), _magnitude, _magnitude.map(lambda x: -x))
 
 
 @settings(max_examples=300, deadline=None)

@@ -34,6 +34,12 @@ def as_mesh(obj, name="mesh") -> Mesh:
     vertices = vertices.astype(np.float64)
     if not np.all(np.isfinite(vertices)):
         raise InputError(f"{name}: vertices contain NaN or infinity")
+    from millsim.geometry.predicates import MAX_MAGNITUDE, MIN_MAGNITUDE
+
+    magnitude = np.abs(vertices)
+    if np.any((magnitude != 0) & ((magnitude < MIN_MAGNITUDE) | (magnitude > MAX_MAGNITUDE))):
+        raise InputError(f"{name}: coordinates must be 0 or between 2**-200 and 2**200 in magnitude "
+                         "(the exact predicates' range)")
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise InputError(f"{name}: face indices out of range 0..{len(vertices) - 1}")
     return Mesh(vertices, faces.astype(np.int64))

@@ -27,6 +27,12 @@ decisions are mutually consistent.
 """
 import numpy as np
 
+#: The domain of the exact predicates: every coordinate is 0 or has a magnitude in
+#: [MIN_MAGNITUDE, MAX_MAGNITUDE]. Inside it no product of the expansion arithmetic underflows or
+#: overflows, so the signs are exact; the Boolean engine rejects meshes outside it (InputError).
+MIN_MAGNITUDE = 2.0 ** -200
+MAX_MAGNITUDE = 2.0 ** 200
+
 from millsim.jit import njit
 
 EPS = 2.0 ** -53
