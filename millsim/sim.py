@@ -150,11 +150,9 @@ class Simulation:
             index = summary.cuts + 1
             t0 = time.perf_counter()
             removed = 0.0
-            noise = MATERIAL_VOLUME
             if not np.array_equal(p0, p1):
                 solid = self.tool_plan(tool).sweep(p0, p1)
                 if solid is not None:
-                    noise = _noise_volume(solid, wp)
                     try:
                         removed = wp.subtract(solid)
                     except MillsimError as exc:
@@ -164,7 +162,7 @@ class Simulation:
             ms = 1000.0 * (time.perf_counter() - t0)
             if removed == 0.0:
                 summary.air_moves += 1
-            elif kind == "rapid" and removed > noise:
+            elif kind == "rapid" and removed > MATERIAL_VOLUME and removed > _noise_volume(solid, wp):
                 summary.warnings.append((line, f"rapid move removes {removed:.6g} mm^3 of material"))
             if strict:
                 from millsim.geometry.check import check_or_raise

@@ -162,16 +162,14 @@ def surface(x: float, y: float) -> float:
     return -2.0 + 1.5 * math.sin(x / 8.0) * math.cos(y / 10.0)
 
 
-def finish_1200() -> Program:
-    p = Program("finish_1200.ngc", [
-        "ball-end raster finishing pass, exactly 1200 moves",
-        "surface z = -2 + 1.5 * sin[x/8] * cos[y/10] traced by the tool tip, 20 rows along X",
-        "each row: rapid above its start, plunge, 57 feeds of 1 mm in X, rapid retract",
-    ])
-    for row in range(ROWS):
-        y = 1.0 + 2.0 * row
-        xs = [1.5 + k for k in range(PIECES + 1)]
-        p.comment(f"row {row + 1} of {ROWS}: y = {num(y)}")
+def _raster_finish(name: str, description: list[str], rows: int, pieces: int, row_step: float) -> Program:
+    """A one-way raster over `surface`: per row a rapid above its start, a plunge, `pieces` feeds
+    of 1 mm in X from x = 1.5, and a rapid retract; rows at y = 1, 1 + row_step, ..."""
+    p = Program(name, description)
+    for row in range(rows):
+        y = 1.0 + row_step * row
+        xs = [1.5 + k for k in range(pieces + 1)]
+        p.comment(f"row {row + 1} of {rows}: y = {num(y)}")
         # the first rapid goes straight from the start point to above the first row
         p.move(f"G0 X{num(xs[0])} Y{num(y)} Z{num(SAFE_Z)}" if row == 0 else f"G0 X{num(xs[0])} Y{num(y)}")
         p.move(f"G1 Z{num(surface(xs[0], y))} F{num(PLUNGE)}")
@@ -179,6 +177,16 @@ def finish_1200() -> Program:
             feed = f" F{num(FEED)}" if k == 0 else ""
             p.move(f"G1 X{num(x)} Z{num(surface(x, y))}{feed}")
         p.move(f"G0 Z{num(SAFE_Z)}")
+    assert p.moves == rows * (pieces + 3), p.moves
+    return p
+
+
+def finish_1200() -> Program:
+    p = _raster_finish("finish_1200.ngc", [
+        "ball-end raster finishing pass, exactly 1200 moves",
+        "surface z = -2 + 1.5 * sin[x/8] * cos[y/10] traced by the tool tip, 20 rows along X",
+        "each row: rapid above its start, plunge, 57 feeds of 1 mm in X, rapid retract",
+    ], ROWS, PIECES, 2.0)
     assert p.moves == ROWS * MOVES_PER_ROW == 1200, p.moves
     return p
 
@@ -186,22 +194,11 @@ def finish_1200() -> Program:
 def finish_5000() -> Program:
     """The finishing pass of finish_1200 over a 100 x 80 stock, 50 rows of 100 moves: the long
     run for the kill-and-resume check (benchmarks/kill_resume.py, configs/finish_5000.yaml)."""
-    rows, pieces = 50, 97
-    p = Program("finish_5000.ngc", [
+    p = _raster_finish("finish_5000.ngc", [
         "ball-end raster finishing pass, exactly 5000 moves, for stock 0,0,-20 to 100,80,0",
         "surface z = -2 + 1.5 * sin[x/8] * cos[y/10] traced by the tool tip, 50 rows along X",
         "each row: rapid above its start, plunge, 97 feeds of 1 mm in X, rapid retract",
-    ])
-    for row in range(rows):
-        y = 1.0 + 1.6 * row
-        xs = [1.5 + k for k in range(pieces + 1)]
-        p.comment(f"row {row + 1} of {rows}: y = {num(y)}")
-        p.move(f"G0 X{num(xs[0])} Y{num(y)} Z{num(SAFE_Z)}" if row == 0 else f"G0 X{num(xs[0])} Y{num(y)}")
-        p.move(f"G1 Z{num(surface(xs[0], y))} F{num(PLUNGE)}")
-        for k, x in enumerate(xs[1:]):
-            feed = f" F{num(FEED)}" if k == 0 else ""
-            p.move(f"G1 X{num(x)} Z{num(surface(x, y))}{feed}")
-        p.move(f"G0 Z{num(SAFE_Z)}")
+    ], 50, 97, 1.6)
     assert p.moves == 5000, p.moves
     return p
 

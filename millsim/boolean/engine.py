@@ -82,28 +82,27 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     if len(a.faces) == 0 or len(b.faces) == 0:
         return _with_empty(a, b, op)
     problems = []
+    known = np.sort(np.concatenate([_corner_hashes(a.vertices[a.faces]), _corner_hashes(b.vertices[b.faces]),
+                                    _corner_hashes(b.vertices[b.faces[:, ::-1]])]))
     for growth in (GROWTH[op], -GROWTH[op]):
         points, faces = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
         n_inputs = len(a.vertices) + len(b.vertices)
         first_new = int(np.searchsorted(np.unique(faces), n_inputs))  # ids below it survive compaction in order
         result = cleanup_stage.cleanup(Mesh(points, faces).compact(), first_new_vertex=first_new)
-        problem = _new_face_problem(result, a, b)
+        problem = _new_face_problem(result, known)
         if problem is None:
             return result
         problems.append(f"with B {'grown' if growth > 0 else 'shrunk'}: {problem}")
     raise BooleanError(f"{op}: the rounded result is not valid ({'; '.join(problems)})")
 
 
-def _new_face_problem(result: Mesh, a: Mesh, b: Mesh):
-    """Zero-area faces or self-intersections among the faces of `result` that are not faces of
-    a or b (nor reversed faces of b), or None. Faces are matched by their corner coordinates."""
+def _new_face_problem(result: Mesh, known: np.ndarray):
+    """Zero-area faces or self-intersections among the faces of `result` whose corner hashes are
+    not in `known` (sorted: the inputs' faces, and B's reversed), or None."""
     from millsim.geometry.check import new_face_problems
 
     if len(result.faces) == 0:
         return None
-    known = np.concatenate([_corner_hashes(a.vertices[a.faces]), _corner_hashes(b.vertices[b.faces]),
-                            _corner_hashes(b.vertices[b.faces[:, ::-1]])])
-    known.sort()
     mine = _corner_hashes(result.vertices[result.faces])
     at = np.minimum(np.searchsorted(known, mine), len(known) - 1)
     fresh = np.flatnonzero(known[at] != mine)

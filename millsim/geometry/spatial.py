@@ -153,6 +153,20 @@ def _count_in_child(flo, fhi, ids, lo, hi, mid, child):
 
 
 @njit
+def _meeting(lo, hi, ids, clo, chi):
+    """The boxes among `ids` that meet the closed box [clo, chi]."""
+    out = np.empty(len(ids), dtype=np.int64)
+    n = 0
+    for i in range(len(ids)):
+        f = ids[i]
+        if (lo[f, 0] <= chi[0] and hi[f, 0] >= clo[0] and lo[f, 1] <= chi[1]
+                and hi[f, 1] >= clo[1] and lo[f, 2] <= chi[2] and hi[f, 2] >= clo[2]):
+            out[n] = f
+            n += 1
+    return out[:n].copy()
+
+
+@njit
 def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth):
     cap = 1024
     out = np.empty((cap, 2), dtype=np.int64)
@@ -227,29 +241,15 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                     clo[k] = mid[k]
                 else:
                     chi[k] = mid[k]
-            sel_a = np.empty(len(la), dtype=np.int64)
-            na = 0
-            for i in range(len(la)):
-                f = la[i]
-                if (alo[f, 0] <= chi[0] and ahi[f, 0] >= clo[0] and alo[f, 1] <= chi[1]
-                        and ahi[f, 1] >= clo[1] and alo[f, 2] <= chi[2] and ahi[f, 2] >= clo[2]):
-                    sel_a[na] = f
-                    na += 1
-            if na == 0:
+            sel_a = _meeting(alo, ahi, la, clo, chi)
+            if len(sel_a) == 0:
                 continue
-            sel_b = np.empty(len(lb), dtype=np.int64)
-            nb = 0
-            for i in range(len(lb)):
-                f = lb[i]
-                if (blo[f, 0] <= chi[0] and bhi[f, 0] >= clo[0] and blo[f, 1] <= chi[1]
-                        and bhi[f, 1] >= clo[1] and blo[f, 2] <= chi[2] and bhi[f, 2] >= clo[2]):
-                    sel_b[nb] = f
-                    nb += 1
-            if nb == 0:
+            sel_b = _meeting(blo, bhi, lb, clo, chi)
+            if len(sel_b) == 0:
                 continue
             stack_lo.append(clo)
             stack_hi.append(chi)
             stack_depth.append(depth + 1)
-            stack_a.append(sel_a[:na].copy())
-            stack_b.append(sel_b[:nb].copy())
+            stack_a.append(sel_a)
+            stack_b.append(sel_b)
     return out[:n_out]
