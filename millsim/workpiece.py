@@ -225,19 +225,19 @@ class Workpiece:
                 except BooleanError as exc:
                     failures.append((shift, growth, str(exc)))
                     continue
-                options = [cleaned]
+                options = [(cleaned, _new_faces(cleaned.faces, fa, len(cleaned.vertices)))]
                 if self.simplify_tolerance > 0:
-                    simple = self._simplified(cleaned, fa, frozen)
+                    simple = self._simplified(cleaned, options[0][1], frozen)
                     if simple is not None:
-                        options.insert(0, simple)
+                        options.insert(0, (simple, _new_faces(simple.faces, fa, len(simple.vertices))))
                 problem = None
-                for option in options:
-                    problem = _patch_problem(option, boundary, len(va), fa)
+                for option, fresh in options:
+                    problem = _patch_problem(option, boundary, len(va), fresh)
                     if problem is None and option is not cleaned:
-                        problem = self._outside_problem(option, fa, ids, blo - margin, bhi + margin)
+                        problem = self._outside_problem(option, fresh, ids, blo - margin, bhi + margin)
                     if problem is not None:
                         continue
-                    if _fin_count(option, fa) == 0:
+                    if _fin_count(option, fresh) == 0:
                         result = (option, shift)
                     elif finned is None:
                         finned = (option, shift)
@@ -275,13 +275,11 @@ class Workpiece:
         self.volume -= removed
         return removed
 
-    def _simplified(self, mesh: Mesh, old_faces: np.ndarray, frozen: np.ndarray):
+    def _simplified(self, mesh: Mesh, fresh: np.ndarray, frozen: np.ndarray):
         """The cut patch with growth control applied to the vertices of the faces the cut made
         (simplify.py), or None when nothing could be removed."""
         faces = mesh.faces
-        n = max(int(faces.max()) + 1, len(mesh.vertices)) if len(faces) else 1
-        fresh = ~np.isin(_face_keys(faces, n), _face_keys(old_faces, n))
-        if not fresh.any():
+        if len(fresh) == 0:
             return None
         candidates = np.unique(faces[fresh])
         mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
@@ -289,14 +287,12 @@ class Workpiece:
         simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
 
-    def _outside_problem(self, mesh: Mesh, old_faces: np.ndarray, patch_ids: np.ndarray, lo, hi):
+    def _outside_problem(self, mesh: Mesh, fresh: np.ndarray, patch_ids: np.ndarray, lo, hi):
         """Do the faces growth control made cross a workpiece face outside the patch? A removal
         re-triangulates a fan within the tolerance, and a fan may reach beyond the box [lo, hi]
         the patch was gathered with (a big face), where faces not in the patch may lie within the
         tolerance of it. Those faces are gathered by the new faces' box and checked exactly."""
         faces = mesh.faces
-        n = max(int(faces.max()) + 1, len(mesh.vertices))
-        fresh = np.flatnonzero(~np.isin(_face_keys(faces, n), _face_keys(old_faces, n)))
         if len(fresh) == 0:
             return None
         t = mesh.vertices[faces[fresh]].reshape(-1, 3)
@@ -368,7 +364,7 @@ def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
     return np.sort(key[~np.isin(twin, key)])
 
 
-def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np.ndarray):
+def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.ndarray):
     """Why the cut patch is not a valid replacement, or None: it must keep the patch's open
     boundary exactly, repeat no directed edge, and the faces the cut made must have no zero
     area and cross no face of the patch (checked exactly). Faces the cut kept as they were were
@@ -387,7 +383,6 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np
     old = (boundary // max(n_patch, 1)) * np.int64(n) + boundary % max(n_patch, 1)
     if not np.array_equal(open_now, np.sort(old)):
         return "the patch boundary changed"
-    fresh = np.flatnonzero(~np.isin(_face_keys(faces, n), _face_keys(old_faces, n)))
     zero, bad = new_face_problems(mesh.vertices, faces, fresh)
     if zero == 0 and len(bad) == 0:
         return None
@@ -396,7 +391,7 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, old_faces: np
             f"{len(fresh)} faces the cut made" + (f" ({shown})" if len(bad) else ""))
 
 
-def _fin_count(mesh: Mesh, old_faces: np.ndarray) -> int:
+def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:
     """Edges of the faces a cut made whose two faces lie back to back (unit normals opposite to
     within FIN_COSINE): the two sides of an infinitesimal skin or slit. A milled surface has no
     such dihedral angle (a fraction of a microradian) otherwise."""
@@ -404,7 +399,6 @@ def _fin_count(mesh: Mesh, old_faces: np.ndarray) -> int:
     if len(F) == 0:
         return 0
     n = max(int(F.max()) + 1, 1)
-    fresh = np.flatnonzero(~np.isin(_face_keys(F, n), _face_keys(old_faces, n)))
     if len(fresh) == 0:
         return 0
     t = V[F]
@@ -423,6 +417,11 @@ def _fin_count(mesh: Mesh, old_faces: np.ndarray) -> int:
     other = order[pos[found]] // 3
     cosine = np.einsum("ij,ij->i", normal[mine[found] // 3], normal[other])
     return int(np.count_nonzero(cosine < -FIN_COSINE))
+
+
+def _new_faces(faces: np.ndarray, old_faces: np.ndarray, n: int) -> np.ndarray:
+    """Ids of the faces (corner ids below n) that are not among old_faces, in any rotation."""
+    return np.flatnonzero(~np.isin(_face_keys(faces, n), _face_keys(old_faces, n)))
 
 
 def _face_keys(faces: np.ndarray, n: int) -> np.ndarray:
