@@ -31,7 +31,8 @@ G-code, meshes, checkpoint; or an OS error reading / writing files), reported as
 `FILE:LINE: message` or `FILE: key.path: message`; 3 an internal error, reported with the cut and
 program line being processed, or a resource limit (`simulation.max_triangles`, memory), reported
 with its cut and line after a checkpoint; 130 interrupted (Ctrl-C: the current cut is finished and
-a checkpoint written). `--debug` adds the traceback.
+a checkpoint written), 143 terminated by SIGTERM (the same, for schedulers and shutdowns).
+`--debug` adds the traceback.
 """
 from __future__ import annotations
 
@@ -125,6 +126,7 @@ class _Status:
         self.stage = "starting"
         self.record = None      # the last CutRecord completed
         self.checkpoint = None  # (path, cut) of the last checkpoint written
+        self.signal = None      # the signal that asked for a stop (SIGINT, SIGTERM), if any
 
     def where(self, exc: BaseException) -> str:
         cut = getattr(exc, "cut", None)
@@ -245,32 +247,39 @@ def _apply_overrides(job, args):
 
 
 class _InterruptRequest:
-    """Ctrl-C during the cuts asks for a stop at the end of the current cut, where the workpiece is
-    whole and a checkpoint can be written (an interrupt in the middle of a cut would leave it half
-    changed); a second Ctrl-C stops at once. Installed only in the main thread (signals reach no
-    other)."""
+    """Ctrl-C (SIGINT) or SIGTERM (a scheduler, `kill`, a shutdown) during the cuts asks for a
+    stop at the end of the current cut, where the workpiece is whole and a checkpoint can be
+    written (an interrupt in the middle of a cut would leave it half changed); a second signal
+    stops at once. Installed only in the main thread (signals reach no other)."""
 
-    def __init__(self, err: TextIO):
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, err: TextIO, status):
         self.err = err
+        self.status = status
         self.requested = False
-        self.previous = None
+        self.previous = {}
 
     def _handle(self, signum, frame) -> None:
+        self.status.signal = signum
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
-        self.err.write("\nmillsim: interrupted: finishing the current cut to write a checkpoint "
-                       "(Ctrl-C again to stop at once)\n")
+        name = signal.Signals(signum).name
+        self.err.write(f"\nmillsim: {name}: finishing the current cut to write a checkpoint "
+                       "(the same signal again stops at once)\n")
         self.err.flush()
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGINT, self._handle)
+            for number in self.SIGNALS:
+                self.previous[number] = signal.signal(number, self._handle)
         return self
 
     def __exit__(self, *exc_info) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGINT, self.previous)
+        for number, handler in self.previous.items():
+            signal.signal(number, handler)
+        self.previous = {}
 
 
 #: Temporary names this command and the mesh / image writers use (`name.tmpPID`, `.name.tmpPID`,
@@ -361,7 +370,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     progress = _Progress(err, total, enabled=err.isatty() if hasattr(err, "isatty") else False)
     progress.done = len(rows)
     checkpoint_every = job.simulation.checkpoint_every
-    interrupt = _InterruptRequest(err)
+    interrupt = _InterruptRequest(err, status)
 
     def write_checkpoint() -> None:
         from millsim import checkpoint
@@ -577,7 +586,8 @@ def main(argv: list[str] | None = None) -> int:
             path, cut = status.checkpoint
             saved = f"; checkpoint after cut {cut} in {path} (continue with --resume)"
         err.write(f"\nmillsim: interrupted{done}{saved}\n")
-        return EXIT_INTERRUPTED
+        # 130 for Ctrl-C, 128 + n for another signal n (143 for SIGTERM), as shells report them
+        return EXIT_INTERRUPTED if status.signal in (None, signal.SIGINT) else 128 + int(status.signal)
     except Exception as exc:  # noqa: BLE001 - the one place internal errors become an exit code
         if args.debug:
             traceback.print_exc(file=err)

@@ -97,3 +97,56 @@ def test_orient3d_antisymmetry():
         for perm in itertools.permutations(range(4)):
             parity = np.linalg.det(np.eye(4)[list(perm)])
             assert P.orient3d(*pts[list(perm)]) == base * round(parity)
+
+
+def _tilted_coplanar(offset):
+    """Four points exactly on a tilted plane. offset = None: x mixes 2**60-sized and small
+    values with fine fractions on the plane z = x / 4, so coordinate differences round (the full
+    expansion decides); otherwise the plane x + 2y + 4z = offset on a coarse binary grid near
+    x = offset, whose differences are exact (the stage on the differences decides)."""
+    if offset is None:
+        big = rng.integers(1, 8, 4).astype(float) * 2.0 ** 60
+        small = rng.integers(-1024, 1025, 4).astype(float) / 1024.0 + 1.0 / 3.0
+        x = np.where(rng.random(4) < 0.5, big, small)
+        y = rng.uniform(-5, 5, 4)
+        return np.column_stack([x, y, x / 4.0])
+    p = rng.integers(-64, 65, (4, 2)).astype(float) / 8.0
+    z = (offset - p[:, 0] - 2.0 * p[:, 1]) / 4.0  # exact: dyadic values with few bits
+    return np.column_stack([p[:, 0] + offset, p[:, 1], z])
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.75, 1e6 + 0.375, None])
+def test_orient3d_exact_stages_on_tilted_planes(offset):
+    """Exactly coplanar points off the axis planes reach the exact stages: the one on exact
+    coordinate differences (nearby points) and the full expansion (differences that round).
+    Both must find 0 there and the sign of a one-ulp move off the plane."""
+    for _ in range(200):
+        a, b, c, d = _tilted_coplanar(offset)
+        assert P.orient3d(a, b, c, d) == naive.orient3d(a, b, c, d) == 0
+        e = d.copy()
+        e[2] = np.nextafter(e[2], np.inf)
+        assert P.orient3d(a, b, c, e) == naive.orient3d(a, b, c, e)
+        # repeated points: two equal rows
+        assert P.orient3d(a, b, c, b) == 0 and P.orient3d(a, a, c, d) == 0
+
+
+def test_orient3d_sum_sign_matches_fractions():
+    """The filtered sum of two orientations, near cancellation and exactly cancelling."""
+    from fractions import Fraction
+
+    def exact(p, q, r, s):
+        m = [[Fraction(float(x)) - Fraction(float(y)) for x, y in zip(u, p)] for u in (q, r, s)]
+        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+    for kind in ("uniform", "grid", "tiny"):
+        for _ in range(200):
+            a0, b0, c0, d0 = _random_points(kind)
+            # the second term is the first one reflected (exact cancellation) or nudged
+            a1, b1, c1, d1 = b0, a0, c0, d0
+            if rng.random() < 0.5:
+                d1 = d0 + rng.normal(size=3) * 1e-14
+            total = exact(a0, b0, c0, d0) + exact(a1, b1, c1, d1)
+            want = (total > 0) - (total < 0)
+            assert P._orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1) == want

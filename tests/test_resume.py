@@ -131,18 +131,19 @@ def test_sigkill_at_checkpoints_and_random_points_then_resume(tmp_path, referenc
     assert_same_as_reference(out, reference)
 
 
-def test_ctrl_c_writes_a_checkpoint_and_exits_130(tmp_path, reference):
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_ctrl_c_or_sigterm_writes_a_checkpoint_and_exits(tmp_path, reference, signum, code):
     job = write_job(tmp_path)
     out = tmp_path / "out"
     process = subprocess.Popen(command(job), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         wait_for_checkpoints(process, out / "checkpoint.npz", 1)
-        process.send_signal(signal.SIGINT)
+        process.send_signal(signum)
         _, err = process.communicate(timeout=60)
     finally:
         if process.poll() is None:
             process.kill()
-    assert process.returncode == 130, err
+    assert process.returncode == code, err
     assert "Traceback" not in err
     last = err.strip().splitlines()[-1]
     assert "interrupted after cut" in last and "checkpoint after cut" in last and "--resume" in last

@@ -326,6 +326,15 @@ def _ear_clip_rows(P, DE, DT, scale, poly_in, forbidden, out):
 def ear_clip_fast(ids, plane: PerturbedPlane, taken, adjacency, new_vertex=None):
     """ear_clip through the compiled kernel; the same result rules. `adjacency` maps a vertex to
     the set of vertices it shares a registered edge with (kept in step with `taken`)."""
+    if len(ids) == 3:
+        # a triangle is its own triangulation (the kernel returns it as is), and its sides
+        # are registered already: nothing to clip and nothing to add
+        a, b, c = ids
+        for p, q in ((a, b), (b, c), (c, a)):
+            if ((p, q) if p < q else (q, p)) not in taken:
+                break
+        else:
+            return [(a, b, c)]
     rows = np.array([plane.index[v] for v in ids], dtype=np.int64)
     n_rows = len(plane.pos)
     forbidden = np.zeros((n_rows, n_rows), dtype=np.bool_)

@@ -135,7 +135,7 @@ def _expansion_sum(e, elen, f, flen, h):
     return hi
 
 
-@njit
+@njit(inline="always")
 def _scale_expansion(e, elen, b, h):
     """h = b * e (Shewchuk's scale_expansion_zeroelim). Returns the length of h."""
     if elen == 0 or b == 0.0:
@@ -172,43 +172,53 @@ def _expansion_sign(e, elen):
     return 0
 
 
-@njit
-def _minor_expansion(px, py, qx, qy, out):
-    """out = px*qy - py*qx exactly; returns its length (<= 4)."""
+@njit(inline="always")
+def _minor_expansion(px, py, qx, qy, out, scratch):
+    """out = px*qy - py*qx exactly; returns its length (<= 4). scratch: 4 doubles."""
     a1, a0 = _two_product(px, qy)
     b1, b0 = _two_product(py, qx)
-    e = np.empty(2)
-    f = np.empty(2)
-    e[0] = a0
-    e[1] = a1
-    f[0] = -b0
-    f[1] = -b1
-    # normalise each two-product into a proper expansion (a0 is the small part already)
-    return _expansion_sum(e, 2, f, 2, out)
+    # each two-product is an expansion already (the rounding error is the small part)
+    scratch[0] = a0
+    scratch[1] = a1
+    scratch[2] = -b0
+    scratch[3] = -b1
+    return _expansion_sum(scratch[0:2], 2, scratch[2:4], 2, out)
+
+
+#: Doubles of scratch space `_det3_expansion` needs.
+DET3_SCRATCH = 64
 
 
 @njit
-def _det3_rows_expansion(p, q, r, out):
-    """out = det[p; q; r] = p . (q x r) exactly; returns its length (<= 24)."""
-    m = np.empty(4)
-    t = np.empty(8)
-    acc = np.empty(24)
-    acc2 = np.empty(24)
+def _det3_expansion(px, py, pz, qx, qy, qz, rx, ry, rz, out, scratch):
+    """out = det[p; q; r] = p . (q x r) exactly; returns its length (<= 24).
+    scratch: DET3_SCRATCH doubles (the expansion arithmetic allocates nothing)."""
+    pair = scratch[0:4]
+    m = scratch[4:8]
+    t = scratch[8:16]
+    acc = scratch[16:40]
+    acc2 = scratch[40:64]
     # p_x * (q_y r_z - q_z r_y)
-    ml = _minor_expansion(q[1], q[2], r[1], r[2], m)
-    tl = _scale_expansion(m, ml, p[0], t)
+    ml = _minor_expansion(qy, qz, ry, rz, m, pair)
+    tl = _scale_expansion(m, ml, px, t)
     n = _expansion_sum(acc, 0, t, tl, acc2)
     # - p_y * (q_x r_z - q_z r_x)
-    ml = _minor_expansion(q[0], q[2], r[0], r[2], m)
-    tl = _scale_expansion(m, ml, -p[1], t)
+    ml = _minor_expansion(qx, qz, rx, rz, m, pair)
+    tl = _scale_expansion(m, ml, -py, t)
     n = _expansion_sum(acc2, n, t, tl, acc)
     # + p_z * (q_x r_y - q_y r_x)
-    ml = _minor_expansion(q[0], q[1], r[0], r[1], m)
-    tl = _scale_expansion(m, ml, p[2], t)
+    ml = _minor_expansion(qx, qy, rx, ry, m, pair)
+    tl = _scale_expansion(m, ml, pz, t)
     n = _expansion_sum(acc, n, t, tl, acc2)
     for i in range(n):
         out[i] = acc2[i]
     return n
+
+
+@njit
+def _det3_rows_expansion(p, q, r, out, scratch):
+    """out = det[p; q; r] for (3,) rows; see `_det3_expansion`."""
+    return _det3_expansion(p[0], p[1], p[2], q[0], q[1], q[2], r[0], r[1], r[2], out, scratch)
 
 
 @njit
@@ -223,22 +233,32 @@ def orient3d_expansion(a, b, c, d, out):
 
     = det[b,c,d] - det[a,c,d] + det[a,b,d] - det[a,b,c], each term a sum of exact products.
     """
-    t = np.empty(24)
-    s1 = np.empty(96)
-    s2 = np.empty(96)
-    tl = _det3_rows_expansion(b, c, d, t)
+    scratch = np.empty(24 + 96 + 96 + DET3_SCRATCH)
+    t = scratch[0:24]
+    s1 = scratch[24:120]
+    s2 = scratch[120:216]
+    work = scratch[216:]
+    tl = _det3_rows_expansion(b, c, d, t, work)
     n = _expansion_sum(s1, 0, t, tl, s2)
-    tl = _det3_rows_expansion(a, c, d, t)
+    tl = _det3_rows_expansion(a, c, d, t, work)
     _negate(t, tl)
     n = _expansion_sum(s2, n, t, tl, s1)
-    tl = _det3_rows_expansion(a, b, d, t)
+    tl = _det3_rows_expansion(a, b, d, t, work)
     n = _expansion_sum(s1, n, t, tl, s2)
-    tl = _det3_rows_expansion(a, b, c, t)
+    tl = _det3_rows_expansion(a, b, c, t, work)
     _negate(t, tl)
     n = _expansion_sum(s2, n, t, tl, s1)
     for i in range(n):
         out[i] = s1[i]
     return n
+
+
+@njit(inline="always")
+def _difference_is_exact(a, b, x):
+    """x = fl(a - b) is a - b exactly (the two-diff tail is zero)."""
+    bv = a - x
+    av = x + bv
+    return (a - av) + (bv - b) == 0.0
 
 
 @njit
@@ -269,9 +289,51 @@ def orient3d(a, b, c, d):
         return -1
     if perm == 0.0:
         return 0
+    if _same(a, b) or _same(a, c) or _same(a, d) or _same(b, c) or _same(b, d) or _same(c, d):
+        return 0  # two rows of the determinant equal: shared corners are the common tie
+    return _orient3d_exact(a, b, c, d, ux, uy, uz, vx, vy, vz, wx, wy, wz)
+
+
+@njit(inline="always")
+def _same(p, q):
+    return p[0] == q[0] and p[1] == q[1] and p[2] == q[2]
+
+
+@njit
+def _orient3d_exact(a, b, c, d, ux, uy, uz, vx, vy, vz, wx, wy, wz):
+    """The exact stage of `orient3d`, given the rounded differences u = b - a, v = c - a,
+    w = d - a. When all nine are exact (the usual case for nearby points: Sterbenz), the
+    determinant of the differences is the answer, 24 components at most; otherwise the full
+    expansion of the four 3x3 determinants decides."""
+    if (_difference_is_exact(b[0], a[0], ux) and _difference_is_exact(b[1], a[1], uy)
+            and _difference_is_exact(b[2], a[2], uz) and _difference_is_exact(c[0], a[0], vx)
+            and _difference_is_exact(c[1], a[1], vy) and _difference_is_exact(c[2], a[2], vz)
+            and _difference_is_exact(d[0], a[0], wx) and _difference_is_exact(d[1], a[1], wy)
+            and _difference_is_exact(d[2], a[2], wz)):
+        buf = np.empty(24 + DET3_SCRATCH)
+        n = _det3_expansion(ux, uy, uz, vx, vy, vz, wx, wy, wz, buf[0:24], buf[24:])
+        return _expansion_sign(buf, n)
     e = np.empty(96)
     n = orient3d_expansion(a, b, c, d, e)
     return _expansion_sign(e, n)
+
+
+@njit(inline="always")
+def _orient3d_filtered(a, b, c, d):
+    """The rounded det[b - a, c - a, d - a] and a bound on its error (`orient3d`'s filter)."""
+    ux = b[0] - a[0]
+    uy = b[1] - a[1]
+    uz = b[2] - a[2]
+    vx = c[0] - a[0]
+    vy = c[1] - a[1]
+    vz = c[2] - a[2]
+    wx = d[0] - a[0]
+    wy = d[1] - a[1]
+    wz = d[2] - a[2]
+    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
+    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
+            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
+    return det, O3D_ERRBOUND * perm
 
 
 @njit
@@ -338,6 +400,16 @@ def _lex_sign_of_cross(u1, u0, v1, v0):
 @njit
 def _orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1):
     """Exact sign of orient3d(a0, b0, c0, d0) + orient3d(a1, b1, c1, d1)."""
+    det0, bound0 = _orient3d_filtered(a0, b0, c0, d0)
+    det1, bound1 = _orient3d_filtered(a1, b1, c1, d1)
+    # |true sum - (det0 + det1)| <= bound0 + bound1; the sum and the bounds' sum round once
+    # each, which the factors cover with room to spare
+    total = det0 + det1
+    bound = (bound0 + bound1) * (1.0 + 4.0 * EPS)
+    if total * (1.0 - 2.0 * EPS) > bound:
+        return 1
+    if total * (1.0 - 2.0 * EPS) < -bound:
+        return -1
     e = np.empty(96)
     f = np.empty(96)
     h = np.empty(192)
