@@ -150,3 +150,20 @@ def test_orient3d_sum_sign_matches_fractions():
             total = exact(a0, b0, c0, d0) + exact(a1, b1, c1, d1)
             want = (total > 0) - (total < 0)
             assert P._orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1) == want
+
+
+def test_orient3d_sos_rows_is_orient3d_sos():
+    """The in-place filter of orient3d_sos_rows gives orient3d_sos's sign, ties included."""
+    from millsim.jit import njit
+
+    @njit
+    def on_rows(A, B, nb, centre, s):
+        return P.orient3d_sos_rows(A, 0, A, 1, B, 0, B, 1, nb, centre, s)
+
+    for nb in (1, 2, 3):
+        for s in (1, -1):
+            for _ in range(300):
+                pts = rng.integers(-2, 3, (5, 3)).astype(float) * 0.5
+                centre = pts[4] + 0.25
+                want = P.orient3d_sos(pts[0], pts[1], pts[2], pts[3], nb, centre, s)
+                assert on_rows(pts[:2].copy(), pts[2:4].copy(), nb, centre, s) == want

@@ -24,15 +24,18 @@ def _ray_parity(p, q, p_in_b, vo, fo, centre, s):
     """Parity of the crossings of segment p->q (points of one mesh) with the faces of the other."""
     count = 0
     for f in range(len(fo)):
-        g0 = vo[fo[f, 0]]
-        g1 = vo[fo[f, 1]]
-        g2 = vo[fo[f, 2]]
-        skip = max(g0[0], g1[0], g2[0]) < min(p[0], q[0]) or min(g0[0], g1[0], g2[0]) > max(p[0], q[0])
+        i0, i1, i2 = fo[f, 0], fo[f, 1], fo[f, 2]
+        # the box test reads coordinates in place: row views cost a reference count each
+        skip = (max(vo[i0, 0], vo[i1, 0], vo[i2, 0]) < min(p[0], q[0])
+                or min(vo[i0, 0], vo[i1, 0], vo[i2, 0]) > max(p[0], q[0]))
         for k in (1, 2):
-            if max(g0[k], g1[k], g2[k]) < p[k] or min(g0[k], g1[k], g2[k]) > p[k]:
+            if max(vo[i0, k], vo[i1, k], vo[i2, k]) < p[k] or min(vo[i0, k], vo[i1, k], vo[i2, k]) > p[k]:
                 skip = True
         if skip:
             continue
+        g0 = vo[i0]
+        g1 = vo[i1]
+        g2 = vo[i2]
         if p_in_b:
             sp = orient3d_sos(g0, g1, g2, p, 1, centre, s)
             sq = orient3d_sos(g0, g1, g2, q, 1, centre, s)

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from millsim.errors import BooleanError
-from millsim.geometry.predicates import EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion, orient3d_sos
+from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion,
+                                        orient3d_sos, orient3d_sos_rows)
 from millsim.jit import njit
 
 
@@ -29,23 +30,19 @@ def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
     for r in range(k):
         fa = pairs[r, 0]
         fb = pairs[r, 1]
-        a0 = va[fa_all[fa, 0]]
-        a1 = va[fa_all[fa, 1]]
-        a2 = va[fa_all[fa, 2]]
-        b0 = vb[fb_all[fb, 0]]
-        b1 = vb[fb_all[fb, 1]]
-        b2 = vb[fb_all[fb, 2]]
-        sa0 = orient3d_sos(b0, b1, b2, a0, 3, centre, s)
-        sa1 = orient3d_sos(b0, b1, b2, a1, 3, centre, s)
-        sa2 = orient3d_sos(b0, b1, b2, a2, 3, centre, s)
+        i0, i1, i2 = fa_all[fa, 0], fa_all[fa, 1], fa_all[fa, 2]
+        j0, j1, j2 = fb_all[fb, 0], fb_all[fb, 1], fb_all[fb, 2]
+        sa0 = orient3d_sos_rows(vb, j0, vb, j1, vb, j2, va, i0, 3, centre, s)
+        sa1 = orient3d_sos_rows(vb, j0, vb, j1, vb, j2, va, i1, 3, centre, s)
+        sa2 = orient3d_sos_rows(vb, j0, vb, j1, vb, j2, va, i2, 3, centre, s)
         side_a[r, 0] = sa0
         side_a[r, 1] = sa1
         side_a[r, 2] = sa2
         if sa0 == sa1 and sa1 == sa2:
             continue
-        sb0 = orient3d_sos(a0, a1, a2, b0, 1, centre, s)
-        sb1 = orient3d_sos(a0, a1, a2, b1, 1, centre, s)
-        sb2 = orient3d_sos(a0, a1, a2, b2, 1, centre, s)
+        sb0 = orient3d_sos_rows(va, i0, va, i1, va, i2, vb, j0, 1, centre, s)
+        sb1 = orient3d_sos_rows(va, i0, va, i1, va, i2, vb, j1, 1, centre, s)
+        sb2 = orient3d_sos_rows(va, i0, va, i1, va, i2, vb, j2, 1, centre, s)
         side_b[r, 0] = sb0
         side_b[r, 1] = sb1
         side_b[r, 2] = sb2
@@ -54,15 +51,16 @@ def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
         ee[:, :] = 0
         n = 0
         for i in range(3):
-            pi = va[fa_all[fa, i]]
-            pj = va[fa_all[fa, (i + 1) % 3]]
+            pi = fa_all[fa, i]
+            pj = fa_all[fa, (i + 1) % 3]
             if side_a[r, i] == side_a[r, (i + 1) % 3]:
                 continue
             same = True
             first = 0
             for j in range(3):
                 if ee[i, j] == 0:
-                    ee[i, j] = orient3d_sos(pi, pj, vb[fb_all[fb, j]], vb[fb_all[fb, (j + 1) % 3]], 2, centre, s)
+                    ee[i, j] = orient3d_sos_rows(va, pi, va, pj, vb, fb_all[fb, j], vb, fb_all[fb, (j + 1) % 3],
+                                                 2, centre, s)
                 if j == 0:
                     first = ee[i, j]
                 elif ee[i, j] != first:
@@ -76,13 +74,14 @@ def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
         for j in range(3):
             if side_b[r, j] == side_b[r, (j + 1) % 3]:
                 continue
-            qj = vb[fb_all[fb, j]]
-            qk = vb[fb_all[fb, (j + 1) % 3]]
+            qj = fb_all[fb, j]
+            qk = fb_all[fb, (j + 1) % 3]
             same = True
             first = 0
             for i in range(3):
                 if ee[i, j] == 0:
-                    ee[i, j] = orient3d_sos(va[fa_all[fa, i]], va[fa_all[fa, (i + 1) % 3]], qj, qk, 2, centre, s)
+                    ee[i, j] = orient3d_sos_rows(va, fa_all[fa, i], va, fa_all[fa, (i + 1) % 3], vb, qj, vb, qk,
+                                                 2, centre, s)
                 if i == 0:
                     first = ee[i, j]
                 elif ee[i, j] != first:

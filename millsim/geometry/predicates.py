@@ -447,3 +447,29 @@ def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
     if nb == 3:
         return -_lex_sign_of_cross(p1, p0, p2, p0)
     return _lex_sign_of_cross(p1, p0, p2, p3)
+
+
+@njit(inline="always")
+def orient3d_sos_rows(P, i, Q, j, R, k, S, m, nb, centre, s):
+    """orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s), the same sign: the filter runs on the
+    coordinates in place and only a tie builds the row views (each view costs a reference count
+    update, which in the engine's inner loops cost more than the filter)."""
+    ux = Q[j, 0] - P[i, 0]
+    uy = Q[j, 1] - P[i, 1]
+    uz = Q[j, 2] - P[i, 2]
+    vx = R[k, 0] - P[i, 0]
+    vy = R[k, 1] - P[i, 1]
+    vz = R[k, 2] - P[i, 2]
+    wx = S[m, 0] - P[i, 0]
+    wy = S[m, 1] - P[i, 1]
+    wz = S[m, 2] - P[i, 2]
+    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
+    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
+            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
+    bound = O3D_ERRBOUND * perm
+    if det > bound:
+        return 1
+    if det < -bound:
+        return -1
+    return orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s)
+
