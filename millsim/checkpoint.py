@@ -19,8 +19,9 @@ A checkpoint is one uncompressed `.npz` file (`FILE_NAME` in the output folder) 
   with the parts that changed. Run-length options (max_cuts, max_triangles, checkpoint_every,
   strict, output) may change between the run and its resumption.
 
-The spatial grid and the set of large faces are not stored: they are rebuilt from the live faces
-(`Workpiece._insert`), which gives the same cells holding the same face ids.
+The spatial grid (with its set of large faces) is not stored: it is rebuilt from the live faces
+(`Workpiece._rebuild_grid`), which gives the same cells holding the same face ids (in another
+order within a cell, which no result depends on: queries are sorted).
 """
 from __future__ import annotations
 
@@ -49,7 +50,7 @@ FORMAT = 1
 _GROWN = ("V", "F", "alive", "lo", "hi", "refs")
 _FACE_ROWS = ("F", "lo", "hi")
 _VERTEX_ROWS = ("V", "refs")
-_REBUILT = ("grid", "large")
+_REBUILT = ("grid",)
 _SCALAR_TYPES = {"bool": bool, "int": int, "float": float}
 
 
@@ -275,8 +276,6 @@ def restore(sim, checkpoint: Checkpoint) -> None:
         setattr(wp, name, _Grow(stored) if isinstance(getattr(wp, name), _Grow) else stored.copy())
     for name, (kind, value) in checkpoint.scalars.items():
         setattr(wp, name, _SCALAR_TYPES[kind](value))
-    wp.grid = {}
-    wp.large = set()
-    wp._insert(np.flatnonzero(wp.alive.view))
+    wp._rebuild_grid()
     for tool in checkpoint.tools_used:
         sim.tool_plan(tool)

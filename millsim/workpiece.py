@@ -1,7 +1,7 @@
 """The milling fast path: a workpiece that persists across cuts and is cut locally.
 
 DESIGN.md, "The milling fast path". The workpiece is kept as growable vertex and face arrays with
-a uniform grid over face boxes that is updated, not rebuilt. A cut gathers the faces whose
+a uniform grid over face boxes that is updated, not rebuilt (millsim/facegrid.py). A cut gathers the faces whose
 closed boxes meet the sweep's box — an open patch that contains every face the sweep can
 cross, since a crossing lies in both boxes — runs the Boolean stages on that patch only, and
 writes back what changed. A move in air costs a grid lookup. The cost of one cut depends on
@@ -18,13 +18,13 @@ from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.engine import boolean_faces, perturbation_centre
 from millsim.cutter import GRID
 from millsim.errors import BooleanError
+from millsim.facegrid import FaceGrid
 from millsim.geometry.check import new_face_problems
 from millsim.geometry.mesh import Mesh
 
 
 MILLING_GROWTH = -1
 PATCH_MARGIN = 1.0  # in grid cells
-LARGE_FACE_CELLS = 4  # faces spanning more cells than this on an axis stay out of the grid
 #: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
 #: rounded to a valid patch with either perturbation sign; None is the sweep as given.
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
@@ -76,78 +76,32 @@ class Workpiece:
         self.box_hi = mesh.vertices.max(axis=0) if len(mesh.vertices) else np.zeros(3)
         self.cell = float(cell_size)
         self.simplify_tolerance = float(simplify_tolerance)
-        self.grid: dict[tuple, set] = {}
-        self.large: set = set()
         self.n_faces = len(mesh.faces)
         self.nudged = 0  # cuts made with the sweep moved by a few grid steps (see NUDGES)
         self.volume = mesh.volume
         self.refs = _Grow(np.bincount(mesh.faces.reshape(-1), minlength=len(mesh.vertices)).astype(np.int64))
         self.n_live_vertices = int(np.count_nonzero(self.refs.view))
-        self._insert(np.arange(len(mesh.faces)))
+        self._rebuild_grid()
 
     # ------------------------------------------------------------------ grid
-    def _cells(self, lo, hi):
-        a = np.floor((lo - self.origin) / self.cell).astype(np.int64)
-        b = np.floor((hi - self.origin) / self.cell).astype(np.int64)
-        return a, b
+    def _rebuild_grid(self):
+        """A fresh grid holding the live faces (construction, and a checkpoint's restore)."""
+        self.grid = FaceGrid(self.origin, self.box_hi, self.cell)
+        self._insert(np.flatnonzero(self.alive.view))
 
     def _insert(self, ids):
         ids = np.asarray(ids, dtype=np.int64)
-        if len(ids) == 0:
-            return
-        a, b = self._cells(self.lo.view[ids], self.hi.view[ids])
-        large = (b - a).max(axis=1) >= LARGE_FACE_CELLS
-        # a big face would flood the grid: it is queried by its box instead
-        self.large.update(ids[large].tolist())
-        grid = self.grid
-        for f, (i0, j0, k0), (i1, j1, k1) in zip(ids[~large].tolist(), a[~large].tolist(), b[~large].tolist()):
-            for i in range(i0, i1 + 1):
-                for j in range(j0, j1 + 1):
-                    for k in range(k0, k1 + 1):
-                        cell = grid.get((i, j, k))
-                        if cell is None:
-                            grid[(i, j, k)] = {f}
-                        else:
-                            cell.add(f)
-
-    def _remove(self, ids):
-        ids = np.asarray(ids, dtype=np.int64)
-        if len(ids) == 0:
-            return
-        a, b = self._cells(self.lo.view[ids], self.hi.view[ids])
-        grid = self.grid
-        for f, (i0, j0, k0), (i1, j1, k1) in zip(ids.tolist(), a.tolist(), b.tolist()):
-            if f in self.large:
-                self.large.discard(f)
-                continue
-            for i in range(i0, i1 + 1):
-                for j in range(j0, j1 + 1):
-                    for k in range(k0, k1 + 1):
-                        cell = grid.get((i, j, k))
-                        if cell is not None:
-                            cell.discard(f)
-                            if not cell:
-                                del grid[(i, j, k)]
+        self.grid.insert(ids, self.lo.view[ids], self.hi.view[ids])
 
     def faces_near(self, lo, hi) -> np.ndarray:
         """Ids of the live faces whose closed boxes meet the closed box [lo, hi]."""
-        a, b = self._cells(lo, hi)
-        found = set()
-        if (b - a + 1).prod() > len(self.grid):
-            for key, cell in self.grid.items():
-                if all(a[d] <= key[d] <= b[d] for d in range(3)):
-                    found.update(cell)
-        else:
-            for i in range(a[0], b[0] + 1):
-                for j in range(a[1], b[1] + 1):
-                    for k in range(a[2], b[2] + 1):
-                        cell = self.grid.get((i, j, k))
-                        if cell:
-                            found.update(cell)
-        found.update(self.large)
-        if not found:
-            return np.zeros(0, dtype=np.int64)
-        ids = np.fromiter(found, dtype=np.int64, count=len(found))
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        if np.any(lo > self.box_hi) or np.any(hi < self.box_lo):
+            return np.zeros(0, dtype=np.int64)  # every face lies in the stock's box
+        ids = self.grid.query(lo, hi, self.alive.data)
+        if len(ids) == 0:
+            return ids
         flo, fhi = self.lo.view[ids], self.hi.view[ids]
         keep = np.all(flo <= hi, axis=1) & np.all(fhi >= lo, axis=1)
         return np.sort(ids[keep])
@@ -303,12 +257,13 @@ class Workpiece:
         if len(outside) == 0:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
-        # takes corners at one position as shared, so contact along the patch boundary is fine
+        # takes corners at one position as shared, so contact along the patch boundary is fine.
+        # The new faces were tested against the patch already: here only against the outside.
         extra = self.F.view[outside]
         used, local = np.unique(extra, return_inverse=True)
         V = np.concatenate([mesh.vertices, self.V.view[used]])
-        F = np.concatenate([faces, local.reshape(-1, 3).astype(np.int64) + len(mesh.vertices)])
-        zero, bad = new_face_problems(V, F, fresh)
+        F = np.concatenate([faces[fresh], local.reshape(-1, 3).astype(np.int64) + len(mesh.vertices)])
+        zero, bad = new_face_problems(V, F, np.arange(len(fresh)))
         if len(bad) == 0:
             return None
         return f"growth control crosses {len(bad)} faces outside the patch"
@@ -317,8 +272,8 @@ class Workpiece:
         touched = np.unique(self.F.view[ids])
         np.subtract.at(self.refs.view, self.F.view[ids].reshape(-1), 1)
         self.n_live_vertices -= int(np.count_nonzero(self.refs.view[touched] == 0))
-        self._remove(ids)
         self.alive.view[ids] = False
+        self.grid.remove(ids)
         self.n_faces -= len(ids)
 
     def _add_faces(self, faces):

@@ -61,3 +61,35 @@ def test_registered_diagonal_is_never_repeated():
     assert len(tris) >= 4
     # the edge ids[0]-ids[2] exists elsewhere: no triangle may use it
     assert not any(ids[0] in t and ids[2] in t for t in tris)
+
+
+def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
+    """triangulate_pieces (one compiled pass over all pieces, slow path for pieces left without
+    an ear) gives the per-piece reference's triangles, owners and Steiner vertices exactly, on
+    the pieces of real cuts: the demo job's, which include Steiner fallbacks and the
+    coincidences of collinear raster pieces."""
+    import copy
+    import dataclasses
+    import os
+
+    from millsim.boolean import engine, retriangulate
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    seen = {"calls": 0, "steiner": 0}
+    batched = retriangulate.triangulate_pieces
+
+    def both(piece_lists, points, motion):
+        want = retriangulate.triangulate_pieces_reference(copy.deepcopy(piece_lists), points, motion)
+        got = batched(piece_lists, points, motion)
+        for (wt, wo), (gt, go) in zip(want[:-1], got[:-1]):
+            assert np.array_equal(wt, gt) and np.array_equal(wo, go)
+        assert np.array_equal(want[-1], got[-1])
+        seen["calls"] += 1
+        seen["steiner"] += len(got[-1])
+        return got
+
+    monkeypatch.setattr(engine, "triangulate_pieces", both)
+    job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
+    Simulation(dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=39))).run()
+    assert seen["calls"] >= 30 and seen["steiner"] > 0, seen

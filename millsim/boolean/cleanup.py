@@ -80,6 +80,13 @@ class _Surface:
         self._start, self._items = vertex_faces(faces, len(vertices))
         self._inc = {}
         self.frozen = frozenset()
+        self._heights = {}  # corner triple -> _height (the positions never move during a cleanup)
+
+    def height(self, tri):
+        h = self._heights.get(tri)
+        if h is None:
+            h = self._heights[tri] = _height(self.v, tri)
+        return h
 
     def face(self, f):
         t = self.faces.get(f)
@@ -167,10 +174,10 @@ def _height(V, tri):
     return _norm(_cross(_sub(b, a), _sub(c, a))) / longest if longest > 0 else 0.0
 
 
-def _turns_over(V, old, new, slack):
+def _turns_over(S, V, old, new, slack):
     """Would replacing triangle `old` by `new` turn it over? Degenerate triangles (old or new,
     within slack) never block: their normals mean nothing, and the new ones are fixed later."""
-    if _height(V, old) <= slack or _height(V, new) <= slack:
+    if S.height(old) <= slack or S.height(new) <= slack:
         return False
     n_old, n_new = _normal(V, old), _normal(V, new)
     return n_old[0] * n_new[0] + n_old[1] * n_new[1] + n_old[2] * n_new[2] <= 0.0
@@ -197,7 +204,7 @@ def _try_collapse(S, V, a, b, slack):
     for f in moved:
         old = S.face(f)
         new = tuple(a if x == b else x for x in old)
-        if _turns_over(V, old, new, slack):
+        if _turns_over(S, V, old, new, slack):
             return False
     for f in on_edge:
         S.remove(f)
@@ -218,7 +225,7 @@ def _try_flip(S, V, f, a, b, m, slack):
     if d is None or d == m or d in S.neighbours(m) or (d in S.frozen and m in S.frozen):
         return False
     new1, new2 = (a, d, m), (d, b, m)
-    if _turns_over(V, S.face(g), new1, slack) or _turns_over(V, S.face(g), new2, slack):
+    if _turns_over(S, V, S.face(g), new1, slack) or _turns_over(S, V, S.face(g), new2, slack):
         return False
     S.remove(f)
     S.remove(g)
@@ -303,17 +310,17 @@ def _degenerate_pass(S, V, slack, work):
         changed = False
         retry = []
         for f in work:
-            if not S.alive[f] or _height(V, S.face(f)) > slack:
+            if not S.alive[f] or S.height(S.face(f)) > slack:
                 continue
             if _fix(S, V, f, slack):
                 changed = True
             else:
                 retry.append(f)
-        fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
+        fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and S.height(S.face(f)) <= slack]
         work = retry + fresh
         if not changed or not work:
             break
-    return [f for f in work if S.alive[f] and _height(V, S.face(f)) <= slack]
+    return [f for f in work if S.alive[f] and S.height(S.face(f)) <= slack]
 
 
 @njit
@@ -419,7 +426,7 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_ver
         n_before = len(S.alive)
         if not any([_try_unfold(S, f, g) for f, g in folds]):
             break
-        fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and _height(V, S.face(f)) <= slack]
+        fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and S.height(S.face(f)) <= slack]
         work = _degenerate_pass(S, V, slack, work + fresh)
     if frozen is not None:
         # ids stay (the caller maps them back into the workpiece); vertex copies are appended

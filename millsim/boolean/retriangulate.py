@@ -14,7 +14,8 @@ import numpy as np
 
 from millsim.errors import BooleanError
 from millsim.boolean.order import order_on_edge
-from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, ear_clip_fast
+from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip, ear_clip_fast,
+                                         new_edge_registry)
 
 
 def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_base, centre, s):
@@ -76,20 +77,24 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
     flips = normals[np.arange(len(hit_list)), axes] < 0
     scales = np.abs(tri_all).max(axis=(1, 2)) if len(hit_list) else np.zeros(0)
     projection = {int(f): (int(a), bool(fl), float(sc)) for f, a, fl, sc in zip(hit_list, axes, flips, scales)}
+    n_keys = int(et.n)
+    rows_of = dict(zip(hit_list.tolist(), faces[hit_list].tolist()))
+    seg_ends = cr.seg.tolist()
     for f, seg_ids in segs_of.items():
-        corners = [int(vbase + x) for x in faces[f]]
+        row = rows_of[f]
+        corners = [vbase + x for x in row]
         # boundary cycle: corner i, then the crossings on edge i in the direction corner i -> i+1
         boundary = []
         for i in range(3):
             boundary.append(corners[i])
-            e = int(et.face_edge(f, i))
-            seq = seqs.get(e, [])
-            if seq and et.ends(e)[0] != faces[f, i]:
-                seq = seq[::-1]
-            boundary.extend(cross_base + c for c in seq)
+            u, w = row[i], row[(i + 1) % 3]
+            lo, hi = (u, w) if u < w else (w, u)
+            seq = seqs.get(lo * n_keys + hi)  # the edge's key (topology.EdgeKeys)
+            if seq:
+                boundary.extend(cross_base + c for c in (seq if lo == u else seq[::-1]))
         nbrs = defaultdict(list)
         for k in seg_ids:
-            p, q = (int(cross_base + x) for x in cr.seg[k])
+            p, q = cross_base + seg_ends[k][0], cross_base + seg_ends[k][1]
             nbrs[p].append(q)
             nbrs[q].append(p)
             curve_edges.add((min(p, q), max(p, q)))
@@ -205,6 +210,114 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
 
 
 def triangulate_pieces(piece_lists, points, motion):
+    """Triangulate the pieces of both meshes with one registry of edges (see
+    `triangulate_pieces_reference`, whose result this is, triangle for triangle): the pieces
+    are ear-clipped in one compiled pass (`clip_pieces`); a piece the registry leaves without
+    an ear goes to the slow path, which may add a Steiner vertex, and the pass resumes after it.
+    """
+    pieces = [piece for pieces in piece_lists for piece in pieces]
+    if not pieces:
+        return [(np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)) for _ in piece_lists] + \
+            [np.zeros((0, 3), dtype=np.float64)]
+    # the planes' rows, concatenated; each piece's polygon as rows
+    offset = {}
+    planes = []
+    total = 0
+    for _, plane, _ in pieces:
+        if id(plane) not in offset:
+            offset[id(plane)] = total
+            total += len(plane.pos)
+            planes.append(plane)
+    P = np.concatenate([q.pos for q in planes])
+    DE = np.concatenate([q.d_eps for q in planes])
+    DT = np.concatenate([q.d_tau for q in planes])
+    row_id = np.empty(len(P), dtype=np.int64)
+    for q in planes:
+        base = offset[id(q)]
+        for v, r in q.index.items():
+            row_id[base + r] = v
+    rows = np.array([offset[id(plane)] + plane.index[v] for poly, plane, _ in pieces for v in poly], dtype=np.int64)
+    sizes = np.array([len(poly) for poly, _, _ in pieces], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    scales = np.array([plane.scale for _, plane, _ in pieces], dtype=np.float64)
+    # the registry starts with every piece's sides
+    piece_of = np.repeat(np.arange(len(pieces)), sizes)
+    following = np.arange(len(rows)) + 1
+    wrap = following == starts[piece_of + 1]
+    following[wrap] = starts[piece_of[wrap]]
+    a, b = row_id[rows], row_id[rows[following]]
+    taken = new_edge_registry(np.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)))
+    out = np.empty((int(np.maximum(sizes - 2, 1).sum()), 3), dtype=np.int64)
+    owner = np.empty(len(out), dtype=np.int64)
+    chunks = []  # (triangles as ids, owner piece) in piece order
+    steiner = []
+    new_vertex = _SteinerVertices(points, steiner)
+    first, m = 0, 0
+    while first < len(pieces):
+        stop, m_next = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, first, out, owner, m)
+        if m_next > m:
+            chunks.append((row_id[out[m:m_next]], owner[m:m_next].copy()))
+        m = m_next
+        if stop == len(pieces):
+            break
+        poly, plane, _ = pieces[stop]
+        tris = ear_clip(poly, plane, _Registry(taken), new_vertex)
+        for x, y, z in tris:
+            for p, q in ((x, y), (y, z), (z, x)):
+                taken[(p * ID_SPAN + q) if p < q else (q * ID_SPAN + p)] = True
+        chunks.append((np.array(tris, dtype=np.int64).reshape(-1, 3), np.full(len(tris), stop, dtype=np.int64)))
+        first = stop + 1
+    tris = np.concatenate([c[0] for c in chunks]) if chunks else np.zeros((0, 3), dtype=np.int64)
+    owners = np.concatenate([c[1] for c in chunks]) if chunks else np.zeros(0, dtype=np.int64)
+    result = []
+    start = 0
+    for pieces_here in piece_lists:
+        end = start + len(pieces_here)
+        mine = (owners >= start) & (owners < end)
+        result.append((tris[mine], owners[mine] - start))
+        start = end
+    result.append(np.array(steiner, dtype=np.float64).reshape(-1, 3))
+    return result
+
+
+class _Registry:
+    """The batched edge registry seen as the set of (i, j), i < j, that `ear_clip` expects."""
+
+    def __init__(self, taken):
+        self.taken = taken
+
+    def __contains__(self, edge):
+        return int(edge[0]) * int(ID_SPAN) + int(edge[1]) in self.taken
+
+    def add(self, edge):
+        self.taken[int(edge[0]) * int(ID_SPAN) + int(edge[1])] = True
+
+
+class _SteinerVertices:
+    """Steiner vertices: the mean of a ring's corners, in 3-D and in the face's plane; their
+    ids follow len(points)."""
+
+    def __init__(self, points, steiner):
+        self.points = points
+        self.steiner = steiner
+
+    def _position(self, i):
+        return self.points[i] if i < len(self.points) else self.steiner[i - len(self.points)]
+
+    def __call__(self, ring, plane):
+        ids = np.array(ring, dtype=np.int64)
+        vid = len(self.points) + len(self.steiner)
+        self.steiner.append(self.points[ids].mean(axis=0) if np.all(ids < len(self.points))
+                            else np.mean([self._position(i) for i in ids], axis=0))
+        plane.add_vertex(vid, [plane.index[int(i)] for i in ids])
+        return vid
+
+    def discard(self, vid, plane):
+        self.steiner.pop()
+        plane.drop_last(vid)
+
+
+def triangulate_pieces_reference(piece_lists, points, motion):
     """Triangulate the pieces of both meshes with one registry of edges, so that no diagonal
     repeats an edge that exists elsewhere (which would make that edge non-manifold where the
     limit geometry is degenerate). Where the registry leaves a polygon no ear, a Steiner vertex

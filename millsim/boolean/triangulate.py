@@ -354,9 +354,115 @@ def ear_clip_fast(ids, plane: PerturbedPlane, taken, adjacency, new_vertex=None)
         tris = [(back[int(t[0])], back[int(t[1])], back[int(t[2])]) for t in out[:count]]
     for a, b, c in tris:
         for p, q in ((a, b), (b, c), (c, a)):
-            key = (p, q) if p < q else (q, p)
-            if key not in taken:
-                taken.add(key)
-                adjacency.setdefault(p, set()).add(q)
-                adjacency.setdefault(q, set()).add(p)
+            # every edge goes into both (the slow path has put its own into `taken` already, and
+            # an edge in `taken` but not in `adjacency` would be free again for the next piece)
+            taken.add((p, q) if p < q else (q, p))
+            adjacency.setdefault(p, set()).add(q)
+            adjacency.setdefault(q, set()).add(p)
     return tris
+
+
+# ------------------------------------------------------------------ batched fast path
+
+#: Edge keys of the batched registry: min(i, j) * ID_SPAN + max(i, j) for vertex ids below it.
+ID_SPAN = np.int64(1) << np.int64(31)
+
+
+@njit(inline="always")
+def _edge_key(a, b):
+    return (a * ID_SPAN + b) if a < b else (b * ID_SPAN + a)
+
+
+@njit
+def new_edge_registry(keys):
+    """A registry of undirected edges (see `clip_pieces`) holding the given keys."""
+    taken = dict()
+    taken[np.int64(-1)] = True  # fixes the key and value types
+    for k in keys:
+        taken[k] = True
+    return taken
+
+
+@njit
+def _clip_one(P, DE, DT, scale, poly_in, row_id, taken, out, m0, added):
+    """`_ear_clip_rows` for one piece with the diagonals registered in `taken` (keys of the
+    rows' vertex ids) instead of a per-piece matrix. Writes the triangles (rows) into out from
+    row m0; returns their number, or -1 when no ear is left, in which case the diagonals this
+    piece registered are taken back (the caller's slow path starts from the same registry)."""
+    poly = poly_in.copy()
+    n = len(poly)
+    m = m0
+    n_added = 0
+    while n > 3:
+        best = -1
+        for strict in range(2):
+            for i in range(n):
+                a = poly[(i - 1) % n]
+                b = poly[i]
+                c = poly[(i + 1) % n]
+                if a == c or _edge_key(row_id[a], row_id[c]) in taken:
+                    continue
+                turn = _orient_rows(P, DE, DT, scale, a, b, c)
+                if turn < 0 or (strict == 0 and turn == 0):
+                    continue
+                ok = True
+                if turn > 0:
+                    for j in range(n):
+                        v = poly[j]
+                        if v == a or v == b or v == c:
+                            continue
+                        if (_orient_rows(P, DE, DT, scale, a, b, v) >= 0
+                                and _orient_rows(P, DE, DT, scale, b, c, v) >= 0
+                                and _orient_rows(P, DE, DT, scale, c, a, v) >= 0):
+                            ok = False
+                            break
+                if ok:
+                    best = i
+                    break
+            if best >= 0:
+                break
+        if best < 0:
+            for k in range(n_added):
+                del taken[added[k]]
+            return -1
+        a = poly[(best - 1) % n]
+        b = poly[best]
+        c = poly[(best + 1) % n]
+        key = _edge_key(row_id[a], row_id[c])
+        taken[key] = True
+        added[n_added] = key
+        n_added += 1
+        out[m, 0] = a
+        out[m, 1] = b
+        out[m, 2] = c
+        m += 1
+        for k in range(best, n - 1):
+            poly[k] = poly[k + 1]
+        n -= 1
+    out[m, 0] = poly[0]
+    out[m, 1] = poly[1]
+    out[m, 2] = poly[2]
+    return m + 1 - m0
+
+
+@njit
+def clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, first, out, owner, m):
+    """Ear-clip pieces first, first + 1, ... in order with one edge registry.
+
+    P, DE, DT : (r, 2) rows of all the pieces' planes;  scales : (pieces,) each piece's plane
+    scale;  rows : the pieces' polygons as rows, piece k at rows[starts[k]:starts[k + 1]];
+    row_id : (r,) global vertex id of each row;  taken : `new_edge_registry`, updated;
+    out, owner : triangles (as rows) and their piece, written from row m.
+    Returns (the piece where it stopped: the number of pieces when all are done, or the first
+    that has no ear left, for the slow path), m after the last triangle written).
+    """
+    added = np.empty(max(rows.shape[0], 1), dtype=np.int64)
+    for k in range(first, len(starts) - 1):
+        count = _clip_one(P, DE, DT, scales[k], rows[starts[k]:starts[k + 1]], row_id, taken, out, m,
+                          added)
+        if count < 0:
+            return k, m
+        for t in range(m, m + count):
+            owner[t] = k
+        m += count
+    return len(starts) - 1, m

@@ -1,0 +1,144 @@
+"""The workpiece's spatial index: a uniform grid over the stock's box, updated, never rebuilt.
+
+Each cell keeps a singly linked list of the faces whose boxes meet it, in flat arrays (`head`
+per cell; `item` and `link` per entry), so inserting a cut's faces and querying a cut's box are
+compiled loops. A face is deleted lazily: killing it only clears its `alive` flag, and the next
+query that walks one of its cells unlinks the entry and puts it on a free list for the next
+insert. Cuts remove material where earlier cuts did, so the dead entries are met and recycled
+by the cuts that follow them; the lists hold about the live faces.
+
+Every face of a workpiece lies in the stock's closed box (a difference stays inside its first
+operand), so the grid covering that box covers every face. Faces spanning more than
+`LARGE_FACE_CELLS` cells on an axis (the stock's own big faces) would flood the grid: they are
+kept in a set instead and returned by every query.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from millsim.jit import njit
+
+LARGE_FACE_CELLS = 4
+#: Upper bound on the number of cells: a tiny cutter over a large stock gets coarser cells.
+MAX_CELLS = 1 << 22
+
+
+class FaceGrid:
+    """origin, top : the stock box's corners;  cell : the wanted cell edge (mm)."""
+
+    def __init__(self, origin: np.ndarray, top: np.ndarray, cell: float):
+        origin = np.asarray(origin, dtype=np.float64)
+        extent = np.maximum(np.asarray(top, dtype=np.float64) - origin, 0.0)
+        cell = float(cell)
+        while np.prod(np.floor(extent / cell) + 1) > MAX_CELLS:
+            cell *= 2.0
+        self.origin = origin
+        self.cell = cell
+        self.dims = (np.floor(extent / cell) + 1).astype(np.int64)
+        self.head = np.full(int(np.prod(self.dims)), -1, dtype=np.int64)
+        self.item = np.empty(1024, dtype=np.int64)
+        self.link = np.empty(1024, dtype=np.int64)
+        self.used = 0        # entries ever handed out (the arrays' filled prefix)
+        self.free = -1       # first recycled entry
+        self.stamp = np.zeros(1024, dtype=np.int64)  # per face: the last query that took it
+        self.query_count = 0
+        self.large: set[int] = set()
+
+    def _cells(self, lo, hi):
+        last = self.dims - 1
+        a = np.clip(np.floor((lo - self.origin) / self.cell), 0, last).astype(np.int64)
+        b = np.clip(np.floor((hi - self.origin) / self.cell), 0, last).astype(np.int64)
+        return a, b
+
+    def insert(self, ids: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Add faces `ids` with boxes lo, hi ((k, 3) each)."""
+        if len(ids) == 0:
+            return
+        a, b = self._cells(lo, hi)
+        large = (b - a).max(axis=1) >= LARGE_FACE_CELLS
+        if large.any():
+            self.large.update(ids[large].tolist())
+            ids, a, b = ids[~large], a[~large], b[~large]
+        need = int((b - a + 1).prod(axis=1).sum())
+        if self.used + need > len(self.item):
+            size = max(2 * len(self.item), self.used + need)
+            self.item = np.concatenate([self.item[:self.used], np.empty(size - self.used, dtype=np.int64)])
+            self.link = np.concatenate([self.link[:self.used], np.empty(size - self.used, dtype=np.int64)])
+        top = int(ids.max()) + 1 if len(ids) else 0
+        if top > len(self.stamp):
+            self.stamp = np.concatenate([self.stamp, np.zeros(max(top, 2 * len(self.stamp)) - len(self.stamp),
+                                                               dtype=np.int64)])
+        self.used, self.free = _insert(self.head, self.item, self.link, self.used, self.free,
+                                       np.ascontiguousarray(ids, dtype=np.int64), a, b, self.dims)
+
+    def remove(self, ids: np.ndarray) -> None:
+        """Forget faces `ids`; the caller has cleared their alive flags (grid entries go lazily)."""
+        if self.large:
+            self.large.difference_update(ids.tolist())
+
+    def query(self, lo, hi, alive: np.ndarray) -> np.ndarray:
+        """Live faces in the cells the box [lo, hi] meets, and the large faces: a superset of
+        the faces whose boxes meet it, each once, unsorted."""
+        a, b = self._cells(np.asarray(lo, dtype=np.float64)[None, :], np.asarray(hi, dtype=np.float64)[None, :])
+        self.query_count += 1
+        found, self.free = _query(self.head, self.item, self.link, self.free, alive, a[0], b[0], self.dims,
+                                  self.stamp, self.query_count)
+        if self.large:
+            large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
+            found = np.concatenate([found, large])
+        return found
+
+
+@njit
+def _insert(head, item, link, used, free, ids, a, b, dims):
+    for r in range(len(ids)):
+        f = ids[r]
+        for i in range(a[r, 0], b[r, 0] + 1):
+            for j in range(a[r, 1], b[r, 1] + 1):
+                for k in range(a[r, 2], b[r, 2] + 1):
+                    c = (i * dims[1] + j) * dims[2] + k
+                    if free >= 0:
+                        e = free
+                        free = link[e]
+                    else:
+                        e = used
+                        used += 1
+                    item[e] = f
+                    link[e] = head[c]
+                    head[c] = e
+    return used, free
+
+
+@njit
+def _query(head, item, link, free, alive, a, b, dims, stamp, mark):
+    n = 0
+    out = np.empty(64, dtype=np.int64)
+    for i in range(a[0], b[0] + 1):
+        for j in range(a[1], b[1] + 1):
+            for k in range(a[2], b[2] + 1):
+                c = (i * dims[1] + j) * dims[2] + k
+                prev = -1
+                e = head[c]
+                while e >= 0:
+                    following = link[e]
+                    f = item[e]
+                    if not alive[f]:
+                        # a dead face's entry: unlink it and recycle it
+                        if prev < 0:
+                            head[c] = following
+                        else:
+                            link[prev] = following
+                        link[e] = free
+                        free = e
+                    else:
+                        if stamp[f] != mark:
+                            stamp[f] = mark
+                            if n == len(out):
+                                grown = np.empty(2 * n, dtype=np.int64)
+                                grown[:n] = out
+                                out = grown
+                            out[n] = f
+                            n += 1
+                        prev = e
+                    e = following
+    return out[:n].copy(), free

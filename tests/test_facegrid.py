@@ -1,0 +1,52 @@
+"""The workpiece's face grid (millsim/facegrid.py) against a brute-force box search, through
+inserts, lazy deletions and the recycling of their entries."""
+import numpy as np
+import pytest
+
+from millsim.facegrid import FaceGrid, MAX_CELLS
+
+
+def brute(lo, hi, alive, qlo, qhi):
+    hit = alive[:len(lo)] & np.all(lo <= qhi, axis=1) & np.all(hi >= qlo, axis=1)
+    return np.flatnonzero(hit)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_queries_match_brute_force_through_inserts_and_kills(seed):
+    rng = np.random.default_rng(seed)
+    origin, top = np.array([0.0, 0.0, -20.0]), np.array([60.0, 40.0, 0.0])
+    grid = FaceGrid(origin, top, 3.0)
+    lo = np.zeros((0, 3))
+    hi = np.zeros((0, 3))
+    alive = np.zeros(0, dtype=bool)
+    for step in range(60):
+        # new faces: mostly small boxes, some spanning many cells (kept as large faces)
+        k = int(rng.integers(1, 80))
+        a = rng.uniform(origin, top, (k, 3))
+        size = np.where(rng.random((k, 1)) < 0.1, rng.uniform(0, 40, (k, 3)), rng.uniform(0, 4, (k, 3)))
+        b = np.minimum(a + size, top)
+        ids = np.arange(len(lo), len(lo) + k)
+        lo, hi = np.concatenate([lo, a]), np.concatenate([hi, b])
+        alive = np.concatenate([alive, np.ones(k, dtype=bool)])
+        grid.insert(ids, a, b)
+        # kill some live faces (the caller clears the flags, then tells the grid)
+        live = np.flatnonzero(alive)
+        dead = rng.choice(live, size=min(len(live), int(rng.integers(0, 40))), replace=False)
+        alive[dead] = False
+        grid.remove(dead)
+        for _ in range(5):
+            c = rng.uniform(origin - 5, top + 5)
+            r = rng.uniform(0, 10, 3)
+            got = grid.query(c - r, c + r, alive)
+            assert len(np.unique(got)) == len(got)              # each face once
+            assert alive[got].all()                              # only live faces
+            got = got[np.all(lo[got] <= c + r, axis=1) & np.all(hi[got] >= c - r, axis=1)]
+            assert np.array_equal(np.sort(got), brute(lo, hi, alive, c - r, c + r))
+    # the recycled entries keep the lists near the live faces' size
+    assert grid.used < 3 * sum(int(np.prod(np.floor((hi[f] - origin) / grid.cell) - np.floor((lo[f] - origin) / grid.cell) + 1))
+                               for f in range(len(lo))) + 1024
+
+
+def test_a_tiny_cell_over_a_large_stock_is_coarsened():
+    grid = FaceGrid(np.zeros(3), np.array([5000.0, 5000.0, 1000.0]), 0.05)
+    assert len(grid.head) <= MAX_CELLS and grid.cell > 0.05
