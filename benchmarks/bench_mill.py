@@ -5,9 +5,13 @@ before to warm the numba cache), then manifold3d on the very same swept solids o
 prints a side-by-side table: wall time, median cut, final and peak triangle counts, volumes.
 With --growth-off millsim runs a second time with growth control off
 (simulation.simplify_tolerance 0), in a column next to the first; the ratio of their median
-cuts is the cost of growth control (issue 4 asks for at most 1.2).
+cuts is the cost of growth control (issue 4 asks for at most 1.2). With --tessellated N (box
+stocks only) millsim runs again on the same box tessellated into about N triangles (a uniform
+grid on each side, written to a temporary PLY and used as `stock.mesh`); the ratio of the median
+cuts shows how a cut's cost depends on the stock's triangles (issue 3 asks for less than 1.5
+at 500,000).
 
-    python benchmarks/bench_mill.py [JOB.yaml] [--max-cuts N] [--growth-off]
+    python benchmarks/bench_mill.py [JOB.yaml] [--max-cuts N] [--growth-off] [--tessellated N]
 
 A run that millsim cannot finish is reported with the cut and the reason, not hidden.
 """
@@ -62,6 +66,40 @@ def run_manifold(sim, records):
     return stock, time.perf_counter() - start, cut_times, triangles
 
 
+def tessellated_box(lo, hi, triangles):
+    """A closed box [lo, hi] whose sides are uniform grids of about `triangles` triangles in
+    all, with the vertices of neighbouring sides shared (welded on an integer lattice)."""
+    from millsim.geometry.mesh import Mesh
+
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    size = hi - lo
+    area = 2 * (size[0] * size[1] + size[1] * size[2] + size[0] * size[2])
+    step = np.sqrt(2 * area / triangles)
+    n = np.maximum(np.round(size / step), 1).astype(int)
+    points, quads = [], []
+    for axis in range(3):
+        u, v = (axis + 1) % 3, (axis + 2) % 3
+        for side in (0, n[axis]):
+            i, j = np.meshgrid(np.arange(n[u] + 1), np.arange(n[v] + 1), indexing="ij")
+            lattice = np.zeros(i.shape + (3,), dtype=int)
+            lattice[..., axis] = side
+            lattice[..., u] = i
+            lattice[..., v] = j
+            base = sum(len(p) for p in points)
+            points.append(lattice.reshape(-1, 3))
+            idx = base + np.arange((n[u] + 1) * (n[v] + 1)).reshape(n[u] + 1, n[v] + 1)
+            a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+            q = np.stack([a, b, c, d], axis=-1).reshape(-1, 4)
+            quads.append(q if side else q[:, ::-1])   # outward: +axis side counter-clockwise in (u, v)
+    lattice = np.concatenate(points)
+    unique, inverse = np.unique(lattice, axis=0, return_inverse=True)
+    q = inverse.reshape(-1)[np.concatenate(quads)]
+    faces = np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    vertices = lo + unique * (size / n)
+    vertices[unique == n] = np.broadcast_to(hi, vertices.shape)[unique == n]  # exact far sides
+    return Mesh(vertices, faces)
+
+
 def with_simulation(job, **changes):
     return dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, **changes))
 
@@ -72,6 +110,8 @@ def main(argv=None):
     ap.add_argument("--max-cuts", type=int, default=None)
     ap.add_argument("--growth-off", action="store_true",
                     help="also run millsim with simulation.simplify_tolerance 0")
+    ap.add_argument("--tessellated", type=int, default=None, metavar="N",
+                    help="also run millsim on the stock box tessellated into about N triangles")
     args = ap.parse_args(argv)
     job = load_job(args.job)
     if args.max_cuts is not None:
@@ -79,6 +119,17 @@ def main(argv=None):
     runs = [(f"millsim tol {job.simulation.simplify_tolerance:g}", run_millsim(job))]
     if args.growth_off:
         runs.append(("millsim tol 0", run_millsim(with_simulation(job, simplify_tolerance=0.0))))
+    if args.tessellated:
+        import tempfile
+
+        if not job.stock.is_box:
+            ap.error("--tessellated needs a job with a box stock")
+        mesh = tessellated_box(job.stock.box_min, job.stock.box_max, args.tessellated)
+        with tempfile.TemporaryDirectory() as folder:
+            path = os.path.join(folder, "stock.ply")
+            mesh.save(path)
+            stock = dataclasses.replace(job.stock, box_min=None, box_max=None, mesh=path)
+            runs.append((f"millsim {len(mesh.faces):,} tris", run_millsim(dataclasses.replace(job, stock=stock))))
     sim, records = runs[0][1][0], runs[0][1][1]
     stock, t_mf, mf_cuts, mf_tris = run_manifold(sim, records)
 
@@ -108,6 +159,8 @@ def main(argv=None):
         print(f"{title:24}" + "".join(f" {fmt.format(v):>{width}}" for v in value))
     if args.growth_off and columns[1]["median"] > 0:
         print(f"median cut, growth control on / off: {columns[0]['median'] / columns[1]['median']:.2f}")
+    if args.tessellated:
+        print(f"median cut, tessellated stock / box stock: {columns[len(runs) - 1]['median'] / columns[0]['median']:.2f}")
     return 0 if all(error is None for _, (_, _, _, _, error) in runs) else 1
 
 
