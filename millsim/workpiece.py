@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from millsim import arrays
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
@@ -214,7 +215,7 @@ class Workpiece:
         cleaned = result.faces
         # map back: patch vertices keep their ids, the others are appended
         na = len(va)
-        ref = np.unique(cleaned)
+        ref = arrays.unique(cleaned)
         fresh = ref[ref >= na]
         global_id = np.empty(len(points), dtype=np.int64)
         global_id[:na] = used
@@ -235,7 +236,7 @@ class Workpiece:
         faces = mesh.faces
         if len(fresh) == 0:
             return None
-        candidates = np.unique(faces[fresh])
+        candidates = arrays.unique(faces[fresh])
         mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
         mask[frozen] = True
         simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
@@ -253,7 +254,7 @@ class Workpiece:
         f_lo, f_hi = t.min(axis=0), t.max(axis=0)
         if np.all(f_lo > lo) and np.all(f_hi < hi):
             return None  # every face the new ones can touch meets [lo, hi]: it is in the patch
-        outside = np.setdiff1d(self.faces_near(f_lo, f_hi), patch_ids)
+        outside = arrays.difference(self.faces_near(f_lo, f_hi), patch_ids)
         if len(outside) == 0:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
@@ -269,7 +270,7 @@ class Workpiece:
         return f"growth control crosses {len(bad)} faces outside the patch"
 
     def _kill_faces(self, ids):
-        touched = np.unique(self.F.view[ids])
+        touched = arrays.unique(self.F.view[ids])
         np.subtract.at(self.refs.view, self.F.view[ids].reshape(-1), 1)
         self.n_live_vertices -= int(np.count_nonzero(self.refs.view[touched] == 0))
         self.alive.view[ids] = False
@@ -280,7 +281,7 @@ class Workpiece:
         if len(faces) == 0:
             return
         t = self.V.view[faces]
-        touched = np.unique(faces)
+        touched = arrays.unique(faces)
         was_dead = self.refs.view[touched] == 0
         np.add.at(self.refs.view, faces.reshape(-1), 1)
         self.n_live_vertices += int(np.count_nonzero(was_dead))
@@ -306,8 +307,8 @@ def _open_boundary_vertices(faces: np.ndarray, n: int) -> np.ndarray:
     end = np.roll(faces, -1, axis=1).reshape(-1)
     key = start * np.int64(n) + end
     twin = end * np.int64(n) + start
-    open_edge = ~np.isin(twin, key)
-    return np.unique(np.concatenate([start[open_edge], end[open_edge]]))
+    open_edge = ~arrays.member(twin, key)
+    return arrays.unique(np.concatenate([start[open_edge], end[open_edge]]))
 
 
 def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
@@ -316,7 +317,7 @@ def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
     end = np.roll(faces, -1, axis=1).reshape(-1)
     key = start * np.int64(n) + end
     twin = end * np.int64(n) + start
-    return np.sort(key[~np.isin(twin, key)])
+    return np.sort(key[~arrays.member(twin, key)])
 
 
 def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.ndarray):
@@ -331,10 +332,10 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.nda
     start = faces.reshape(-1)
     end = np.roll(faces, -1, axis=1).reshape(-1)
     key = start * np.int64(n) + end
-    if len(np.unique(key)) != len(key):
+    if len(arrays.unique(key)) != len(key):
         return "a directed edge repeats"
     twin = end * np.int64(n) + start
-    open_now = np.sort(key[~np.isin(twin, key)])
+    open_now = np.sort(key[~arrays.member(twin, key)])
     old = (boundary // max(n_patch, 1)) * np.int64(n) + boundary % max(n_patch, 1)
     if not np.array_equal(open_now, np.sort(old)):
         return "the patch boundary changed"
@@ -376,7 +377,7 @@ def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:
 
 def _new_faces(faces: np.ndarray, old_faces: np.ndarray, n: int) -> np.ndarray:
     """Ids of the faces (corner ids below n) that are not among old_faces, in any rotation."""
-    return np.flatnonzero(~np.isin(_face_keys(faces, n), _face_keys(old_faces, n)))
+    return np.flatnonzero(~arrays.member(_face_keys(faces, n), _face_keys(old_faces, n)))
 
 
 def _face_keys(faces: np.ndarray, n: int) -> np.ndarray:

@@ -13,6 +13,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from millsim import arrays
+
 from millsim.boolean.topology import vertex_components
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import orient3d_sos
@@ -98,7 +100,7 @@ def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, curve_edges
     kept = np.flatnonzero(keep)
     if len(kept):
         roots = root[faces[kept, 0] - own_lo]
-        for r in np.unique(roots):
+        for r in arrays.unique(roots):
             vertex_label(int(r) + own_lo)
         lut = np.full(n_own, -1, dtype=np.int8)
         for r, lab in comp.items():

@@ -12,6 +12,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from millsim import arrays
+
 from millsim.errors import BooleanError
 from millsim.boolean.order import order_on_edge
 from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip, ear_clip_fast,
@@ -246,7 +248,7 @@ def triangulate_pieces(piece_lists, points, motion):
     wrap = following == starts[piece_of + 1]
     following[wrap] = starts[piece_of[wrap]]
     a, b = row_id[rows], row_id[rows[following]]
-    taken = new_edge_registry(np.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)))
+    taken = new_edge_registry(arrays.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)))
     out = np.empty((int(np.maximum(sizes - 2, 1).sum()), 3), dtype=np.int64)
     owner = np.empty(len(out), dtype=np.int64)
     chunks = []  # (triangles as ids, owner piece) in piece order
