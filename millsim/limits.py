@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import time
 
-#: Estimated bytes of the workpiece's spatial grid per face (Python sets of ints: an int object and
-#: a set slot per cell a face's box meets). Measured ~110 bytes on a fine sphere mesh with faces in
-#: one or two cells; this is a conservative figure for faces spanning a few cells.
-GRID_BYTES_PER_FACE = 256
+#: Estimated bytes of the workpiece's spatial grid per face (millsim/facegrid.py: two int64 per
+#: cell a face's box meets, and a stamp): a conservative figure for faces spanning a few cells.
+GRID_BYTES_PER_FACE = 96
 
 #: Share of the available memory the workpiece's next growth may claim; the rest is left to the
 #: per-cut engine work, the final mesh copies written at the end, and the other processes.

@@ -31,6 +31,8 @@ PATCH_MARGIN = 1.0  # in grid cells
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
 FIN_COSINE = 1.0 - 1e-12  # back-to-back faces: dihedral angle below about 1.4e-6 rad
 MAX_NUDGE = float(np.sqrt(3.0)) * GRID  # mm, the longest of the offsets above (1.65e-6 mm)
+#: Dead rows tolerated beyond the live ones before the arrays are compacted.
+COMPACT_SLACK = 1 << 16
 
 
 class _Grow:
@@ -79,6 +81,7 @@ class Workpiece:
         self.simplify_tolerance = float(simplify_tolerance)
         self.n_faces = len(mesh.faces)
         self.nudged = 0  # cuts made with the sweep moved by a few grid steps (see NUDGES)
+        self.compactions = 0  # times the dead rows were dropped (_compact_if_mostly_dead)
         self.volume = mesh.volume
         self.refs = _Grow(np.bincount(mesh.faces.reshape(-1), minlength=len(mesh.vertices)).astype(np.int64))
         self.n_live_vertices = int(np.count_nonzero(self.refs.view))
@@ -228,6 +231,7 @@ class Workpiece:
         self._add_faces(new_faces)
         removed = before - self._signed_volume(new_faces)
         self.volume -= removed
+        self._compact_if_mostly_dead()
         return removed
 
     def _simplified(self, mesh: Mesh, fresh: np.ndarray, frozen: np.ndarray):
@@ -291,6 +295,30 @@ class Workpiece:
         self.hi.extend(t.max(axis=1))
         self.n_faces += len(faces)
         self._insert(ids)
+
+    def _compact_if_mostly_dead(self):
+        """Drop the rows of dead faces and unreferenced vertices once they outnumber the live
+        ones (by COMPACT_SLACK rows at least), renumbering both in order, and rebuild the grid:
+        a long program kills and makes faces at every cut, and without this the arrays (and the
+        memory) grow with every face ever made instead of with the workpiece. The cost is
+        amortized: a compaction follows as many new faces as the workpiece has. The renumbering
+        keeps the order of the ids, so every later cut sees its patch in the same order and
+        makes the same result; the moment depends only on row counts, which a checkpoint
+        restores, so a resumed run compacts at the same cuts."""
+        if self.F.n <= 2 * self.n_faces + COMPACT_SLACK:
+            return
+        live_faces = np.flatnonzero(self.alive.view)
+        live_vertices = np.flatnonzero(self.refs.view)
+        renumber = np.full(self.V.n, -1, dtype=np.int64)
+        renumber[live_vertices] = np.arange(len(live_vertices))
+        self.V = _Grow(self.V.view[live_vertices])
+        self.refs = _Grow(self.refs.view[live_vertices])
+        self.F = _Grow(renumber[self.F.view[live_faces]])
+        self.lo = _Grow(self.lo.view[live_faces])
+        self.hi = _Grow(self.hi.view[live_faces])
+        self.alive = _Grow(np.ones(len(live_faces), dtype=np.bool_))
+        self.compactions += 1
+        self._rebuild_grid()
 
     # ------------------------------------------------------------------ views
     @property

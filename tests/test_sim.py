@@ -81,3 +81,30 @@ def test_demo_job_runs_clean():
     mesh = sim.workpiece_mesh()
     assert check(mesh).is_valid
     assert mesh.volume == pytest.approx(manifold_volume(sim, records), rel=1e-9)
+
+
+def test_compacting_the_workpiece_changes_nothing(monkeypatch):
+    """Dropping dead rows (renumbering faces and vertices in order, rebuilding the grid) after
+    every cut gives the same workpiece, bit for bit, and the same per-cut records as never
+    compacting; and it keeps the arrays at the live rows."""
+    import os
+
+    import millsim.workpiece as wp
+
+    job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
+
+    def run(slack):
+        monkeypatch.setattr(wp, "COMPACT_SLACK", slack)
+        sim = Simulation(job)
+        records = []
+        sim.run(on_cut=records.append)
+        return sim, [(r.triangles, r.vertices, r.volume, r.removed) for r in records]
+
+    never, never_records = run(1 << 62)
+    always, always_records = run(-(1 << 62))
+    assert never.workpiece.compactions == 0 and always.workpiece.compactions > 20
+    assert always_records == never_records
+    a, b = never.workpiece_mesh(), always.workpiece_mesh()
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert always.workpiece.F.n == always.workpiece.n_faces
+    assert never.workpiece.F.n > 2 * never.workpiece.n_faces
