@@ -244,7 +244,7 @@ def _intersecting_pairs(vertices, faces, axis):
 # ------------------------------------------------------------------ topology kernels
 
 
-@njit(inline="always")
+@njit
 def _slot_ends(faces, s):
     """Directed edge slot s = 3 f + k runs from corner k of face f to corner k + 1."""
     f = s // 3
@@ -448,7 +448,7 @@ def _projection_axes(vertices, faces):
     return axis
 
 
-@njit(inline="always")
+@njit
 def _o2(V, ax, a, b, c):
     """orient2d of vertices a, b, c projected along axis ax (cyclic axes, so the sign is that of
     the normal's component ax)."""
@@ -457,7 +457,7 @@ def _o2(V, ax, a, b, c):
     return orient2d(V[a, i], V[a, j], V[b, i], V[b, j], V[c, i], V[c, j])
 
 
-@njit(inline="always")
+@njit
 def _o3(V, a, b, c, d):
     """orient3d of vertices a, b, c, d. The first stage of `orient3d` (the same static filter with
     the same bound) runs here on scalars, because building the four (3,) views costs more than
@@ -487,12 +487,12 @@ def _o3(V, a, b, c, d):
     return orient3d(V[a], V[b], V[c], V[d])
 
 
-@njit(inline="always")
+@njit
 def _same_position(V, a, b):
     return a == b or (V[a, 0] == V[b, 0] and V[a, 1] == V[b, 1] and V[a, 2] == V[b, 2])
 
 
-@njit(inline="always")
+@njit
 def _point_in_triangle_2d(V, ax, p, t0, t1, t2):
     """Closed triangle t0 t1 t2 (not degenerate in projection ax) contains coplanar point p."""
     s = _o2(V, ax, t0, t1, t2)
@@ -500,7 +500,7 @@ def _point_in_triangle_2d(V, ax, p, t0, t1, t2):
             and _o2(V, ax, t2, t0, p) * s >= 0)
 
 
-@njit(inline="always")
+@njit
 def _segments_meet_2d(V, ax, p1, p2, p3, p4):
     """Closed coplanar segments [p1, p2] and [p3, p4] meet (projection ax)."""
     d1 = _o2(V, ax, p3, p4, p1)
@@ -556,14 +556,14 @@ def _segment_meets_triangle(V, a, b, oa, ob, t0, t1, t2, ax):
     return not ((s0 > 0 or s1 > 0 or s2 > 0) and (s0 < 0 or s1 < 0 or s2 < 0))
 
 
-@njit(inline="always")
+@njit
 def _in_angle(V, ax, v, t1, t2, b):
     """Coplanar point b lies in the closed angle of triangle v t1 t2 at corner v."""
     s = _o2(V, ax, v, t1, t2)
     return _o2(V, ax, v, t1, b) * s >= 0 and _o2(V, ax, v, b, t2) * s >= 0
 
 
-@njit(inline="always")
+@njit
 def _match(V, F, f, i, g):
     """Which corner of face g is at the position of corner i of face f, or -1."""
     a = F[f, i]

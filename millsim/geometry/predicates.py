@@ -135,7 +135,7 @@ def _expansion_sum(e, elen, f, flen, h):
     return hi
 
 
-@njit(inline="always")
+@njit
 def _scale_expansion(e, elen, b, h):
     """h = b * e (Shewchuk's scale_expansion_zeroelim). Returns the length of h."""
     if elen == 0 or b == 0.0:
@@ -172,7 +172,7 @@ def _expansion_sign(e, elen):
     return 0
 
 
-@njit(inline="always")
+@njit
 def _minor_expansion(px, py, qx, qy, out, scratch):
     """out = px*qy - py*qx exactly; returns its length (<= 4). scratch: 4 doubles."""
     a1, a0 = _two_product(px, qy)
@@ -449,7 +449,7 @@ def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
     return _lex_sign_of_cross(p1, p0, p2, p3)
 
 
-@njit(inline="always")
+@njit
 def orient3d_sos_rows(P, i, Q, j, R, k, S, m, nb, centre, s):
     """orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s), the same sign: the filter runs on the
     coordinates in place and only a tie builds the row views (each view costs a reference count
