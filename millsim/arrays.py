@@ -19,10 +19,11 @@ def unique(values: np.ndarray) -> np.ndarray:
     return s[keep]
 
 
-def member(values: np.ndarray, pool: np.ndarray) -> np.ndarray:
-    """np.isin(values, pool) for integer arrays: (len(values),) bool."""
+def member(values: np.ndarray, pool: np.ndarray, pool_sorted: bool = False) -> np.ndarray:
+    """np.isin(values, pool) for integer arrays: (len(values),) bool. pool_sorted: pool is a
+    sorted 1-D array already (a pool queried several times is sorted once)."""
     values = np.asarray(values)
-    pool = np.sort(np.asarray(pool), axis=None)
+    pool = np.asarray(pool) if pool_sorted else np.sort(np.asarray(pool), axis=None)
     if len(pool) == 0:
         return np.zeros(values.shape, dtype=np.bool_)
     pos = np.searchsorted(pool, values)

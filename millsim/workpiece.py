@@ -158,8 +158,9 @@ class Workpiece:
         used, local = np.unique(patch, return_inverse=True)
         fa = local.reshape(-1, 3).astype(np.int64)
         va = self.V.view[used]
-        frozen = _open_boundary_vertices(fa, len(va))
         boundary = _open_half_edges(fa, len(va))
+        # the vertices on the patch's open boundary: no edit of the cleanup may move them
+        frozen = arrays.unique(np.concatenate([boundary // len(va), boundary % len(va)]))
         failures = []
         result = None
         finned = None  # a valid patch that leaves a zero-thickness fin: taken only if nothing better
@@ -327,16 +328,6 @@ class Workpiece:
 
     def mesh(self) -> Mesh:
         return Mesh(self.V.view.copy(), self.F.view[self.alive.view].copy()).compact()
-
-
-def _open_boundary_vertices(faces: np.ndarray, n: int) -> np.ndarray:
-    """Vertices on edges of the patch whose twin is not in the patch."""
-    start = faces.reshape(-1)
-    end = np.roll(faces, -1, axis=1).reshape(-1)
-    key = start * np.int64(n) + end
-    twin = end * np.int64(n) + start
-    open_edge = ~arrays.member(twin, key)
-    return arrays.unique(np.concatenate([start[open_edge], end[open_edge]]))
 
 
 def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:

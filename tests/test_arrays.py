@@ -15,3 +15,9 @@ def test_set_operations_match_numpy(seed):
         assert np.array_equal(arrays.unique(values), np.unique(values))
         assert np.array_equal(arrays.member(values, pool), np.isin(values, pool))
         assert np.array_equal(arrays.difference(values, pool), np.setdiff1d(values, pool))
+
+
+def test_member_with_a_presorted_pool():
+    rng = np.random.default_rng(9)
+    values, pool = rng.integers(0, 50, 200), np.sort(rng.integers(0, 50, 30))
+    assert np.array_equal(arrays.member(values, pool, pool_sorted=True), np.isin(values, pool))

@@ -13,6 +13,8 @@ vertex per crossing; the two sides of the result share the crossing vertices, wh
 """
 import numpy as np
 
+from millsim import arrays
+
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
 from millsim.boolean.crossings import find_crossings
 from millsim.boolean.retriangulate import edge_sequences, subdivide, triangulate_pieces
@@ -103,9 +105,7 @@ def _new_face_problem(result: Mesh, known: np.ndarray):
 
     if len(result.faces) == 0:
         return None
-    mine = _corner_hashes(result.vertices[result.faces])
-    at = np.minimum(np.searchsorted(known, mine), len(known) - 1)
-    fresh = np.flatnonzero(known[at] != mine)
+    fresh = np.flatnonzero(~arrays.member(_corner_hashes(result.vertices[result.faces]), known, pool_sorted=True))
     zero, bad = new_face_problems(result.vertices, result.faces, fresh)
     if zero == 0 and len(bad) == 0:
         return None

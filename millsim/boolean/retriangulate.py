@@ -341,26 +341,7 @@ def triangulate_pieces_reference(piece_lists, points, motion):
                     adjacency.setdefault(a, set()).add(b)
                     adjacency.setdefault(b, set()).add(a)
     steiner = []
-
-    class NewVertex:
-        """Steiner vertices: the mean of a ring's corners, in 3-D and in the face's plane."""
-
-        def __call__(self, ring, plane):
-            ids = np.array(ring, dtype=np.int64)
-            vid = len(points) + len(steiner)
-            steiner.append(points[ids].mean(axis=0) if np.all(ids < len(points))
-                           else np.mean([_position(i) for i in ids], axis=0))
-            plane.add_vertex(vid, [plane.index[int(i)] for i in ids])
-            return vid
-
-        def discard(self, vid, plane):
-            steiner.pop()
-            plane.drop_last(vid)
-
-    def _position(i):
-        return points[i] if i < len(points) else steiner[i - len(points)]
-
-    new_vertex = NewVertex()
+    new_vertex = _SteinerVertices(points, steiner)
 
     out = []
     for pieces in piece_lists:

@@ -267,91 +267,26 @@ def _orient_rows(P, DE, DT, scale, a, b, c):
     return 0
 
 
-@njit
-def _ear_clip_rows(P, DE, DT, scale, poly_in, forbidden, out):
-    """ear_clip on plane rows; forbidden (n, n) bool marks diagonals that exist elsewhere and
-    is updated with the new ones. Returns the number of triangles, or -1 when no ear is left
-    (the caller then takes the slow path, which can add a Steiner vertex)."""
-    poly = poly_in.copy()
-    n = len(poly)
-    m = 0
-    while n > 3:
-        best = -1
-        for strict in range(2):
-            for i in range(n):
-                a = poly[(i - 1) % n]
-                b = poly[i]
-                c = poly[(i + 1) % n]
-                if a == c or forbidden[a, c]:
-                    continue
-                turn = _orient_rows(P, DE, DT, scale, a, b, c)
-                if turn < 0 or (strict == 0 and turn == 0):
-                    continue
-                ok = True
-                if turn > 0:
-                    for j in range(n):
-                        v = poly[j]
-                        if v == a or v == b or v == c:
-                            continue
-                        if (_orient_rows(P, DE, DT, scale, a, b, v) >= 0
-                                and _orient_rows(P, DE, DT, scale, b, c, v) >= 0
-                                and _orient_rows(P, DE, DT, scale, c, a, v) >= 0):
-                            ok = False
-                            break
-                if ok:
-                    best = i
-                    break
-            if best >= 0:
-                break
-        if best < 0:
-            return -1
-        a = poly[(best - 1) % n]
-        b = poly[best]
-        c = poly[(best + 1) % n]
-        forbidden[a, c] = True
-        forbidden[c, a] = True
-        out[m, 0] = a
-        out[m, 1] = b
-        out[m, 2] = c
-        m += 1
-        for k in range(best, n - 1):
-            poly[k] = poly[k + 1]
-        n -= 1
-    out[m, 0] = poly[0]
-    out[m, 1] = poly[1]
-    out[m, 2] = poly[2]
-    return m + 1
-
-
 def ear_clip_fast(ids, plane: PerturbedPlane, taken, adjacency, new_vertex=None):
-    """ear_clip through the compiled kernel; the same result rules. `adjacency` maps a vertex to
-    the set of vertices it shares a registered edge with (kept in step with `taken`)."""
-    if len(ids) == 3:
-        # a triangle is its own triangulation (the kernel returns it as is), and its sides
-        # are registered already: nothing to clip and nothing to add
-        a, b, c = ids
-        for p, q in ((a, b), (b, c), (c, a)):
-            if ((p, q) if p < q else (q, p)) not in taken:
-                break
-        else:
-            return [(a, b, c)]
+    """ear_clip through the compiled kernel (`_clip_one`); the same result rules. `adjacency`
+    maps a vertex to the set of vertices it shares a registered edge with (kept in step with
+    `taken`). One piece at a time: the per-piece reference of `clip_pieces`."""
     rows = np.array([plane.index[v] for v in ids], dtype=np.int64)
-    n_rows = len(plane.pos)
-    forbidden = np.zeros((n_rows, n_rows), dtype=np.bool_)
-    present = {v: plane.index[v] for v in ids}
-    for v, r in present.items():
-        for w in adjacency.get(v, ()):
-            rw = present.get(w)
-            if rw is not None:
-                forbidden[r, rw] = True
-    # the polygon's own sides are not diagonals
+    row_id = np.empty(len(plane.pos), dtype=np.int64)
+    for v, r in plane.index.items():
+        row_id[r] = v
+    present = set(ids)
+    # the registered edges among the polygon's vertices (its own sides included)
+    registry = new_edge_registry(np.array(
+        [min(v, w) * int(ID_SPAN) + max(v, w) for v in present for w in adjacency.get(v, ()) if w in present],
+        dtype=np.int64))
     out = np.empty((max(len(ids) - 2, 1), 3), dtype=np.int64)
-    count = _ear_clip_rows(plane.pos, plane.d_eps, plane.d_tau, plane.scale, rows, forbidden, out)
+    count = _clip_one(plane.pos, plane.d_eps, plane.d_tau, plane.scale, rows, row_id, registry, out, 0,
+                      np.empty(len(ids), dtype=np.int64))
     if count < 0:
         tris = ear_clip(ids, plane, taken, new_vertex)
     else:
-        back = {r: v for v, r in present.items()}
-        tris = [(back[int(t[0])], back[int(t[1])], back[int(t[2])]) for t in out[:count]]
+        tris = [tuple(int(v) for v in t) for t in row_id[out[:count]]]
     for a, b, c in tris:
         for p, q in ((a, b), (b, c), (c, a)):
             # every edge goes into both (the slow path has put its own into `taken` already, and
@@ -385,10 +320,11 @@ def new_edge_registry(keys):
 
 @njit
 def _clip_one(P, DE, DT, scale, poly_in, row_id, taken, out, m0, added):
-    """`_ear_clip_rows` for one piece with the diagonals registered in `taken` (keys of the
-    rows' vertex ids) instead of a per-piece matrix. Writes the triangles (rows) into out from
-    row m0; returns their number, or -1 when no ear is left, in which case the diagonals this
-    piece registered are taken back (the caller's slow path starts from the same registry)."""
+    """`ear_clip` for one piece, compiled, on plane rows: a diagonal is refused when `taken`
+    (keys of the rows' vertex ids, `_edge_key`) holds it, and the new ones are added. Writes the
+    triangles (rows) into out from row m0; returns their number, or -1 when no ear is left, in
+    which case the diagonals this piece registered are taken back (the caller's slow path starts
+    from the same registry)."""
     poly = poly_in.copy()
     n = len(poly)
     m = m0

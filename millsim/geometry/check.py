@@ -35,7 +35,7 @@ import numpy as np
 from numba import prange
 
 from millsim.errors import BooleanError, InputError
-from millsim.geometry.predicates import O3D_ERRBOUND, orient2d, orient3d
+from millsim.geometry.predicates import _orient3d_exact, orient2d, orient3d_filter
 from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH, octree_pairs, triangle_boxes, triangle_pairs
 from millsim.jit import njit
 
@@ -462,29 +462,18 @@ def _o3(V, a, b, c, d):
     """orient3d of vertices a, b, c, d. The first stage of `orient3d` (the same static filter with
     the same bound) runs here on scalars, because building the four (3,) views costs more than
     the filter; whatever it cannot certify goes to `orient3d` itself. Same sign, always."""
-    ux = V[b, 0] - V[a, 0]
-    uy = V[b, 1] - V[a, 1]
-    uz = V[b, 2] - V[a, 2]
-    vx = V[c, 0] - V[a, 0]
-    vy = V[c, 1] - V[a, 1]
-    vz = V[c, 2] - V[a, 2]
-    wx = V[d, 0] - V[a, 0]
-    wy = V[d, 1] - V[a, 1]
-    wz = V[d, 2] - V[a, 2]
-    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
-    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
-            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
-    bound = O3D_ERRBOUND * perm
+    det, bound = orient3d_filter(V[a, 0], V[a, 1], V[a, 2], V[b, 0], V[b, 1], V[b, 2],
+                                 V[c, 0], V[c, 1], V[c, 2], V[d, 0], V[d, 1], V[d, 2])
     if det > bound:
         return 1
     if det < -bound:
         return -1
-    if perm == 0.0:
+    if bound == 0.0:
         return 0  # as in orient3d: every product is exactly zero (an axis-aligned plane)
     if (_same_position(V, a, b) or _same_position(V, a, c) or _same_position(V, a, d)
             or _same_position(V, b, c) or _same_position(V, b, d) or _same_position(V, c, d)):
         return 0  # as in orient3d: two equal rows
-    return orient3d(V[a], V[b], V[c], V[d])
+    return _orient3d_exact(V[a], V[b], V[c], V[d])
 
 
 @njit
@@ -660,12 +649,17 @@ def _improper_flags(V, F, axis, pairs):
 
 
 @njit
-def _improper_flags_serial(V, F, axis, pairs):
-    k = pairs.shape[0]
-    flags = np.zeros(k, dtype=np.uint8)
-    for r in range(k):
+def _flag_improper(V, F, axis, pairs, flags, lo, hi):
+    """flags[r] = 1 where pair r (lo <= r < hi) intersects improperly."""
+    for r in range(lo, hi):
         if _improper(V, F, axis, pairs[r, 0], pairs[r, 1]):
             flags[r] = 1
+
+
+@njit
+def _improper_flags_serial(V, F, axis, pairs):
+    flags = np.zeros(pairs.shape[0], dtype=np.uint8)
+    _flag_improper(V, F, axis, pairs, flags, 0, pairs.shape[0])
     return flags
 
 
@@ -673,7 +667,7 @@ def _improper_flags_serial(V, F, axis, pairs):
 def _improper_flags_parallel(V, F, axis, pairs):
     k = pairs.shape[0]
     flags = np.zeros(k, dtype=np.uint8)
-    for r in prange(k):
-        if _improper(V, F, axis, pairs[r, 0], pairs[r, 1]):
-            flags[r] = 1
+    chunks = 256
+    for c in prange(chunks):
+        _flag_improper(V, F, axis, pairs, flags, c * k // chunks, (c + 1) * k // chunks)
     return flags

@@ -262,36 +262,41 @@ def _difference_is_exact(a, b, x):
 
 
 @njit
+def orient3d_filter(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
+    """The static filter of `orient3d` on coordinates: (the rounded det[b - a, c - a, d - a],
+    a bound on its error, Shewchuk's). |det| > bound certifies the sign; bound == 0 means every
+    product is exactly zero (an axis-aligned plane), so the determinant is 0."""
+    ux = bx - ax
+    uy = by - ay
+    uz = bz - az
+    vx = cx - ax
+    vy = cy - ay
+    vz = cz - az
+    wx = dx - ax
+    wy = dy - ay
+    wz = dz - az
+    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
+    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
+            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
+    return det, O3D_ERRBOUND * perm
+
+
+@njit
 def orient3d(a, b, c, d):
     """Sign (-1, 0, +1) of det[b - a, c - a, d - a], exact.
 
     a, b, c, d : (3,) float64
     """
-    ux = b[0] - a[0]
-    uy = b[1] - a[1]
-    uz = b[2] - a[2]
-    vx = c[0] - a[0]
-    vy = c[1] - a[1]
-    vz = c[2] - a[2]
-    wx = d[0] - a[0]
-    wy = d[1] - a[1]
-    wz = d[2] - a[2]
-    m1 = vy * wz - vz * wy
-    m2 = vz * wx - vx * wz
-    m3 = vx * wy - vy * wx
-    det = ux * m1 + uy * m2 + uz * m3
-    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
-            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
-    bound = O3D_ERRBOUND * perm
+    det, bound = orient3d_filter(a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2], d[0], d[1], d[2])
     if det > bound:
         return 1
     if det < -bound:
         return -1
-    if perm == 0.0:
+    if bound == 0.0:
         return 0
     if _same(a, b) or _same(a, c) or _same(a, d) or _same(b, c) or _same(b, d) or _same(c, d):
         return 0  # two rows of the determinant equal: shared corners are the common tie
-    return _orient3d_exact(a, b, c, d, ux, uy, uz, vx, vy, vz, wx, wy, wz)
+    return _orient3d_exact(a, b, c, d)
 
 
 @njit(inline="always")
@@ -300,40 +305,25 @@ def _same(p, q):
 
 
 @njit
-def _orient3d_exact(a, b, c, d, ux, uy, uz, vx, vy, vz, wx, wy, wz):
-    """The exact stage of `orient3d`, given the rounded differences u = b - a, v = c - a,
-    w = d - a. When all nine are exact (the usual case for nearby points: Sterbenz), the
-    determinant of the differences is the answer, 24 components at most; otherwise the full
-    expansion of the four 3x3 determinants decides."""
-    if (_difference_is_exact(b[0], a[0], ux) and _difference_is_exact(b[1], a[1], uy)
-            and _difference_is_exact(b[2], a[2], uz) and _difference_is_exact(c[0], a[0], vx)
-            and _difference_is_exact(c[1], a[1], vy) and _difference_is_exact(c[2], a[2], vz)
-            and _difference_is_exact(d[0], a[0], wx) and _difference_is_exact(d[1], a[1], wy)
-            and _difference_is_exact(d[2], a[2], wz)):
+def _orient3d_exact(a, b, c, d):
+    """The exact stage of `orient3d`. When the nine coordinate differences u = b - a, v = c - a,
+    w = d - a are exact (the usual case for nearby points: Sterbenz), the determinant of the
+    differences is the answer, 24 components at most; otherwise the full expansion of the four
+    3x3 determinants decides."""
+    u = b - a
+    v = c - a
+    w = d - a
+    if (_difference_is_exact(b[0], a[0], u[0]) and _difference_is_exact(b[1], a[1], u[1])
+            and _difference_is_exact(b[2], a[2], u[2]) and _difference_is_exact(c[0], a[0], v[0])
+            and _difference_is_exact(c[1], a[1], v[1]) and _difference_is_exact(c[2], a[2], v[2])
+            and _difference_is_exact(d[0], a[0], w[0]) and _difference_is_exact(d[1], a[1], w[1])
+            and _difference_is_exact(d[2], a[2], w[2])):
         buf = np.empty(24 + DET3_SCRATCH)
-        n = _det3_expansion(ux, uy, uz, vx, vy, vz, wx, wy, wz, buf[0:24], buf[24:])
+        n = _det3_expansion(u[0], u[1], u[2], v[0], v[1], v[2], w[0], w[1], w[2], buf[0:24], buf[24:])
         return _expansion_sign(buf, n)
     e = np.empty(96)
     n = orient3d_expansion(a, b, c, d, e)
     return _expansion_sign(e, n)
-
-
-@njit(inline="always")
-def _orient3d_filtered(a, b, c, d):
-    """The rounded det[b - a, c - a, d - a] and a bound on its error (`orient3d`'s filter)."""
-    ux = b[0] - a[0]
-    uy = b[1] - a[1]
-    uz = b[2] - a[2]
-    vx = c[0] - a[0]
-    vy = c[1] - a[1]
-    vz = c[2] - a[2]
-    wx = d[0] - a[0]
-    wy = d[1] - a[1]
-    wz = d[2] - a[2]
-    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
-    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
-            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
-    return det, O3D_ERRBOUND * perm
 
 
 @njit
@@ -400,8 +390,10 @@ def _lex_sign_of_cross(u1, u0, v1, v0):
 @njit
 def _orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1):
     """Exact sign of orient3d(a0, b0, c0, d0) + orient3d(a1, b1, c1, d1)."""
-    det0, bound0 = _orient3d_filtered(a0, b0, c0, d0)
-    det1, bound1 = _orient3d_filtered(a1, b1, c1, d1)
+    det0, bound0 = orient3d_filter(a0[0], a0[1], a0[2], b0[0], b0[1], b0[2], c0[0], c0[1], c0[2],
+                                   d0[0], d0[1], d0[2])
+    det1, bound1 = orient3d_filter(a1[0], a1[1], a1[2], b1[0], b1[1], b1[2], c1[0], c1[1], c1[2],
+                                   d1[0], d1[1], d1[2])
     # |true sum - (det0 + det1)| <= bound0 + bound1; the sum and the bounds' sum round once
     # each, which the factors cover with room to spare
     total = det0 + det1
@@ -454,19 +446,8 @@ def orient3d_sos_rows(P, i, Q, j, R, k, S, m, nb, centre, s):
     """orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s), the same sign: the filter runs on the
     coordinates in place and only a tie builds the row views (each view costs a reference count
     update, which in the engine's inner loops cost more than the filter)."""
-    ux = Q[j, 0] - P[i, 0]
-    uy = Q[j, 1] - P[i, 1]
-    uz = Q[j, 2] - P[i, 2]
-    vx = R[k, 0] - P[i, 0]
-    vy = R[k, 1] - P[i, 1]
-    vz = R[k, 2] - P[i, 2]
-    wx = S[m, 0] - P[i, 0]
-    wy = S[m, 1] - P[i, 1]
-    wz = S[m, 2] - P[i, 2]
-    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
-    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
-            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
-    bound = O3D_ERRBOUND * perm
+    det, bound = orient3d_filter(P[i, 0], P[i, 1], P[i, 2], Q[j, 0], Q[j, 1], Q[j, 2],
+                                 R[k, 0], R[k, 1], R[k, 2], S[m, 0], S[m, 1], S[m, 2])
     if det > bound:
         return 1
     if det < -bound:
