@@ -17,7 +17,7 @@ from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.engine import boolean_faces, perturbation_centre
-from millsim.cutter import GRID
+from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import new_face_problems
@@ -29,8 +29,14 @@ PATCH_MARGIN = 1.0  # in grid cells
 #: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
 #: rounded to a valid patch with either perturbation sign; None is the sweep as given.
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
+#: When no nudge helps either, the sweep is shrunk about its centre by an exact homothety (its
+#: faces stay exactly planar and convex) that moves no vertex by more than this many grid steps:
+#: the cut then keeps off earlier cut surfaces that lie within rounding of its own (a repeated
+#: pass along a surface earlier nudges or growth control moved by a nanometre).
+SHRINK_STEPS = (8, 64)
 FIN_COSINE = 1.0 - 1e-12  # back-to-back faces: dihedral angle below about 1.4e-6 rad
-MAX_NUDGE = float(np.sqrt(3.0)) * GRID  # mm, the longest of the offsets above (1.65e-6 mm)
+#: mm, the farthest a nudged or shrunk sweep's surface lies from the sweep (6.1e-5 mm)
+MAX_NUDGE = max(float(np.sqrt(3.0)), float(max(SHRINK_STEPS))) * GRID
 #: Dead rows tolerated beyond the live ones before the arrays are compacted.
 COMPACT_SLACK = 1 << 16
 
@@ -164,7 +170,7 @@ class Workpiece:
         failures = []
         result = None
         finned = None  # a valid patch that leaves a zero-thickness fin: taken only if nothing better
-        for shift in NUDGES:
+        for shift in NUDGES + tuple(("shrink", k) for k in SHRINK_STEPS):
             # The exact result of a cut is sometimes not representable: where the sweep meets
             # earlier cut surfaces or stock edges in a degenerate way, rounding the constructed
             # points folds the patch. Either perturbation sign is a valid rule with the same
@@ -174,7 +180,7 @@ class Workpiece:
             # (a flank exactly on a stock face) leaves an infinitesimal skin there, a fin of two
             # nearly coincident faces back to back; the grown tool cuts it away. A finned result
             # is taken only when no sign and no nudge gives a clean one.
-            vt = vb if shift is None else vb + np.asarray(shift, dtype=np.float64) * GRID
+            vt = vb if shift is None else _moved(vb, shift)
             for growth in (s, -s):
                 try:
                     points, faces = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
@@ -210,7 +216,7 @@ class Workpiece:
             result = finned
         if result is None:
             raise BooleanError("; ".join(
-                f"with the tool {'shrunk' if g < 0 else 'grown'}{'' if d is None else ' and moved by ' + str(d) + ' grid steps'}: {m}"
+                f"with the tool {'shrunk' if g < 0 else 'grown'}{_attempt_text(d)}: {m}"
                 for d, g, m in failures[:2]) + f" (and {len(failures) - 2} more attempts)")
         result, shift = result
         if shift is not None:
@@ -264,12 +270,13 @@ class Workpiece:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
         # takes corners at one position as shared, so contact along the patch boundary is fine.
-        # The new faces were tested against the patch already: here only against the outside.
+        # The new faces were tested against the patch and each other already: here only
+        # against the outside.
         extra = self.F.view[outside]
         used, local = np.unique(extra, return_inverse=True)
         V = np.concatenate([mesh.vertices, self.V.view[used]])
         F = np.concatenate([faces[fresh], local.reshape(-1, 3).astype(np.int64) + len(mesh.vertices)])
-        zero, bad = new_face_problems(V, F, np.arange(len(fresh)))
+        zero, bad = new_face_problems(V, F, np.arange(len(fresh)), others=np.arange(len(fresh), len(F)))
         if len(bad) == 0:
             return None
         return f"growth control crosses {len(bad)} faces outside the patch"
@@ -328,6 +335,42 @@ class Workpiece:
 
     def mesh(self) -> Mesh:
         return Mesh(self.V.view.copy(), self.F.view[self.alive.view].copy()).compact()
+
+
+def _moved(vertices: np.ndarray, how) -> np.ndarray:
+    """The sweep's vertices translated by `how` grid steps, or for ("shrink", k) scaled about
+    its grid-snapped vertex centroid c by 1 - 2**-j, the smallest such factor that moves no
+    vertex by more than k grid steps. With every coordinate on the grid the scaled points
+    c + (v - c) - (v - c) * 2**-j are exact in float64 whenever their bits fit, which keeps the
+    sweep an exact homothetic copy (checked with an exact two-sum; a sweep too far from the
+    origin for it is shrunk all the same, only not exactly)."""
+    if how[0] != "shrink":
+        return vertices + np.asarray(how, dtype=np.float64) * GRID
+    centre = snap_to_grid(vertices.mean(axis=0))
+    rel = vertices - centre
+    reach = float(np.abs(rel).max())
+    j = max(1, int(np.ceil(np.log2(max(reach, GRID) / (how[1] * GRID)))))
+    step = -np.ldexp(rel, -j)  # exact: a power-of-two scaling
+    scaled = rel + step
+    out = centre + scaled
+    if np.any(_two_sum_error(rel, step, scaled) != 0) or np.any(_two_sum_error(centre, scaled, out) != 0):
+        out = centre + rel * (1.0 - 2.0 ** -j)
+    return out
+
+
+def _two_sum_error(a, b, s):
+    """a + b - s exactly, for s = fl(a + b) (Knuth's two-sum)."""
+    b_virtual = s - a
+    a_virtual = s - b_virtual
+    return (a - a_virtual) + (b - b_virtual)
+
+
+def _attempt_text(how) -> str:
+    if how is None:
+        return ""
+    if how[0] == "shrink":
+        return f" and shrunk by up to {how[1]} grid steps"
+    return f" and moved by {how} grid steps"
 
 
 def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
