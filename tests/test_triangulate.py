@@ -79,9 +79,10 @@ def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
     seen = {"calls": 0, "steiner": 0}
     batched = retriangulate.triangulate_pieces
 
-    def both(piece_lists, points, motion):
-        want = retriangulate.triangulate_pieces_reference(copy.deepcopy(piece_lists), points, motion)
-        got = batched(piece_lists, points, motion)
+    def both(piece_sets, points, motion):
+        want = retriangulate.triangulate_pieces_reference(copy.deepcopy([x.as_list() for x in piece_sets]), points,
+                                                          motion)
+        got = batched(piece_sets, points, motion)
         for (wt, wo), (gt, go) in zip(want[:-1], got[:-1]):
             assert np.array_equal(wt, gt) and np.array_equal(wo, go)
         assert np.array_equal(want[-1], got[-1])
@@ -93,3 +94,94 @@ def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
     Simulation(dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=39))).run()
     assert seen["calls"] >= 30 and seen["steiner"] > 0, seen
+
+
+def test_compiled_subdivide_is_the_python_reference(monkeypatch):
+    """subdivide (all faces traced in one compiled pass) gives subdivide_reference's pieces
+    exactly: the same polygons in the same order, the same faces and planes (rows, positions,
+    motions), on the pieces of real cuts (the demo job's: raster coincidences, Steiner
+    fallbacks, faces with closed curves inside them)."""
+    import dataclasses
+    import os
+
+    from millsim.boolean import engine, retriangulate
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    seen = {"calls": 0, "pieces": 0}
+    compiled = retriangulate.subdivide
+
+    def both(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz, motion):
+        hit, want, curves = retriangulate.subdivide_reference(side, vertices, faces, et, vbase, cr, cross_base, seqs,
+                                                              point_xyz, motion)
+        got = compiled(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz, motion)
+        assert np.array_equal(hit, got.hit) and curves == got.curve_edges
+        listed = got.as_list()
+        assert len(listed) == len(want)
+        for (wp, wplane, wf), (gp, gplane, gf) in zip(want, listed):
+            assert wp == gp and wf == gf
+            assert wplane.index == gplane.index and wplane.scale == gplane.scale
+            for name in ("pos", "d_eps", "d_tau"):
+                assert np.array_equal(getattr(wplane, name), getattr(gplane, name))
+        seen["calls"] += 1
+        seen["pieces"] += len(want)
+        return got
+
+    with_loops = retriangulate._with_loop_faces
+
+    def counted(pieces, loops, *rest):
+        seen["loop faces"] = seen.get("loop faces", 0) + len(loops)
+        return with_loops(pieces, loops, *rest)
+
+    monkeypatch.setattr(engine, "subdivide", both)
+    monkeypatch.setattr(retriangulate, "_with_loop_faces", counted)
+    job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
+    Simulation(dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=39))).run()
+    assert seen["calls"] >= 60 and seen["pieces"] > 1000 and seen.get("loop faces", 0) > 0, seen
+
+
+def test_label_propagation_kernel_matches_a_breadth_first_search():
+    """classify._propagate (labels flip across every curve side) against a plain BFS on random
+    piece graphs, consistent (a tree with extra edges of the right parity) and contradictory."""
+    from collections import deque
+
+    from millsim.boolean.classify import _propagate
+
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        n = int(rng.integers(2, 30))
+        parity = np.zeros(n, dtype=np.int64)
+        p, q = [], []
+        for v in range(1, n):
+            p.append(int(rng.integers(0, v)))
+            q.append(v)
+            parity[v] = 1 - parity[p[-1]]
+        for _ in range(int(rng.integers(0, n))):
+            a, b = (int(x) for x in rng.integers(0, n, 2))
+            if a != b and (parity[a] != parity[b] or trial % 3 == 0):
+                p.append(a)
+                q.append(b)
+        # a spanning tree whose edges all flip the label, plus extra edges (of either parity
+        # every third trial: then the labels may contradict)
+        label = np.full(n, -1, dtype=np.int8)
+        seeds = rng.choice(n, size=int(rng.integers(1, 3)), replace=False)
+        label[seeds] = parity[seeds]
+        want = label.astype(int).tolist()
+        consistent = all(parity[a] != parity[b] for a, b in zip(p, q))
+        queue = deque(int(s) for s in seeds)
+        adj = {}
+        for a, b in zip(p, q):
+            adj.setdefault(a, []).append(b)
+            adj.setdefault(b, []).append(a)
+        while queue:
+            x = queue.popleft()
+            for y in adj.get(x, []):
+                if want[y] < 0:
+                    want[y] = 1 - want[x]
+                    queue.append(y)
+        got = label.copy()
+        problem = _propagate(got, np.array(p, dtype=np.int64), np.array(q, dtype=np.int64))
+        if consistent:
+            assert problem == -1 and got.tolist() == want
+        else:
+            assert problem >= 0

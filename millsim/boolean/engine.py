@@ -21,7 +21,8 @@ from millsim.boolean.retriangulate import edge_sequences, subdivide, triangulate
 from millsim.boolean.topology import EdgeKeys
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
-from millsim.geometry.predicates import orient3d_sos
+from millsim.geometry.predicates import orient3d_sos_rows
+from millsim.jit import njit
 
 OPS = ("union", "intersection", "difference")
 # sign of B's homothety: grow B for union and difference, shrink it for intersection
@@ -45,31 +46,55 @@ def perturbation_motion(va, vb, cr, centre, s):
 
 def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vbase, centre, s):
     """Inside (1) / outside (0) label of each endpoint of a crossed edge, from the face that edge
-    crosses first as seen from the endpoint."""
-    labels = {}
-    nb = 1 if side == 1 else 3  # the perturbed points: B's face (3) or B's vertex (1)
-    for e, seq in seqs.items():
-        for end, c in ((0, seq[0]), (1, seq[-1])):
-            v = int(et.ends(e)[end])
-            g = faces_other[cr.face[c]]
-            sign = orient3d_sos(vertices_other[g[0]], vertices_other[g[1]], vertices_other[g[2]], vertices[v],
-                                nb, centre, s)
-            lab = 1 if sign < 0 else 0
-            gid = vbase + v
-            if labels.get(gid, lab) != lab:
-                raise BooleanError(f"vertex {v} of {'AB'[side]} is labelled both inside and outside")
-            labels[gid] = lab
-    return labels
+    crosses first as seen from the endpoint: (global ids (k,), labels (k,) int8), one row per
+    vertex."""
+    keys = np.array(sorted(seqs), dtype=np.int64)
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int8)
+    first = np.array([seqs[int(k)][0] for k in keys], dtype=np.int64)
+    last = np.array([seqs[int(k)][-1] for k in keys], dtype=np.int64)
+    lo, hi = et.ends(keys)
+    ends = np.concatenate([lo, hi]).astype(np.int64)
+    crossing = np.concatenate([first, last])
+    tri = np.ascontiguousarray(faces_other[cr.face[crossing]], dtype=np.int64)
+    # the perturbed points: B's face (3) or B's vertex (1)
+    inside = _behind(np.ascontiguousarray(vertices_other), tri, np.ascontiguousarray(vertices), ends,
+                     1 if side == 1 else 3, centre, float(s))
+    gid = ends + vbase
+    order = np.argsort(gid, kind="stable")
+    gid, inside = gid[order], inside[order]
+    cut = np.concatenate([[True], gid[1:] != gid[:-1]])
+    group = np.cumsum(cut) - 1
+    lo_lab = np.full(int(cut.sum()), 2, dtype=np.int8)
+    np.minimum.at(lo_lab, group, inside)
+    hi_lab = np.full(len(lo_lab), -1, dtype=np.int8)
+    np.maximum.at(hi_lab, group, inside)
+    both = np.flatnonzero(lo_lab != hi_lab)
+    if len(both):
+        v = int(gid[cut][both[0]]) - vbase
+        raise BooleanError(f"vertex {v} of {'AB'[side]} is labelled both inside and outside")
+    return gid[cut], lo_lab
+
+
+@njit
+def _behind(VO, tri, V, points, nb, centre, s):
+    """(k,) int8: 1 where points[i] of V lies behind face tri[i] of VO (a negative perturbed
+    orientation), else 0."""
+    out = np.zeros(len(points), dtype=np.int8)
+    for i in range(len(points)):
+        if orient3d_sos_rows(VO, tri[i, 0], VO, tri[i, 1], VO, tri[i, 2], V, points[i], nb, centre, s) < 0:
+            out[i] = 1
+    return out
 
 
 def _uncrossed_edges(faces, hit, keys, seqs, base):
     """(k, 2) global ids of the edges of the hit faces that no curve crosses."""
     if len(hit) == 0:
         return np.zeros((0, 2), dtype=np.int64)
+    crossed = np.array(sorted(seqs), dtype=np.int64)
     out = []
     for i in range(3):
-        k = keys.face_edge(hit, i)
-        free = np.array([int(x) not in seqs for x in k], dtype=bool)
+        free = ~arrays.member(keys.face_edge(hit, i), crossed, pool_sorted=True)
         out.append(np.stack([faces[hit[free], i], faces[hit[free], (i + 1) % 3]], axis=1))
     return np.concatenate(out) + base
 
@@ -89,7 +114,10 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     for growth in (GROWTH[op], -GROWTH[op]):
         points, faces = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
         n_inputs = len(a.vertices) + len(b.vertices)
-        first_new = int(np.searchsorted(np.unique(faces), n_inputs))  # ids below it survive compaction in order
+        # input ids survive compaction in order, below the number of distinct ones the result uses
+        used = np.zeros(len(points), dtype=np.bool_)
+        used[faces.reshape(-1)] = True
+        first_new = int(np.count_nonzero(used[:n_inputs]))
         result = cleanup_stage.cleanup(Mesh(points, faces).compact(), first_new_vertex=first_new)
         problem = _new_face_problem(result, known)
         if problem is None:
@@ -147,9 +175,10 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     seq_a = edge_sequences(0, ea, va, fb, vb, cr, cross_base, centre, s)
     seq_b = edge_sequences(1, eb, vb, fa, va, cr, cross_base, centre, s)
     motion = perturbation_motion(va, vb, cr, centre, s)
-    hit_a, pieces_a, curves_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points, motion)
-    hit_b, pieces_b, curves_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points, motion)
+    pieces_a = subdivide(0, va, fa, ea, 0, cr, cross_base, seq_a, points, motion)
+    pieces_b = subdivide(1, vb, fb, eb, na, cr, cross_base, seq_b, points, motion)
     (new_a, owner_a), (new_b, owner_b), steiner = triangulate_pieces([pieces_a, pieces_b], points, motion[0])
+    hit_a, hit_b = pieces_a.hit, pieces_b.hit
     if len(steiner):
         points = np.concatenate([points, steiner])
     lab_a = _vertex_labels(0, ea, va, fb, vb, cr, seq_a, 0, centre, s)
@@ -159,10 +188,10 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     else:
         b_query = lambda vid: b_inside_a(points[vid])
     face_in_a, piece_in_a = classify_stage.label_parts(
-        fa, 0, na, hit_a, _uncrossed_edges(fa, hit_a, ea, seq_a, 0), lab_a, pieces_a, curves_a,
+        fa, 0, na, hit_a, _uncrossed_edges(fa, hit_a, ea, seq_a, 0), lab_a, pieces_a,
         lambda vid: classify_stage.point_in_solid(points[vid], False, vb, fb, centre, s))
     face_in_b, piece_in_b = classify_stage.label_parts(
-        fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, seq_b, na), lab_b, pieces_b, curves_b,
+        fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, seq_b, na), lab_b, pieces_b,
         b_query)
     tris_a = np.concatenate([fa[face_in_a >= 0], new_a])
     in_a = np.concatenate([face_in_a[face_in_a >= 0], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])

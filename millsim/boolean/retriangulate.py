@@ -15,8 +15,9 @@ import numpy as np
 from millsim import arrays
 
 from millsim.errors import BooleanError
+from millsim.jit import njit
 from millsim.boolean.order import order_on_edge
-from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip, ear_clip_fast,
+from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast,
                                          new_edge_registry)
 
 
@@ -56,243 +57,563 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
     return out
 
 
-def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz, motion):
-    """Triangles replacing the intersected faces of one mesh.
+def _projections(point_xyz, faces, hit, vbase):
+    """Per face (in the order of `hit`): the axis its normal's largest component is on, whether
+    that component is negative (the 2-D projection is then mirrored to stay counter-clockwise)
+    and the largest coordinate magnitude of its corners."""
+    tri = point_xyz[faces[hit] + vbase] if len(hit) else np.zeros((0, 3, 3))
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    axes = np.argmax(np.abs(normals), axis=1)
+    flips = normals[np.arange(len(hit)), axes] < 0
+    scales = np.abs(tri).max(axis=(1, 2)) if len(hit) else np.zeros(0)
+    return axes, flips, scales
+
+
+def _kept_axes(axis, flip):
+    """The two coordinates a face keeps in its counter-clockwise projection."""
+    return [(axis + 2) % 3, (axis + 1) % 3] if flip else [(axis + 1) % 3, (axis + 2) % 3]
+
+
+def subdivide_reference(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz, motion):
+    """Triangles replacing the intersected faces of one mesh, face by face in Python (the
+    reference of `subdivide`, and its path for faces with closed curves).
 
     side : 0 for A, 1 for B;  vbase : global id of this mesh's vertex 0;  cross_base : global id
     of crossing 0;  seqs : from edge_sequences;  point_xyz : (N, 3) global vertex positions;
     motion : ((N, 3), (N, 3)) their first-order motion under the perturbation (eps, tau).
-    Returns (faces_hit (h,) int64, pieces: list of (polygon ids, xy dict), curve_edges set of
-    (i, j)). The pieces are triangulated by `triangulate_pieces` once both meshes' are known.
+    Returns (faces_hit (h,) int64 sorted, pieces: list of (polygon ids, plane, face) with the
+    faces in the order of their first curve segment, curve_edges set of (i, j)).
     """
     seg_face = cr.seg_fa if side == 0 else cr.seg_fb
     segs_of = defaultdict(list)
     for k in range(len(seg_face)):
         segs_of[int(seg_face[k])].append(k)
-    curve_edges = set()
-    all_pieces = []
-    # projection of every intersected face to 2-D, counter-clockwise: drop the normal's largest axis
     hit_list = np.array(sorted(segs_of), dtype=np.int64)
-    tri_all = point_xyz[faces[hit_list] + vbase] if len(hit_list) else np.zeros((0, 3, 3))
-    normals = np.cross(tri_all[:, 1] - tri_all[:, 0], tri_all[:, 2] - tri_all[:, 0])
-    axes = np.argmax(np.abs(normals), axis=1)
-    flips = normals[np.arange(len(hit_list)), axes] < 0
-    scales = np.abs(tri_all).max(axis=(1, 2)) if len(hit_list) else np.zeros(0)
+    axes, flips, scales = _projections(point_xyz, faces, hit_list, vbase)
     projection = {int(f): (int(a), bool(fl), float(sc)) for f, a, fl, sc in zip(hit_list, axes, flips, scales)}
-    n_keys = int(et.n)
-    rows_of = dict(zip(hit_list.tolist(), faces[hit_list].tolist()))
-    seg_ends = cr.seg.tolist()
+    all_pieces = []
     for f, seg_ids in segs_of.items():
-        row = rows_of[f]
-        corners = [vbase + x for x in row]
-        # boundary cycle: corner i, then the crossings on edge i in the direction corner i -> i+1
-        boundary = []
-        for i in range(3):
-            boundary.append(corners[i])
-            u, w = row[i], row[(i + 1) % 3]
-            lo, hi = (u, w) if u < w else (w, u)
-            seq = seqs.get(lo * n_keys + hi)  # the edge's key (topology.EdgeKeys)
-            if seq:
-                boundary.extend(cross_base + c for c in (seq if lo == u else seq[::-1]))
-        nbrs = defaultdict(list)
-        for k in seg_ids:
-            p, q = cross_base + seg_ends[k][0], cross_base + seg_ends[k][1]
-            nbrs[p].append(q)
-            nbrs[q].append(p)
-            curve_edges.add((min(p, q), max(p, q)))
-        on_boundary = set(boundary[i] for i in range(len(boundary)) if boundary[i] not in corners)
-        for p, nb in nbrs.items():
-            want = 1 if p in on_boundary else 2
-            if len(nb) != want:
-                raise BooleanError(f"face {f} of {'AB'[side]}: curve point with {len(nb)} segments (want {want})")
-        for p in on_boundary:
-            if p not in nbrs:
-                raise BooleanError(f"face {f} of {'AB'[side]}: edge crossing without a segment")
-        pos = {v: i for i, v in enumerate(boundary)}
-        n_b = len(boundary)
-
-        def follow(start):
-            """The curve from boundary point `start` to its other boundary end."""
-            path = [start]
-            prev, cur = None, start
-            while True:
-                nxt = nbrs[cur][0] if nbrs[cur][0] != prev else (nbrs[cur][1] if len(nbrs[cur]) > 1 else None)
-                if nxt is None:
-                    raise BooleanError("open curve")
-                path.append(nxt)
-                if nxt in on_boundary:
-                    return path
-                prev, cur = cur, nxt
-                if len(path) > 4 * len(nbrs) + 4:
-                    raise BooleanError(f"face {f}: curve does not end on the boundary")
-
-        pieces = []
-        used = [False] * n_b
-        visited_curve = set()
-        for start in range(n_b):
-            if used[start]:
-                continue
-            poly = []
-            k = start
-            while True:
-                used[k] = True
-                poly.append(boundary[k])
-                nxt = boundary[(k + 1) % n_b]
-                if nxt in on_boundary:
-                    path = follow(nxt)
-                    visited_curve.update(path)
-                    poly.extend(path[:-1])
-                    k = pos[path[-1]]
-                else:
-                    k = (k + 1) % n_b
-                if k == start:
-                    break
-                if used[k]:
-                    raise BooleanError(f"face {f} of {'AB'[side]}: pieces do not close")
-            pieces.append(poly)
-        # closed curves inside the face
-        loops = []
-        for p in nbrs:
-            if p in visited_curve or p in on_boundary:
-                continue
-            loop = [p]
-            visited_curve.add(p)
-            prev, cur = None, p
-            while True:
-                nxt = nbrs[cur][0] if nbrs[cur][0] != prev else nbrs[cur][1]
-                if nxt == p:
-                    break
-                loop.append(nxt)
-                visited_curve.add(nxt)
-                prev, cur = cur, nxt
-            loops.append(loop)
-        # projection of the face to 2-D, counter-clockwise
-        axis, flip, scale = projection[f]
-        keep = [(axis + 2) % 3, (axis + 1) % 3] if flip else [(axis + 1) % 3, (axis + 2) % 3]
-        ids_here = np.array(sorted(set(corners) | set(nbrs)), dtype=np.int64)
-        plane = PerturbedPlane(ids_here, point_xyz[ids_here][:, keep], motion[0][ids_here][:, keep],
-                               motion[1][ids_here][:, keep], scale)
-        holes_of = defaultdict(list)
-        if loops:
-            n_open = len(pieces)
-            for loop in loops:
-                if plane.orientation(loop) < 0:
-                    loop = loop[::-1]
-                pieces.append(loop)
-            # each loop, reversed, is a hole of the innermost piece that contains it; loops are
-            # placed from the largest down, each into a piece already placed, so that the
-            # containment is a forest rooted at the pieces that touch the face's boundary
-            loop_ids = sorted(range(n_open, len(pieces)), key=lambda li: -abs(_area(plane, pieces[li])))
-            placed = list(range(n_open))
-            for li in loop_ids:
-                loop = pieces[li]
-                others = placed
-                best = None
-                if len(others) == 1:
-                    best = others[0]
-                else:
-                    for probe in loop:
-                        holders = [pi for pi in others if plane.inside_polygon(probe, pieces[pi])]
-                        if holders:
-                            best = holders[0]
-                            for pi in holders[1:]:
-                                if plane.inside_polygon(pieces[pi][0], pieces[best]):
-                                    best = pi
-                            break
-                if best is None:
-                    # the loop shrinks to a point on a piece boundary in the limit and the
-                    # first-order motion does not separate it: take the nearest piece
-                    best = min(others, key=lambda pi: plane.distance_to_polygon(loop, pieces[pi]))
-                placed.append(li)
-                holes_of[best].append(loop[::-1])
-        for pi, pc in enumerate(pieces):
-            poly = bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc
-            all_pieces.append((poly, plane, f))
-    return hit_list, all_pieces, curve_edges
+        all_pieces.extend(_face_pieces(side, f, faces[f].tolist(), seg_ids, et, vbase, cr, cross_base, seqs,
+                                       point_xyz, motion, projection[f]))
+    return hit_list, all_pieces, _curve_edges(cr.seg, cross_base)
 
 
-def triangulate_pieces(piece_lists, points, motion):
-    """Triangulate the pieces of both meshes with one registry of edges (see
-    `triangulate_pieces_reference`, whose result this is, triangle for triangle): the pieces
-    are ear-clipped in one compiled pass (`clip_pieces`); a piece the registry leaves without
-    an ear goes to the slow path, which may add a Steiner vertex, and the pass resumes after it.
+def _curve_edges(seg, cross_base):
+    """The curve segments as a set of (i, j), i < j, global ids."""
+    ends = np.sort(np.asarray(seg, dtype=np.int64).reshape(-1, 2) + cross_base, axis=1)
+    return set(map(tuple, ends.tolist()))
+
+
+def _face_pieces(side, f, row, seg_ids, et, vbase, cr, cross_base, seqs, point_xyz, motion, projection):
+    """The pieces of face f (corner ids `row`) cut by the curve segments `seg_ids`: a list of
+    (polygon ids, PerturbedPlane, f)."""
+    n_keys = int(et.n)
+    seg_ends = cr.seg
+    corners = [vbase + x for x in row]
+    # boundary cycle: corner i, then the crossings on edge i in the direction corner i -> i+1
+    boundary = []
+    for i in range(3):
+        boundary.append(corners[i])
+        u, w = row[i], row[(i + 1) % 3]
+        lo, hi = (u, w) if u < w else (w, u)
+        seq = seqs.get(lo * n_keys + hi)  # the edge's key (topology.EdgeKeys)
+        if seq:
+            boundary.extend(cross_base + c for c in (seq if lo == u else seq[::-1]))
+    nbrs = defaultdict(list)
+    for k in seg_ids:
+        p, q = cross_base + int(seg_ends[k][0]), cross_base + int(seg_ends[k][1])
+        nbrs[p].append(q)
+        nbrs[q].append(p)
+    on_boundary = set(boundary[i] for i in range(len(boundary)) if boundary[i] not in corners)
+    for p, nb in nbrs.items():
+        want = 1 if p in on_boundary else 2
+        if len(nb) != want:
+            raise BooleanError(f"face {f} of {'AB'[side]}: curve point with {len(nb)} segments (want {want})")
+    for p in on_boundary:
+        if p not in nbrs:
+            raise BooleanError(f"face {f} of {'AB'[side]}: edge crossing without a segment")
+    pos = {v: i for i, v in enumerate(boundary)}
+    n_b = len(boundary)
+
+    def follow(start):
+        """The curve from boundary point `start` to its other boundary end."""
+        path = [start]
+        prev, cur = None, start
+        while True:
+            nxt = nbrs[cur][0] if nbrs[cur][0] != prev else (nbrs[cur][1] if len(nbrs[cur]) > 1 else None)
+            if nxt is None:
+                raise BooleanError(f"face {f} of {'AB'[side]}: open curve")
+            path.append(nxt)
+            if nxt in on_boundary:
+                return path
+            prev, cur = cur, nxt
+            if len(path) > 4 * len(nbrs) + 4:
+                raise BooleanError(f"face {f} of {'AB'[side]}: curve does not end on the boundary")
+
+    pieces = []
+    used = [False] * n_b
+    visited_curve = set()
+    for start in range(n_b):
+        if used[start]:
+            continue
+        poly = []
+        k = start
+        while True:
+            used[k] = True
+            poly.append(boundary[k])
+            nxt = boundary[(k + 1) % n_b]
+            if nxt in on_boundary:
+                path = follow(nxt)
+                visited_curve.update(path)
+                poly.extend(path[:-1])
+                k = pos[path[-1]]
+            else:
+                k = (k + 1) % n_b
+            if k == start:
+                break
+            if used[k]:
+                raise BooleanError(f"face {f} of {'AB'[side]}: pieces do not close")
+        pieces.append(poly)
+    # closed curves inside the face
+    loops = []
+    for p in nbrs:
+        if p in visited_curve or p in on_boundary:
+            continue
+        loop = [p]
+        visited_curve.add(p)
+        prev, cur = None, p
+        while True:
+            nxt = nbrs[cur][0] if nbrs[cur][0] != prev else nbrs[cur][1]
+            if nxt == p:
+                break
+            loop.append(nxt)
+            visited_curve.add(nxt)
+            prev, cur = cur, nxt
+        loops.append(loop)
+    # projection of the face to 2-D, counter-clockwise
+    axis, flip, scale = projection
+    keep = _kept_axes(axis, flip)
+    ids_here = np.array(sorted(set(corners) | set(nbrs)), dtype=np.int64)
+    plane = PerturbedPlane(ids_here, point_xyz[ids_here][:, keep], motion[0][ids_here][:, keep],
+                           motion[1][ids_here][:, keep], scale)
+    holes_of = defaultdict(list)
+    if loops:
+        n_open = len(pieces)
+        for loop in loops:
+            if plane.orientation(loop) < 0:
+                loop = loop[::-1]
+            pieces.append(loop)
+        # each loop, reversed, is a hole of the innermost piece that contains it; loops are
+        # placed from the largest down, each into a piece already placed, so that the
+        # containment is a forest rooted at the pieces that touch the face's boundary
+        loop_ids = sorted(range(n_open, len(pieces)), key=lambda li: -abs(_area(plane, pieces[li])))
+        placed = list(range(n_open))
+        for li in loop_ids:
+            loop = pieces[li]
+            others = placed
+            best = None
+            if len(others) == 1:
+                best = others[0]
+            else:
+                for probe in loop:
+                    holders = [pi for pi in others if plane.inside_polygon(probe, pieces[pi])]
+                    if holders:
+                        best = holders[0]
+                        for pi in holders[1:]:
+                            if plane.inside_polygon(pieces[pi][0], pieces[best]):
+                                best = pi
+                        break
+            if best is None:
+                # the loop shrinks to a point on a piece boundary in the limit and the
+                # first-order motion does not separate it: take the nearest piece
+                best = min(others, key=lambda pi: plane.distance_to_polygon(loop, pieces[pi]))
+            placed.append(li)
+            holes_of[best].append(loop[::-1])
+    return [(bridge_holes(pc, holes_of[pi], plane) if holes_of[pi] else pc, plane, f)
+            for pi, pc in enumerate(pieces)]
+
+
+class Pieces:
+    """The pieces of one mesh's intersected faces, as flat arrays (`subdivide`'s result).
+
+    hit        : (h,) int64 the intersected faces, sorted
+    faces      : (h,) int64 the same faces in the order of their first curve segment (the
+                 order the pieces come in)
+    row_gid    : (r,) int64 global vertex id of each plane row; face i's rows are
+                 plane_start[i] .. plane_start[i + 1], sorted by id
+    P, DE, DT  : (r, 2) float64 the rows' projected positions and first-order motions
+    scale      : (h,) float64 per face (PerturbedPlane.scale)
+    start      : (k + 1,) int64 piece j's polygon is rows[start[j]:start[j + 1]] (plane rows)
+    face_of    : (k,) int64 index into `faces` of each piece
+    curve_edges: set of (i, j), i < j, global ids of the curve segments
     """
-    pieces = [piece for pieces in piece_lists for piece in pieces]
-    if not pieces:
-        return [(np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)) for _ in piece_lists] + \
+
+    def __init__(self, hit, faces, row_gid, plane_start, P, DE, DT, scale, start, rows, face_of, curve_edges):
+        self.hit = hit
+        self.faces = faces
+        self.row_gid = row_gid
+        self.plane_start = plane_start
+        self.P, self.DE, self.DT = P, DE, DT
+        self.scale = scale
+        self.start = start
+        self.rows = rows
+        self.face_of = face_of
+        self.curve_edges = curve_edges
+        self._planes = {}
+
+    def __len__(self):
+        return len(self.face_of)
+
+    def polygon(self, j):
+        """Global vertex ids of piece j, as a list."""
+        return self.row_gid[self.rows[self.start[j]:self.start[j + 1]]].tolist()
+
+    def plane(self, i):
+        """The PerturbedPlane of face index i (made once; the slow path adds Steiner vertices)."""
+        plane = self._planes.get(i)
+        if plane is None:
+            a, b = self.plane_start[i], self.plane_start[i + 1]
+            plane = PerturbedPlane(self.row_gid[a:b], self.P[a:b], self.DE[a:b], self.DT[a:b], self.scale[i])
+            self._planes[i] = plane
+        return plane
+
+    def as_list(self):
+        """[(polygon ids, PerturbedPlane, face)] per piece: the form of subdivide_reference."""
+        return [(self.polygon(j), self.plane(int(self.face_of[j])), int(self.faces[self.face_of[j]]))
+                for j in range(len(self))]
+
+
+def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz, motion):
+    """The pieces of the intersected faces of one mesh (see subdivide_reference, whose result
+    this is piece for piece), traced for all faces in one compiled pass (`_trace_faces`); a
+    face with a closed curve inside it (rare: its pieces need holes) goes to the Python path.
+
+    seqs : dict edge key -> crossing ids in order (edge_sequences). Returns a Pieces.
+    """
+    seg_face = np.asarray(cr.seg_fa if side == 0 else cr.seg_fb, dtype=np.int64)
+    hit = arrays.unique(seg_face)
+    # faces in the order of their first segment, each face's segments in increasing order
+    by_face = np.argsort(seg_face, kind="stable")
+    grouped = seg_face[by_face]
+    first_seg = by_face[np.concatenate([[0], np.flatnonzero(np.diff(grouped)) + 1])] if len(grouped) else by_face
+    order = np.argsort(first_seg, kind="stable")
+    face_list = seg_face[first_seg[order]] if len(first_seg) else np.zeros(0, dtype=np.int64)
+    counts = np.bincount(np.searchsorted(hit, seg_face), minlength=len(hit))  # per sorted face
+    sorted_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    rank = np.searchsorted(hit, face_list)
+    seg_start = np.concatenate([[0], np.cumsum(counts[rank])]).astype(np.int64)
+    seg_items = np.concatenate([by_face[sorted_start[r]:sorted_start[r + 1]] for r in rank]) \
+        if len(rank) else np.zeros(0, dtype=np.int64)
+    keys = np.array(sorted(seqs), dtype=np.int64)
+    lists = [seqs[int(k)] for k in keys]
+    seq_start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
+    seq_items = np.array([c for x in lists for c in x], dtype=np.int64)
+    n_cross = len(cr.point)
+    status, info, row_gid, plane_start, rows, piece_start, piece_face = _trace_faces(
+        np.ascontiguousarray(faces, dtype=np.int64), np.int64(vbase), np.int64(et.n), face_list,
+        seg_start, np.ascontiguousarray(seg_items, dtype=np.int64),
+        np.ascontiguousarray(cr.seg, dtype=np.int64).reshape(-1, 2), keys, seq_start, seq_items,
+        np.int64(cross_base), np.int64(n_cross))
+    bad = np.flatnonzero(status >= 2)
+    if len(bad):
+        i = int(bad[0])
+        f = int(face_list[i])
+        raise BooleanError(f"face {f} of {'AB'[side]}: " + _TRACE_ERRORS[int(status[i])].format(*info[i]))
+    axes, flips, scales = _projections(point_xyz, faces, face_list, vbase)
+    face_of_row = np.repeat(np.arange(len(face_list)), np.diff(plane_start))
+    c0 = np.where(flips, (axes + 2) % 3, (axes + 1) % 3)[face_of_row]
+    c1 = np.where(flips, (axes + 1) % 3, (axes + 2) % 3)[face_of_row]
+    planes = []
+    for X in (point_xyz, motion[0], motion[1]):
+        planes.append(np.stack([X[row_gid, c0], X[row_gid, c1]], axis=1) if len(row_gid) else np.zeros((0, 2)))
+    P, DE, DT = planes
+    scale = np.maximum(scales.astype(np.float64), 1e-300)
+    pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, scale, piece_start, rows, piece_face,
+                    _curve_edges(cr.seg, cross_base))
+    loops = np.flatnonzero(status == 1)
+    if len(loops):
+        pieces = _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase, cr, cross_base, seqs,
+                                  point_xyz, motion, axes, flips, scales)
+    return pieces
+
+
+_TRACE_ERRORS = {
+    2: "curve point with {0} segments (want {1})",
+    3: "edge crossing without a segment",
+    4: "open curve",
+    5: "curve does not end on the boundary",
+    6: "pieces do not close",
+}
+
+
+def _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase, cr, cross_base, seqs, point_xyz,
+                     motion, axes, flips, scales):
+    """`pieces` with the pieces of the faces `loops` (indices into pieces.faces, left empty by
+    the compiled pass: they hold closed curves) made by the Python path, in face order."""
+    extra = {}
+    for i in loops.tolist():
+        f = int(pieces.faces[i])
+        made = _face_pieces(side, f, faces[f].tolist(), seg_items[seg_start[i]:seg_start[i + 1]].tolist(), et, vbase,
+                            cr, cross_base, seqs, point_xyz, motion,
+                            (int(axes[i]), bool(flips[i]), float(scales[i])))
+        a, b = pieces.plane_start[i], pieces.plane_start[i + 1]
+        ids = pieces.row_gid[a:b]
+        extra[i] = [a + np.searchsorted(ids, np.array(poly, dtype=np.int64)) for poly, _, _ in made]
+    polys, owners = [], []
+    j = 0
+    for i in range(len(pieces.faces)):
+        if i in extra:
+            polys.extend(extra[i])
+            owners.extend([i] * len(extra[i]))
+            continue
+        while j < len(pieces) and pieces.face_of[j] == i:
+            polys.append(pieces.rows[pieces.start[j]:pieces.start[j + 1]])
+            owners.append(i)
+            j += 1
+    sizes = [len(x) for x in polys]
+    pieces.rows = np.concatenate(polys).astype(np.int64) if polys else np.zeros(0, dtype=np.int64)
+    pieces.start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    pieces.face_of = np.array(owners, dtype=np.int64)
+    return pieces
+
+
+@njit
+def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq_keys, seq_start, seq_items,
+                 cross_base, n_cross):
+    """The pieces of every face in face_list, traced as `_face_pieces` does (boundary cycle,
+    turning into a curve at each edge crossing), all faces in one pass.
+
+    faces (m, 3) local ids;  face_list (h,);  face i's segments are seg_items[seg_start[i]:
+    seg_start[i + 1]], rows of seg (s, 2) crossing ids;  seq_keys (E,) sorted edge keys with
+    their crossings seq_items[seq_start[e]:seq_start[e + 1]] in order from the lower vertex.
+    Returns status (h,) (0 done, 1 a closed curve inside: left to Python, >= 2 an error, see
+    _TRACE_ERRORS) with info (h, 2); the plane rows: row_gid, plane_start (h + 1,) (each face's
+    corners and curve points, sorted); the pieces: rows (plane rows), start (k + 1,), face (k,).
+    """
+    h = len(face_list)
+    n_seg_total = seg_start[h]
+    status = np.zeros(h, dtype=np.int64)
+    info = np.zeros((h, 2), dtype=np.int64)
+    row_gid = np.empty(3 * h + 2 * n_seg_total, dtype=np.int64)
+    plane_start = np.zeros(h + 1, dtype=np.int64)
+    rows = np.empty(3 * h + 4 * n_seg_total, dtype=np.int64)
+    start = np.zeros(h + 2 * n_seg_total + 1, dtype=np.int64)
+    piece_face = np.empty(h + 2 * n_seg_total, dtype=np.int64)
+    # per crossing scratch, reset after each face
+    count = np.zeros(n_cross, dtype=np.int64)
+    nbr = np.full((n_cross, 2), -1, dtype=np.int64)
+    where = np.full(n_cross, -1, dtype=np.int64)  # position on the boundary cycle
+    seen = np.zeros(n_cross, dtype=np.bool_)
+    n_rows = 0
+    n_out = 0
+    n_pieces = 0
+    for i in range(h):
+        f = face_list[i]
+        n_here = seg_start[i + 1] - seg_start[i]
+        boundary = np.empty(3 + 2 * n_here, dtype=np.int64)
+        nb = 0
+        for c in range(3):
+            boundary[nb] = vbase + faces[f, c]
+            nb += 1
+            u = faces[f, c]
+            w = faces[f, (c + 1) % 3]
+            lo = min(u, w)
+            hi = max(u, w)
+            key = lo * n_keys + hi
+            e = np.searchsorted(seq_keys, key)
+            if e < len(seq_keys) and seq_keys[e] == key:
+                a = seq_start[e]
+                b = seq_start[e + 1]
+                if nb + (b - a) > len(boundary):  # more edge crossings than segments: an error below
+                    grown = np.empty(nb + (b - a) + len(boundary), dtype=np.int64)
+                    grown[:nb] = boundary[:nb]
+                    boundary = grown
+                if lo == u:
+                    for t in range(a, b):
+                        boundary[nb] = cross_base + seq_items[t]
+                        nb += 1
+                else:
+                    for t in range(b - 1, a - 1, -1):
+                        boundary[nb] = cross_base + seq_items[t]
+                        nb += 1
+        points = np.empty(2 * n_here, dtype=np.int64)
+        n_pts = 0
+        for t in range(seg_start[i], seg_start[i + 1]):
+            k = seg_items[t]
+            for end in range(2):
+                x = seg[k, end]
+                y = seg[k, 1 - end]
+                if count[x] == 0:
+                    points[n_pts] = x
+                    n_pts += 1
+                if count[x] < 2:
+                    nbr[x, count[x]] = y
+                count[x] += 1
+        for idx in range(nb):
+            g = boundary[idx]
+            if g >= cross_base:
+                where[g - cross_base] = idx
+        # the same checks, in the same order, as _face_pieces
+        for t in range(n_pts):
+            x = points[t]
+            want = 1 if where[x] >= 0 else 2
+            if count[x] != want and status[i] == 0:
+                status[i] = 2
+                info[i, 0] = count[x]
+                info[i, 1] = want
+        if status[i] == 0:
+            for idx in range(nb):
+                g = boundary[idx]
+                if g >= cross_base and count[g - cross_base] == 0:
+                    status[i] = 3
+                    break
+        # plane rows: corners and curve points, sorted by global id
+        row0 = n_rows
+        for c in range(3):
+            row_gid[n_rows] = vbase + faces[f, c]
+            n_rows += 1
+        for t in range(n_pts):
+            row_gid[n_rows] = cross_base + points[t]
+            n_rows += 1
+        row_gid[row0:n_rows] = np.sort(row_gid[row0:n_rows])
+        plane_start[i + 1] = n_rows
+        if status[i] == 0:
+            used = np.zeros(nb, dtype=np.bool_)
+            first_piece = n_pieces
+            out0 = n_out
+            for s0 in range(nb):
+                if used[s0] or status[i] != 0:
+                    continue
+                start[n_pieces] = n_out
+                k = s0
+                while True:
+                    used[k] = True
+                    rows[n_out] = boundary[k]
+                    n_out += 1
+                    nxt = boundary[(k + 1) % nb]
+                    if nxt >= cross_base and where[nxt - cross_base] >= 0:
+                        # follow the curve from nxt to its other boundary end
+                        prev = -1
+                        cur = nxt - cross_base
+                        seen[cur] = True
+                        rows[n_out] = nxt
+                        n_out += 1
+                        steps = 1
+                        end_point = -1
+                        while True:
+                            if nbr[cur, 0] != prev:
+                                nx = nbr[cur, 0]
+                            elif count[cur] > 1:
+                                nx = nbr[cur, 1]
+                            else:
+                                nx = -1
+                            if nx < 0:
+                                status[i] = 4
+                                break
+                            steps += 1
+                            seen[nx] = True
+                            if where[nx] >= 0:
+                                end_point = nx
+                                break
+                            rows[n_out] = cross_base + nx
+                            n_out += 1
+                            prev = cur
+                            cur = nx
+                            if steps > 4 * n_pts + 4:
+                                status[i] = 5
+                                break
+                        if status[i] != 0:
+                            break
+                        k = where[end_point]
+                    else:
+                        k = (k + 1) % nb
+                    if k == s0:
+                        break
+                    if used[k]:
+                        status[i] = 6
+                        break
+                piece_face[n_pieces] = i
+                n_pieces += 1
+            if status[i] == 0:
+                for t in range(n_pts):
+                    x = points[t]
+                    if not seen[x] and where[x] < 0:
+                        status[i] = 1  # a closed curve inside the face
+                        break
+            if status[i] != 0:
+                n_pieces = first_piece
+                n_out = out0
+            else:
+                # global ids to plane rows of this face
+                for t in range(out0, n_out):
+                    rows[t] = row0 + np.searchsorted(row_gid[row0:n_rows], rows[t])
+        for t in range(n_pts):
+            x = points[t]
+            count[x] = 0
+            nbr[x, 0] = -1
+            nbr[x, 1] = -1
+            seen[x] = False
+        for idx in range(nb):
+            g = boundary[idx]
+            if g >= cross_base:
+                where[g - cross_base] = -1
+        if status[i] >= 2:
+            break
+    start[n_pieces] = n_out
+    return (status, info, row_gid[:n_rows], plane_start, rows[:n_out], start[:n_pieces + 1],
+            piece_face[:n_pieces])
+
+
+def triangulate_pieces(piece_sets, points, motion):
+    """Triangulate the pieces of both meshes (Pieces, from `subdivide`) with one registry of
+    edges (see `triangulate_pieces_reference`, whose result this is, triangle for triangle, on
+    the pieces' `as_list()`): the pieces are ear-clipped in one compiled pass (`clip_pieces`),
+    and a piece the registry leaves without an ear is finished there by a fan from a Steiner
+    vertex.
+
+    points : (N, 3) global vertex positions; motion is unused (the planes hold the motions).
+    Returns per Pieces: (t, 3) int64 triangles and (t,) the piece each came from; then the
+    (k, 3) positions of the Steiner vertices, whose ids follow N.
+    """
+    n_total = sum(len(x) for x in piece_sets)
+    if n_total == 0:
+        return [(np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)) for _ in piece_sets] + \
             [np.zeros((0, 3), dtype=np.float64)]
     # the planes' rows, concatenated; each piece's polygon as rows
-    offset = {}
-    planes = []
-    total = 0
-    for _, plane, _ in pieces:
-        if id(plane) not in offset:
-            offset[id(plane)] = total
-            total += len(plane.pos)
-            planes.append(plane)
-    P = np.concatenate([q.pos for q in planes])
-    DE = np.concatenate([q.d_eps for q in planes])
-    DT = np.concatenate([q.d_tau for q in planes])
-    row_id = np.empty(len(P), dtype=np.int64)
-    for q in planes:
-        base = offset[id(q)]
-        for v, r in q.index.items():
-            row_id[base + r] = v
-    rows = np.array([offset[id(plane)] + plane.index[v] for poly, plane, _ in pieces for v in poly], dtype=np.int64)
-    sizes = np.array([len(poly) for poly, _, _ in pieces], dtype=np.int64)
+    row_base = np.cumsum([0] + [len(x.row_gid) for x in piece_sets])
+    P = np.concatenate([x.P for x in piece_sets])
+    DE = np.concatenate([x.DE for x in piece_sets])
+    DT = np.concatenate([x.DT for x in piece_sets])
+    row_id = np.concatenate([x.row_gid for x in piece_sets])
+    rows = np.concatenate([x.rows + b for x, b in zip(piece_sets, row_base)])
+    sizes = np.concatenate([np.diff(x.start) for x in piece_sets])
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    scales = np.array([plane.scale for _, plane, _ in pieces], dtype=np.float64)
+    scales = np.concatenate([x.scale[x.face_of] for x in piece_sets])
     # the registry starts with every piece's sides
-    piece_of = np.repeat(np.arange(len(pieces)), sizes)
+    piece_of = np.repeat(np.arange(n_total), sizes)
     following = np.arange(len(rows)) + 1
     wrap = following == starts[piece_of + 1]
     following[wrap] = starts[piece_of[wrap]]
     a, b = row_id[rows], row_id[rows[following]]
     taken = new_edge_registry(arrays.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)))
-    out = np.empty((int(np.maximum(sizes - 2, 1).sum()), 3), dtype=np.int64)
+    # a piece has at most sizes - 2 ears, or a fan of at most sizes triangles
+    out = np.empty((int(sizes.sum()), 3), dtype=np.int64)
     owner = np.empty(len(out), dtype=np.int64)
-    chunks = []  # (triangles as ids, owner piece) in piece order
-    steiner = []
-    new_vertex = _SteinerVertices(points, steiner)
-    first, m = 0, 0
-    while first < len(pieces):
-        stop, m_next = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, first, out, owner, m)
-        if m_next > m:
-            chunks.append((row_id[out[m:m_next]], owner[m:m_next].copy()))
-        m = m_next
-        if stop == len(pieces):
-            break
-        poly, plane, _ = pieces[stop]
-        tris = ear_clip(poly, plane, _Registry(taken), new_vertex)
-        for x, y, z in tris:
-            for p, q in ((x, y), (y, z), (z, x)):
-                taken[(p * ID_SPAN + q) if p < q else (q * ID_SPAN + p)] = True
-        chunks.append((np.array(tris, dtype=np.int64).reshape(-1, 3), np.full(len(tris), stop, dtype=np.int64)))
-        first = stop + 1
-    tris = np.concatenate([c[0] for c in chunks]) if chunks else np.zeros((0, 3), dtype=np.int64)
-    owners = np.concatenate([c[1] for c in chunks]) if chunks else np.zeros(0, dtype=np.int64)
+    spare = np.zeros((n_total, 2))
+    P, DE, DT = (np.concatenate([x, spare]) for x in (P, DE, DT))
+    row_id = np.concatenate([row_id, np.zeros(n_total, dtype=np.int64)])
+    steiner = np.empty((n_total, 3), dtype=np.float64)
+    m, n_steiner = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, np.int64(len(row_id) - n_total),
+                               np.ascontiguousarray(points, dtype=np.float64), out, owner, steiner)
+    tris = row_id[out[:m]]
+    owners = owner[:m]
+    piece_base = np.cumsum([0] + [len(x) for x in piece_sets])
     result = []
-    start = 0
-    for pieces_here in piece_lists:
-        end = start + len(pieces_here)
-        mine = (owners >= start) & (owners < end)
-        result.append((tris[mine], owners[mine] - start))
-        start = end
-    result.append(np.array(steiner, dtype=np.float64).reshape(-1, 3))
+    for k in range(len(piece_sets)):
+        mine = (owners >= piece_base[k]) & (owners < piece_base[k + 1])
+        result.append((tris[mine], owners[mine] - piece_base[k]))
+    result.append(steiner[:n_steiner].copy())
     return result
-
-
-class _Registry:
-    """The batched edge registry seen as the set of (i, j), i < j, that `ear_clip` expects."""
-
-    def __init__(self, taken):
-        self.taken = taken
-
-    def __contains__(self, edge):
-        return int(edge[0]) * int(ID_SPAN) + int(edge[1]) in self.taken
-
-    def add(self, edge):
-        self.taken[int(edge[0]) * int(ID_SPAN) + int(edge[1])] = True
 
 
 class _SteinerVertices:

@@ -281,9 +281,8 @@ def ear_clip_fast(ids, plane: PerturbedPlane, taken, adjacency, new_vertex=None)
         [min(v, w) * int(ID_SPAN) + max(v, w) for v in present for w in adjacency.get(v, ()) if w in present],
         dtype=np.int64))
     out = np.empty((max(len(ids) - 2, 1), 3), dtype=np.int64)
-    count = _clip_one(plane.pos, plane.d_eps, plane.d_tau, plane.scale, rows, row_id, registry, out, 0,
-                      np.empty(len(ids), dtype=np.int64))
-    if count < 0:
+    count, left = _clip_one(plane.pos, plane.d_eps, plane.d_tau, plane.scale, rows, row_id, registry, out, 0)
+    if left > 0:
         tris = ear_clip(ids, plane, taken, new_vertex)
     else:
         tris = [tuple(int(v) for v in t) for t in row_id[out[:count]]]
@@ -319,16 +318,14 @@ def new_edge_registry(keys):
 
 
 @njit
-def _clip_one(P, DE, DT, scale, poly_in, row_id, taken, out, m0, added):
+def _clip_one(P, DE, DT, scale, poly, row_id, taken, out, m0):
     """`ear_clip` for one piece, compiled, on plane rows: a diagonal is refused when `taken`
-    (keys of the rows' vertex ids, `_edge_key`) holds it, and the new ones are added. Writes the
-    triangles (rows) into out from row m0; returns their number, or -1 when no ear is left, in
-    which case the diagonals this piece registered are taken back (the caller's slow path starts
-    from the same registry)."""
-    poly = poly_in.copy()
+    (keys of the rows' vertex ids, `_edge_key`) holds it, and the new ones are added. Clips
+    `poly` (rows, consumed in place) and writes the triangles (rows) into out from row m0.
+    Returns (their number, 0) when done, or (their number, n) when no ear is left: then
+    poly[:n] is what remains (n > 3) and its diagonals stay registered, as in `ear_clip`."""
     n = len(poly)
     m = m0
-    n_added = 0
     while n > 3:
         best = -1
         for strict in range(2):
@@ -358,16 +355,11 @@ def _clip_one(P, DE, DT, scale, poly_in, row_id, taken, out, m0, added):
             if best >= 0:
                 break
         if best < 0:
-            for k in range(n_added):
-                del taken[added[k]]
-            return -1
+            return m - m0, n
         a = poly[(best - 1) % n]
         b = poly[best]
         c = poly[(best + 1) % n]
-        key = _edge_key(row_id[a], row_id[c])
-        taken[key] = True
-        added[n_added] = key
-        n_added += 1
+        taken[_edge_key(row_id[a], row_id[c])] = True
         out[m, 0] = a
         out[m, 1] = b
         out[m, 2] = c
@@ -378,27 +370,94 @@ def _clip_one(P, DE, DT, scale, poly_in, row_id, taken, out, m0, added):
     out[m, 0] = poly[0]
     out[m, 1] = poly[1]
     out[m, 2] = poly[2]
-    return m + 1 - m0
+    return m + 1 - m0, 0
 
 
 @njit
-def clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, first, out, owner, m):
-    """Ear-clip pieces first, first + 1, ... in order with one edge registry.
+def _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz):
+    """Row r becomes vertex vid at the mean of the rows `ring` (position and motions, summed in
+    order as numpy's mean does), and xyz its 3-D position, the mean of theirs."""
+    k = len(ring)
+    for d in range(2):
+        sp = 0.0
+        se = 0.0
+        st = 0.0
+        for t in range(k):
+            sp += P[ring[t], d]
+            se += DE[ring[t], d]
+            st += DT[ring[t], d]
+        P[r, d] = sp / k
+        DE[r, d] = se / k
+        DT[r, d] = st / k
+    for d in range(3):
+        sx = 0.0
+        for t in range(k):
+            sx += X[row_id[ring[t]], d]
+        xyz[d] = sx / k
+    row_id[r] = vid
 
-    P, DE, DT : (r, 2) rows of all the pieces' planes;  scales : (pieces,) each piece's plane
-    scale;  rows : the pieces' polygons as rows, piece k at rows[starts[k]:starts[k + 1]];
-    row_id : (r,) global vertex id of each row;  taken : `new_edge_registry`, updated;
-    out, owner : triangles (as rows) and their piece, written from row m.
-    Returns (the piece where it stopped: the number of pieces when all are done, or the first
-    that has no ear left, for the slow path), m after the last triangle written).
+
+@njit
+def _steiner_fan(P, DE, DT, scale, poly, row_id, taken, out, m, r, vid, X, xyz):
+    """The slow path of `ear_clip` when no ear is left: a fan from a new vertex (row r, id vid),
+    placed where the fan is valid in the perturbed plane: the mean of the corners, else of the
+    first convex corner's triangle for which it is, else the mean of the corners anyway.
+    Returns the number of triangles written from row m."""
+    n = len(poly)
+    placed = False
+    for c in range(-1, n):
+        if c < 0:
+            ring = poly
+        else:
+            ring = np.empty(3, dtype=np.int64)
+            ring[0] = poly[(c - 1) % n]
+            ring[1] = poly[c]
+            ring[2] = poly[(c + 1) % n]
+            if _orient_rows(P, DE, DT, scale, ring[0], ring[1], ring[2]) <= 0:
+                continue
+        _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz)
+        valid = True
+        for i in range(n):
+            if _orient_rows(P, DE, DT, scale, poly[i], poly[(i + 1) % n], r) < 0:
+                valid = False
+                break
+        if valid:
+            placed = True
+            break
+    if not placed:
+        _place_mean(P, DE, DT, row_id, X, poly, r, vid, xyz)
+    for i in range(n):
+        out[m + i, 0] = poly[i]
+        out[m + i, 1] = poly[(i + 1) % n]
+        out[m + i, 2] = r
+        taken[_edge_key(row_id[poly[i]], vid)] = True
+    return n
+
+
+@njit
+def clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, n_rows, X, out, owner, steiner):
+    """Ear-clip all pieces in order with one edge registry; a piece the registry leaves without
+    an ear is finished by a Steiner fan (`_steiner_fan`), as `ear_clip` does.
+
+    P, DE, DT : (r + pieces, 2) rows of all the pieces' planes (the first n_rows in use; one
+    spare row per piece for its Steiner vertex);  scales : (pieces,) each piece's plane scale;
+    rows : the pieces' polygons as rows, piece k at rows[starts[k]:starts[k + 1]];
+    row_id : (r + pieces,) global vertex id of each row;  taken : `new_edge_registry`, updated;
+    X : (N, 3) global vertex positions (Steiner vertices get ids N, N + 1, ...);
+    out, owner : triangles (as rows) and their piece;  steiner : (pieces, 3) positions.
+    Returns (triangles written, Steiner vertices made).
     """
-    added = np.empty(max(rows.shape[0], 1), dtype=np.int64)
-    for k in range(first, len(starts) - 1):
-        count = _clip_one(P, DE, DT, scales[k], rows[starts[k]:starts[k + 1]], row_id, taken, out, m,
-                          added)
-        if count < 0:
-            return k, m
+    m = 0
+    n_steiner = 0
+    for k in range(len(starts) - 1):
+        poly = rows[starts[k]:starts[k + 1]].copy()
+        count, left = _clip_one(P, DE, DT, scales[k], poly, row_id, taken, out, m)
+        if left > 0:
+            count += _steiner_fan(P, DE, DT, scales[k], poly[:left], row_id, taken, out, m + count, n_rows,
+                                  X.shape[0] + n_steiner, X, steiner[n_steiner])
+            n_rows += 1
+            n_steiner += 1
         for t in range(m, m + count):
             owner[t] = k
         m += count
-    return len(starts) - 1, m
+    return m, n_steiner
