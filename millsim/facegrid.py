@@ -112,7 +112,9 @@ def _insert(head, item, link, used, free, ids, a, b, dims):
 @njit
 def _query(head, item, link, free, alive, a, b, dims, stamp, mark):
     n = 0
-    out = np.empty(64, dtype=np.int64)
+    # room for every face at once: growing an array inside the loop would make numba reload
+    # (and reference count) it at every write; np.empty touches no memory it does not write
+    out = np.empty(len(stamp), dtype=np.int64)
     for i in range(a[0], b[0] + 1):
         for j in range(a[1], b[1] + 1):
             for k in range(a[2], b[2] + 1):
@@ -133,10 +135,6 @@ def _query(head, item, link, free, alive, a, b, dims, stamp, mark):
                     else:
                         if stamp[f] != mark:
                             stamp[f] = mark
-                            if n == len(out):
-                                grown = np.empty(2 * n, dtype=np.int64)
-                                grown[:n] = out
-                                out = grown
                             out[n] = f
                             n += 1
                         prev = e

@@ -72,6 +72,19 @@ def test_box_pairs_between_match_brute_force(kind):
     assert as_set(pairs) == naive.box_pairs(lo_a, hi_a, lo_b, hi_b)
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_sweep_pairs_match_brute_force(kind):
+    """The checker's sweep along x: every overlapping pair once, touching boxes and equal lower
+    x included; also a set against a subset of itself (the checker's fresh faces)."""
+    lo_a, hi_a = random_boxes(kind, 200)
+    lo_b, hi_b = random_boxes(kind, 150)
+    assert as_set(spatial.sweep_pairs(lo_a, hi_a, lo_b, hi_b)) == naive.box_pairs(lo_a, hi_a, lo_b, hi_b)
+    sub = np.arange(0, 200, 3)
+    want = {(int(i), int(j)) for i, j in naive.box_pairs(lo_a[sub], hi_a[sub], lo_a, hi_a)}
+    assert as_set(spatial.sweep_pairs(lo_a[sub], hi_a[sub], lo_a, hi_a)) == want
+    assert len(spatial.sweep_pairs(lo_a[:0], hi_a[:0], lo_b, hi_b)) == 0
+
+
 @pytest.mark.parametrize("kind", ["uniform", "integer", "cluster"])
 def test_deep_octrees_with_tiny_leaves(kind, monkeypatch):
     """With tiny leaves the octree splits down to MAX_DEPTH; each pair still comes out once."""

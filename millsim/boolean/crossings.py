@@ -237,8 +237,15 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
         keys[:, end, 1] = np.where(kind == 0, edge_a, edge_b)
         keys[:, end, 2] = np.where(kind == 0, pairs_hit[:, 1], pairs_hit[:, 0])
     flat = keys.reshape(-1, 3)
-    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
-    seg = inverse.reshape(-1, 2).astype(np.int64)
+    # the distinct keys in lexicographic order (as np.unique(axis=0) gives them, without its
+    # structured-dtype sort) and each segment end's index among them
+    order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
+    ordered = flat[order]
+    first = np.concatenate([[True], np.any(ordered[1:] != ordered[:-1], axis=1)]) if len(flat) else np.zeros(0, bool)
+    uniq = ordered[first]
+    inverse = np.empty(len(flat), dtype=np.int64)
+    inverse[order] = np.cumsum(first) - 1
+    seg = inverse.reshape(-1, 2)
     kind = uniq[:, 0].astype(np.int8)
     edge = uniq[:, 1]
     face = uniq[:, 2]

@@ -36,7 +36,7 @@ from numba import prange
 
 from millsim.errors import BooleanError, InputError
 from millsim.geometry.predicates import _orient3d_exact, orient2d, orient3d_filter
-from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH, octree_pairs, triangle_boxes, triangle_pairs
+from millsim.geometry.spatial import sweep_pairs, triangle_boxes, triangle_pairs
 from millsim.jit import njit
 
 
@@ -197,11 +197,13 @@ def intersecting_pairs(mesh) -> np.ndarray:
     return _intersecting_pairs(vertices, faces, _projection_axes(vertices, faces))
 
 
-def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray):
+def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray, others=None):
     """What `check` would find wrong with the faces `fresh` of a mesh whose other faces are known
     to be valid among themselves (an operation's output: only what it made is tested).
 
     vertices : (n, 3) float64;  faces : (m, 3) int64;  fresh : (k,) int64 face ids
+    others : (j,) int64 face ids, none of them fresh: test fresh faces against these only (the
+    fresh faces were tested among themselves already); default every face, fresh ones included
     Returns (number of zero-area faces among fresh, (p, 2) int64 improper pairs with a fresh face).
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
@@ -211,12 +213,19 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
         return 0, np.zeros((0, 2), dtype=np.int64)
     axis = _projection_axes(vertices, faces)
     lo, hi = triangle_boxes(vertices, faces)
-    pairs = octree_pairs(lo[fresh], hi[fresh], lo, hi, LEAF_SIZE, MAX_DEPTH)
-    pairs[:, 0] = fresh[pairs[:, 0]]
-    is_fresh = np.zeros(len(faces), dtype=np.bool_)
-    is_fresh[fresh] = True
-    # a pair of two fresh faces comes out both ways (and a face with itself): keep it once
-    pairs = np.ascontiguousarray(pairs[~is_fresh[pairs[:, 1]] | (pairs[:, 0] < pairs[:, 1])])
+    if others is not None:
+        others = np.asarray(others, dtype=np.int64)
+        pairs = sweep_pairs(lo[fresh], hi[fresh], lo[others], hi[others])
+        pairs[:, 0] = fresh[pairs[:, 0]]
+        pairs[:, 1] = others[pairs[:, 1]]
+        pairs = np.ascontiguousarray(pairs)
+    else:
+        pairs = sweep_pairs(lo[fresh], hi[fresh], lo, hi)
+        pairs[:, 0] = fresh[pairs[:, 0]]
+        is_fresh = np.zeros(len(faces), dtype=np.bool_)
+        is_fresh[fresh] = True
+        # a pair of two fresh faces comes out both ways (and a face with itself): keep it once
+        pairs = np.ascontiguousarray(pairs[~is_fresh[pairs[:, 1]] | (pairs[:, 0] < pairs[:, 1])])
     bad = pairs[_improper_flags(vertices, faces, axis, pairs).view(np.bool_)]
     return int(np.count_nonzero(axis[fresh] < 0)), bad
 

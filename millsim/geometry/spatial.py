@@ -8,6 +8,8 @@ pair comes out exactly once without a set of pairs. Large boxes overlap every ch
 that would leave the fullest child with nearly all of a node's boxes is not made, so a few long
 triangles (stock faces) among many small ones (cut detail) cannot make the work quadratic.
 The engine (`millsim.boolean.candidates`) and the checker (`millsim.geometry.check`) share it.
+For the checker's small per-cut queries (the faces a cut made against its patch) a sweep along
+x (`sweep_pairs`) does the same with less overhead.
 
 Boxes are closed: boxes that only touch (a shared face, edge or corner) do overlap, since
 triangles touching at a point must be tested.
@@ -86,6 +88,19 @@ def octree_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size: int, max_depth: int) -> np.n
         return np.zeros((0, 2), dtype=np.int64)
     return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo.astype(np.float64),
                          box_hi.astype(np.float64), leaf_size, max_depth)
+
+
+def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
+    """(k, 2) int64 pairs (box of A, box of B) whose closed boxes overlap, each pair once, by a
+    sweep along x (both sets sorted by their lower x; each box is tested against the boxes of
+    the other set still open at its lower x). For a few thousand boxes; not validated here.
+
+    lo_a, hi_a : (ma, 3) float64;  lo_b, hi_b : (mb, 3) float64
+    """
+    if len(lo_a) == 0 or len(lo_b) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    return _sweep_pairs(np.ascontiguousarray(lo_a, dtype=np.float64), np.ascontiguousarray(hi_a, dtype=np.float64),
+                        np.ascontiguousarray(lo_b, dtype=np.float64), np.ascontiguousarray(hi_b, dtype=np.float64))
 
 
 def _as_boxes(lo, hi):
@@ -198,6 +213,13 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             if fullest * 10 >= 9 * (len(la) + len(lb)):
                 is_leaf = True
         if is_leaf:
+            # room for every pair of the leaf first (an array reassigned in the loop below
+            # would be reloaded and reference counted at every write)
+            if n_out + len(la) * len(lb) > cap:
+                cap = max(2 * cap, n_out + len(la) * len(lb))
+                grown = np.empty((cap, 2), dtype=np.int64)
+                grown[:n_out] = out[:n_out]
+                out = grown
             for i in range(len(la)):
                 fa = la[i]
                 for j in range(len(lb)):
@@ -213,11 +235,6 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                         corner[k] = max(alo[fa, k], blo[fb, k])
                     if not _owned(corner, lo, hi, root_hi):
                         continue
-                    if n_out == cap:
-                        cap *= 2
-                        grown = np.empty((cap, 2), dtype=np.int64)
-                        grown[:n_out] = out[:n_out]
-                        out = grown
                     out[n_out, 0] = fa
                     out[n_out, 1] = fb
                     n_out += 1
@@ -252,4 +269,62 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             stack_depth.append(depth + 1)
             stack_a.append(sel_a)
             stack_b.append(sel_b)
+    return out[:n_out]
+
+
+@njit
+def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, out, n_out):
+    """Box f against the open boxes of the other set: drops those closed before f's lower x and
+    writes the overlapping pairs into out from row n_out (A's id first; out has room for
+    n_opened more). Returns (open count, n_out)."""
+    x = lo_me[f, 0]
+    kept = 0
+    for k in range(n_opened):
+        g = opened[k]
+        if hi_other[g, 0] < x:
+            continue  # closed before x: it meets no later box
+        opened[kept] = g
+        kept += 1
+        if (lo_me[f, 1] <= hi_other[g, 1] and lo_other[g, 1] <= hi_me[f, 1]
+                and lo_me[f, 2] <= hi_other[g, 2] and lo_other[g, 2] <= hi_me[f, 2]):
+            out[n_out, 0] = f if f_is_a else g
+            out[n_out, 1] = g if f_is_a else f
+            n_out += 1
+    return kept, n_out
+
+
+@njit
+def _sweep_pairs(lo_a, hi_a, lo_b, hi_b):
+    na = lo_a.shape[0]
+    nb = lo_b.shape[0]
+    order_a = np.argsort(lo_a[:, 0], kind="mergesort")
+    order_b = np.argsort(lo_b[:, 0], kind="mergesort")
+    open_a = np.empty(na, dtype=np.int64)
+    open_b = np.empty(nb, dtype=np.int64)
+    n_open_a = 0
+    n_open_b = 0
+    out = np.empty((max(na + nb, 16), 2), dtype=np.int64)
+    n_out = 0
+    i = 0
+    j = 0
+    while i < na or j < nb:
+        # room for every open box first: an array reassigned inside the scan would be reloaded
+        # (and reference counted) at every write, which costs ten times the scan
+        if n_out + max(n_open_a, n_open_b) > out.shape[0]:
+            grown = np.empty((2 * out.shape[0] + max(n_open_a, n_open_b), 2), dtype=np.int64)
+            grown[:n_out] = out[:n_out]
+            out = grown
+        # a box of A goes first on equal lower x: the box of B after it still sees it open
+        if j >= nb or (i < na and lo_a[order_a[i], 0] <= lo_b[order_b[j], 0]):
+            f = order_a[i]
+            i += 1
+            n_open_b, n_out = _scan_open(lo_a, hi_a, f, lo_b, hi_b, open_b, n_open_b, True, out, n_out)
+            open_a[n_open_a] = f
+            n_open_a += 1
+        else:
+            f = order_b[j]
+            j += 1
+            n_open_a, n_out = _scan_open(lo_b, hi_b, f, lo_a, hi_a, open_a, n_open_a, False, out, n_out)
+            open_b[n_open_b] = f
+            n_open_b += 1
     return out[:n_out]
