@@ -149,34 +149,40 @@ def _owned(p, lo, hi, root_hi):
 
 
 @njit
-def _count_in_child(flo, fhi, ids, lo, hi, mid, child):
-    """How many of the faces `ids` meet the given child of the node [lo, hi] split at mid."""
-    cnt = 0
+def _child_bits(flo, fhi, ids, mid, split, counts):
+    """(len(ids),) uint8: bit c set where face ids[i] meets child c of a node split at mid along
+    the axes `split` (a child with a bit on an axis that is not split does not exist); adds to
+    counts[c] the faces that meet child c. The faces all meet the node, so on each split axis a
+    face meets the lower half when it starts at or below mid and the upper half when it ends at
+    or above it."""
+    # children with bit k clear (lower on axis k) and set (upper)
+    lower = (0x55, 0x33, 0x0F)
+    out = np.empty(len(ids), dtype=np.uint8)
     for i in range(len(ids)):
         f = ids[i]
-        inside = True
+        bits = 0xFF
         for k in range(3):
-            if lo[k] < mid[k] < hi[k]:
-                c_lo = mid[k] if (child >> k) & 1 else lo[k]
-                c_hi = hi[k] if (child >> k) & 1 else mid[k]
-                if flo[f, k] > c_hi or fhi[f, k] < c_lo:
-                    inside = False
-                    break
-        if inside:
-            cnt += 1
-    return cnt
+            if not split[k]:
+                bits &= lower[k]
+            else:
+                if flo[f, k] > mid[k]:
+                    bits &= 0xFF ^ lower[k]
+                if fhi[f, k] < mid[k]:
+                    bits &= lower[k]
+        out[i] = bits
+        for child in range(8):
+            counts[child] += (bits >> child) & 1
+    return out
 
 
 @njit
-def _meeting(lo, hi, ids, clo, chi):
-    """The boxes among `ids` that meet the closed box [clo, chi]."""
+def _with_bit(ids, bits, child):
+    """The ids whose bit `child` is set, in order."""
     out = np.empty(len(ids), dtype=np.int64)
     n = 0
     for i in range(len(ids)):
-        f = ids[i]
-        if (lo[f, 0] <= chi[0] and hi[f, 0] >= clo[0] and lo[f, 1] <= chi[1]
-                and hi[f, 1] >= clo[1] and lo[f, 2] <= chi[2] and hi[f, 2] >= clo[2]):
-            out[n] = f
+        if (bits[i] >> child) & 1:
+            out[n] = ids[i]
             n += 1
     return out[:n].copy()
 
@@ -201,15 +207,19 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         if len(la) == 0 or len(lb) == 0:
             continue
         is_leaf = len(la) + len(lb) <= leaf_size or depth >= max_depth
+        mid = 0.5 * (lo + hi)
+        # an axis without room to split (zero or one-ulp extent) keeps one child, so that the
+        # half-open ownership rule still gives every point exactly one cell
+        split = np.empty(3, dtype=np.bool_)
+        for k in range(3):
+            split[k] = lo[k] < mid[k] < hi[k]
+        counts = np.zeros(8, dtype=np.int64)
+        bits_a = _child_bits(alo, ahi, la, mid, split, counts) if not is_leaf else np.zeros(0, dtype=np.uint8)
+        bits_b = _child_bits(blo, bhi, lb, mid, split, counts) if not is_leaf else np.zeros(0, dtype=np.uint8)
         if not is_leaf:
             # large triangles overlap every child: when a split would not separate the node's
             # triangles (the fullest child keeps nearly all of them), it only multiplies work
-            mid = 0.5 * (lo + hi)
-            fullest = 0
-            for child in range(8):
-                cnt = _count_in_child(alo, ahi, la, lo, hi, mid, child) + _count_in_child(blo, bhi, lb, lo, hi, mid, child)
-                if cnt > fullest:
-                    fullest = cnt
+            fullest = counts.max()
             if fullest * 10 >= 9 * (len(la) + len(lb)):
                 is_leaf = True
         if is_leaf:
@@ -239,31 +249,28 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                     out[n_out, 1] = fb
                     n_out += 1
             continue
-        mid = 0.5 * (lo + hi)
         for child in range(8):
-            # an axis without room to split (zero or one-ulp extent) keeps one child, so that
-            # the half-open ownership rule still gives every point exactly one cell
             skip = False
             for k in range(3):
-                if (child >> k) & 1 and not (lo[k] < mid[k] < hi[k]):
+                if (child >> k) & 1 and not split[k]:
                     skip = True
             if skip:
+                continue
+            sel_a = _with_bit(la, bits_a, child)
+            if len(sel_a) == 0:
+                continue
+            sel_b = _with_bit(lb, bits_b, child)
+            if len(sel_b) == 0:
                 continue
             clo = lo.copy()
             chi = hi.copy()
             for k in range(3):
-                if not (lo[k] < mid[k] < hi[k]):
+                if not split[k]:
                     continue
                 if (child >> k) & 1:
                     clo[k] = mid[k]
                 else:
                     chi[k] = mid[k]
-            sel_a = _meeting(alo, ahi, la, clo, chi)
-            if len(sel_a) == 0:
-                continue
-            sel_b = _meeting(blo, bhi, lb, clo, chi)
-            if len(sel_b) == 0:
-                continue
             stack_lo.append(clo)
             stack_hi.append(chi)
             stack_depth.append(depth + 1)

@@ -180,6 +180,25 @@ def first_invalid_cut(name: str, last: int, pickle_path: str):
     return None
 
 
+def cuts_fingerprint(run: Run) -> str:
+    """SHA-256 of what manifold3d is given: each used tool's cutter mesh and every cut's tool,
+    start and end point. manifold3d's side of a data file depends on nothing else, so
+    regenerate.py reuses it while this is unchanged (coincide_1200's takes hours: manifold3d's
+    workpiece grows to millions of triangles there)."""
+    import hashlib
+
+    import numpy as np
+
+    digest = hashlib.sha256()
+    for tool in sorted({r.tool for r in run.records}):
+        plan = run.sim.tool_plan(tool)  # the SweepPlan: the cutter's vertices and faces
+        digest.update(np.ascontiguousarray(plan.vertices, dtype=np.float64).tobytes())
+        digest.update(np.ascontiguousarray(plan.faces, dtype=np.int64).tobytes())
+    for r in run.records:
+        digest.update(np.array([r.tool, *r.start, *r.end], dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
 def manifold_cuts(run: Run):
     """manifold3d applying the run's cuts one by one: hulls of the tool mesh between each cut's
     start and end points (the swept solids millsim built, unnudged).

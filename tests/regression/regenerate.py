@@ -1,12 +1,14 @@
 """Rerun the regression jobs and rewrite their golden data, checked against manifold3d.
 
-    python tests/regression/regenerate.py [NAME ...]     # default: all of golden.JOBS
+    python tests/regression/regenerate.py [NAME ...] [--manifold]    # default: all of golden.JOBS
 
 For each job it runs millsim (checking validity every 100 cuts and that the volume never
 increases), then manifold3d applying the very same cuts one by one, and writes
 tests/data/regression/<NAME>.json with both programs' volumes and triangle counts. If a volume
 differs from manifold3d's by more than 1e-6 of the stock volume, nothing is written for that job
-and the script exits with status 1. A job the engine cannot finish (a CutError, or a workpiece
+and the script exits with status 1. manifold3d's side depends only on the cuts: when the data
+file holds it for the same cuts (the fingerprint of the cutter meshes and every cut's points,
+the same manifold3d version and number of cuts), it is reused; --manifold recomputes it. A job the engine cannot finish (a CutError, or a workpiece
 that fails `millsim.check` at a checkpoint) is written with its failure recorded and the cuts
 before it compared as usual; on a CutError the workpiece and the tool of the failing cut are
 pickled to /tmp/fail_<NAME>.pkl; on an invalid workpiece the job is rerun with a check after every
@@ -27,8 +29,29 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import golden  # noqa: E402
 
 
-def regenerate(name: str) -> bool:
-    """Rerun one job and write its data file; False when it disagrees with manifold3d."""
+def _manifold_side(name, fingerprint, manifold_version, run):
+    """manifold3d's checkpoint volumes and triangle counts, peak and final, from the existing
+    data file when it was made from the very same cuts (fingerprint), the same manifold3d and as
+    many cuts; else None."""
+    try:
+        old = golden.load(name)
+    except (OSError, ValueError):
+        return None
+    side = old.get("manifold3d", {})
+    if (side.get("cuts_fingerprint") != fingerprint or side.get("version") != manifold_version
+            or old.get("cuts") != len(run.records)):
+        return None
+    rows = {row["cut"]: row for row in old["checkpoints"]}
+    if any(cut not in rows for cut, _, _ in run.checkpoints):
+        return None
+    return ({cut: rows[cut]["manifold3d_triangles"] for cut in rows},
+            {cut: rows[cut]["manifold3d_volume"] for cut in rows}, side["triangles_peak"], side["triangles_final"])
+
+
+def regenerate(name: str, rerun_manifold: bool = False) -> bool:
+    """Rerun one job and write its data file; False when it disagrees with manifold3d. The
+    manifold3d side is reused from the existing file when the cuts are the same (see
+    golden.cuts_fingerprint), unless rerun_manifold."""
     from importlib.metadata import version
 
     pickle_path = f"/tmp/fail_{name}.pkl"
@@ -36,7 +59,15 @@ def regenerate(name: str) -> bool:
     with golden.saving_failures(pickle_path):
         run = golden.run_job(name, expect_failure=True)
     seconds = time.perf_counter() - t0
-    mf_triangles, mf_volumes = golden.manifold_cuts(run)
+    fingerprint = golden.cuts_fingerprint(run)
+    reused = None if rerun_manifold else _manifold_side(name, fingerprint, version("manifold3d"), run)
+    if reused is None:
+        mf_triangles, mf_volumes = golden.manifold_cuts(run)
+        mf_at = {cut: mf_triangles[cut - 1] for cut in mf_volumes}
+        mf_peak, mf_final = max(mf_triangles, default=0), (mf_triangles[-1] if mf_triangles else 0)
+    else:
+        mf_at, mf_volumes, mf_peak, mf_final = reused
+        print(f"{name}: manifold3d's side reused from {os.path.relpath(golden.data_path(name))} (same cuts)")
     stock = run.sim.volume_initial
     worst = 0.0
     rows = []
@@ -44,7 +75,7 @@ def regenerate(name: str) -> bool:
         difference = abs(volume - mf_volumes[cut]) / stock
         worst = max(worst, difference)
         rows.append({"cut": cut, "volume": volume, "triangles": triangles,
-                     "manifold3d_volume": mf_volumes[cut], "manifold3d_triangles": mf_triangles[cut - 1]})
+                     "manifold3d_volume": mf_volumes[cut], "manifold3d_triangles": mf_at[cut]})
     failure = None
     if run.failure is not None:
         failure = {"kind": type(run.failure).__name__, "cut": run.failure.cut, "line": run.failure.line,
@@ -57,9 +88,10 @@ def regenerate(name: str) -> bool:
         "triangles_peak": max(run.triangles, default=0),
         "triangles_final": run.triangles[-1] if run.triangles else 0,
         "manifold3d": {"version": version("manifold3d"),
-                       "triangles_peak": max(mf_triangles, default=0),
-                       "triangles_final": mf_triangles[-1] if mf_triangles else 0,
-                       "max_volume_difference_of_stock": worst},
+                       "triangles_peak": mf_peak,
+                       "triangles_final": mf_final,
+                       "max_volume_difference_of_stock": worst,
+                       "cuts_fingerprint": fingerprint},
         "checkpoints": rows,
         "triangles_per_cut": run.triangles,
     }
@@ -94,11 +126,13 @@ def regenerate(name: str) -> bool:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("names", nargs="*", metavar="NAME", help=f"jobs (default: {' '.join(golden.JOBS)})")
+    parser.add_argument("--manifold", action="store_true",
+                        help="apply the cuts with manifold3d again even where the data file has them for the same cuts")
     args = parser.parse_args(argv)
     unknown = [n for n in args.names if n not in golden.JOBS]
     if unknown:
         parser.error(f"unknown job(s) {', '.join(unknown)}; the jobs are {', '.join(golden.JOBS)}")
-    ok = [regenerate(name) for name in (args.names or golden.JOBS)]
+    ok = [regenerate(name, args.manifold) for name in (args.names or golden.JOBS)]
     return 0 if all(ok) else 1
 
 
