@@ -13,3 +13,9 @@ def njit(*args, **kwargs):
     if args and callable(args[0]):
         return numba.njit(**options)(args[0])
     return numba.njit(*args, **options)
+
+
+def inner(function):
+    """`njit` for helpers that only other kernels call: numba then builds no wrapper that would
+    let Python call them, about a third of their compile time."""
+    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True)

@@ -14,6 +14,11 @@ remove them, keeping the mesh a closed, oriented 2-manifold:
     neighbour; refused when either would turn over.
 Where solids touch only at an edge or a point the link condition fails and the coincident
 vertices stay duplicated, as in Manifold.
+
+`cleanup` runs the edits compiled (cleanup_kernels.py); `cleanup_reference` is the same algorithm
+in plain Python, the slow reference the tests compare it with face for face. Both take a vertex's
+faces in ascending id order wherever that order decides which edit comes first or which new face
+gets which id.
 """
 import math
 
@@ -22,6 +27,8 @@ import numpy as np
 from millsim.geometry.mesh import Mesh
 from millsim.geometry.predicates import orient2d
 from millsim.jit import njit
+from millsim.boolean.cleanup_kernels import CLEANED, NOTHING_TO_DO, OVERFLOW, cleanup_kernel
+from millsim.boolean.cleanup_kernels import is_degenerate as _is_degenerate
 from millsim.boolean.topology import half_edge_status, vertex_faces
 
 # Degeneracy threshold relative to the largest coordinate magnitude (2**-40 ~ 9e-13): a crossing
@@ -119,7 +126,7 @@ class _Surface:
         self.alive[f] = False
 
     def faces_on_edge(self, a, b):
-        return [f for f in self.incident(a) if b in self.face(f)]
+        return [f for f in sorted(self.incident(a)) if b in self.face(f)]
 
     def neighbours(self, v):
         out = set()
@@ -200,7 +207,8 @@ def _try_collapse(S, V, a, b, slack):
     opp = {_opposite(S.face(f), a, b) for f in on_edge}
     if len(opp) != 2 or S.neighbours(a) & S.neighbours(b) != opp:
         return False
-    moved = [f for f in S.incident(b) if f not in on_edge]
+    # ascending ids: the re-made faces get their new ids in this order
+    moved = [f for f in sorted(S.incident(b)) if f not in on_edge]
     for f in moved:
         old = S.face(f)
         new = tuple(a if x == b else x for x in old)
@@ -296,7 +304,7 @@ def _try_unfold(S, f, g):
         return False
     S.remove(f)
     S.remove(g)
-    for h in list(S.incident(hi)):
+    for h in sorted(S.incident(hi)):  # ascending ids, as in _try_collapse
         tri = tuple(lo if x == hi else x for x in S.face(h))
         S.remove(h)
         S.add(tri)
@@ -321,26 +329,6 @@ def _degenerate_pass(S, V, slack, work):
         if not changed or not work:
             break
     return [f for f in work if S.alive[f] and S.height(S.face(f)) <= slack]
-
-
-@njit
-def _is_degenerate(V, F, f, slack):
-    """degenerate_mask for one face (the same formula: height over the longest edge, or the
-    longest edge, within slack)."""
-    longest = 0.0
-    for k in range(3):
-        a = F[f, k]
-        b = F[f, (k + 1) % 3]
-        d = math.sqrt((V[b, 0] - V[a, 0]) ** 2 + (V[b, 1] - V[a, 1]) ** 2 + (V[b, 2] - V[a, 2]) ** 2)
-        if d > longest:
-            longest = d
-    if longest <= slack:
-        return True
-    p, q, r = F[f, 0], F[f, 1], F[f, 2]
-    ux, uy, uz = V[q, 0] - V[p, 0], V[q, 1] - V[p, 1], V[q, 2] - V[p, 2]
-    wx, wy, wz = V[r, 0] - V[p, 0], V[r, 1] - V[p, 1], V[r, 2] - V[p, 2]
-    cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
-    return math.sqrt(cx * cx + cy * cy + cz * cz) / longest <= slack
 
 
 @njit
@@ -402,7 +390,35 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_ver
 
     frozen : vertex ids on the open boundary of a patch (the milling fast path): their other
     faces are not in view, so no collapse touches them and no flip joins two of them.
+
+    The edits run compiled (cleanup_kernels); the result is cleanup_reference's, face for face.
     """
+    if len(mesh.faces) == 0:
+        return mesh
+    V = mesh.vertices
+    slack = slack_of(V)
+    frozen_mask = np.zeros(len(V), dtype=np.bool_)
+    if frozen is not None:
+        ids = np.asarray(frozen if isinstance(frozen, np.ndarray) else list(frozen), dtype=np.int64).reshape(-1)
+        frozen_mask[ids[(ids >= 0) & (ids < len(V))]] = True
+    capacity = 2 * len(mesh.faces) + 64  # an edit adds about two faces; a cut makes far fewer edits
+    while True:
+        status, faces, n_left = cleanup_kernel(V, mesh.faces, np.int64(first_new_vertex), frozen_mask, slack,
+                                               np.int64(MAX_ROUNDS), np.int64(capacity))
+        if status != OVERFLOW:
+            break
+        capacity *= 4
+    if status == NOTHING_TO_DO:
+        return mesh
+    if status != CLEANED:  # a face repeats a corner: the kernels assume none does
+        return cleanup_reference(mesh, resolve_pinches, frozen, first_new_vertex)
+    return _finish(V, faces, n_left > 0, frozen, resolve_pinches, slack, cleanup)
+
+
+def cleanup_reference(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_vertex: int = 0) -> Mesh:
+    """`cleanup` in Python, the slow and plain reference for the compiled path (same arguments,
+    same result). Where the order of a vertex's faces decides which edit comes first or which
+    new face gets which id, they are taken in ascending id order."""
     if len(mesh.faces) == 0:
         return mesh
     V = mesh.vertices
@@ -428,21 +444,28 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_ver
             break
         fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and S.height(S.face(f)) <= slack]
         work = _degenerate_pass(S, V, slack, work + fresh)
+    return _finish(V, S.to_array(), bool(work), frozen, resolve_pinches, slack, cleanup_reference)
+
+
+def _finish(V, faces, left, frozen, resolve_pinches, slack, again):
+    """The cleaned Mesh from the faces left, (k, 3) int64; where degenerate faces are `left`
+    and resolve_pinches, the pinches split and the result cleaned once more by `again`."""
     if frozen is not None:
         # ids stay (the caller maps them back into the workpiece); vertex copies are appended
-        result = Mesh(V, S.to_array())
-        if work and resolve_pinches:
-            pinched = split_pinches(result.vertices, result.faces, slack, S.frozen, compact=False)
+        result = Mesh(V, faces)
+        if left and resolve_pinches:
+            frozen = frozenset(int(v) for v in frozen)
+            pinched = split_pinches(result.vertices, result.faces, slack, frozen, compact=False)
             if pinched is not None:
-                return cleanup(pinched, resolve_pinches=False, frozen=S.frozen)
+                return again(pinched, resolve_pinches=False, frozen=frozen)
         return result
-    result = Mesh(V, S.to_array()).compact()
-    if work and resolve_pinches:
+    result = Mesh(V, faces).compact()
+    if left and resolve_pinches:
         # What is left are needles whose collapse would pinch the surface: solids that touch
         # along an edge or at a point. Merge them anyway, then split the pinch into manifold fans.
         pinched = split_pinches(result.vertices, result.faces, slack)
         if pinched is not None:
-            return cleanup(pinched, resolve_pinches=False)
+            return again(pinched, resolve_pinches=False)
     return result
 
 

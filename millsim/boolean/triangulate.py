@@ -11,7 +11,7 @@ never overlap: at worst they have zero area, which the cleanup stage removes.
 """
 import numpy as np
 
-from millsim.jit import njit
+from millsim.jit import inner, njit
 
 # Orientations whose magnitude is below this fraction of (scale * edge lengths) are ties in the
 # limit geometry: crossing points are rounded by about 2**-52 of the coordinate magnitude.
@@ -373,7 +373,7 @@ def _clip_one(P, DE, DT, scale, poly, row_id, taken, out, m0):
     return m + 1 - m0, 0
 
 
-@njit
+@inner
 def _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz):
     """Row r becomes vertex vid at the mean of the rows `ring` (position and motions, summed in
     order as numpy's mean does), and xyz its 3-D position, the mean of theirs."""
@@ -397,7 +397,7 @@ def _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz):
     row_id[r] = vid
 
 
-@njit
+@inner
 def _steiner_fan(P, DE, DT, scale, poly, row_id, taken, out, m, r, vid, X, xyz):
     """The slow path of `ear_clip` when no ear is left: a fan from a new vertex (row r, id vid),
     placed where the fan is valid in the perturbed plane: the mean of the corners, else of the

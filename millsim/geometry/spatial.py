@@ -17,7 +17,7 @@ triangles touching at a point must be tested.
 import numpy as np
 
 from millsim.errors import InputError
-from millsim.jit import njit
+from millsim.jit import inner, njit
 
 LEAF_SIZE = 48
 MAX_DEPTH = 10
@@ -137,7 +137,7 @@ def face_boxes(vertices: np.ndarray, faces: np.ndarray):
     return lo, hi
 
 
-@njit
+@inner
 def _owned(p, lo, hi, root_hi):
     # A point belongs to the half-open cell [lo, hi), closed at the root's upper faces.
     for k in range(3):
@@ -148,7 +148,7 @@ def _owned(p, lo, hi, root_hi):
     return True
 
 
-@njit
+@inner
 def _child_bits(flo, fhi, ids, mid, split, counts):
     """(len(ids),) uint8: bit c set where face ids[i] meets child c of a node split at mid along
     the axes `split` (a child with a bit on an axis that is not split does not exist); adds to
@@ -175,7 +175,7 @@ def _child_bits(flo, fhi, ids, mid, split, counts):
     return out
 
 
-@njit
+@inner
 def _with_bit(ids, bits, child):
     """The ids whose bit `child` is set, in order."""
     out = np.empty(len(ids), dtype=np.int64)
@@ -279,7 +279,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     return out[:n_out]
 
 
-@njit
+@inner
 def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, out, n_out):
     """Box f against the open boxes of the other set: drops those closed before f's lower x and
     writes the overlapping pairs into out from row n_out (A's id first; out has room for
