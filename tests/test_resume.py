@@ -29,15 +29,20 @@ output:
 """
 
 
+#: Raster rows: enough cuts that a run is still going when the test has seen its checkpoints
+#: and waited its random moment (a cut takes a few milliseconds).
+ROWS = 12
+
+
 def program() -> str:
-    """A raster of four rows of six collinear pieces at Z-1, and a quarter arc away from it."""
+    """A raster of ROWS rows of six collinear pieces at Z-1, and a quarter arc away from it."""
     lines = ["G21 G90", "G0 Z5", "G0 X4 Y5", "G1 Z-1 F300"]
-    for row in range(4):
+    for row in range(ROWS):
         xs = [4 + 5 * i for i in range(1, 7)]
         for x in xs if row % 2 == 0 else xs[::-1][1:] + [4]:
             lines.append(f"G1 X{x}")
-        if row < 3:
-            lines.append(f"G1 Y{5 + 6 * (row + 1)}")
+        if row < ROWS - 1:
+            lines.append(f"G1 Y{5 + 2 * (row + 1)}")
     lines += ["G0 Z5", "G0 X26 Y27", "G1 Z-0.5", "G2 X28 Y29 I2 J0", "G0 Z5", "M30"]
     return "\n".join(lines) + "\n"
 
@@ -95,7 +100,7 @@ def reference(tmp_path_factory):
     out = folder / "out"
     assert not (out / "checkpoint.npz").exists()     # removed once the outputs are complete
     rows = stats_without_ms(out)
-    assert len(rows) - 1 == 42
+    assert len(rows) - 1 == 7 * ROWS + 14
     return (out / "final.ply").read_bytes(), rows
 
 
@@ -114,7 +119,7 @@ def test_sigkill_at_checkpoints_and_random_points_then_resume(tmp_path, referenc
     rng = random.Random(5)
     # right after the run's 2nd checkpoint (cut 10) is in place; then at random moments after the
     # resumed runs' 1st (cut 15) and 2nd (cut 25) checkpoints
-    for count, delay in ((2, 0.0), (1, rng.uniform(0.0, 0.25)), (2, rng.uniform(0.0, 0.25))):
+    for count, delay in ((2, 0.0), (1, rng.uniform(0.0, 0.05)), (2, rng.uniform(0.0, 0.05))):
         extra = ("--resume",) if ckpt.exists() else ()
         process = subprocess.Popen(command(job, *extra), stdout=subprocess.DEVNULL,
                                    stderr=subprocess.DEVNULL)
