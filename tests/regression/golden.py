@@ -199,9 +199,22 @@ def cuts_fingerprint(run: Run) -> str:
     return digest.hexdigest()
 
 
-def manifold_cuts(run: Run):
+#: Jobs whose manifold3d oracle cannot run cut by cut: (Manifold tolerance in mm or None, cuts
+#: between evaluations). On coincide_1200's repeated coincident passes manifold3d's workpiece,
+#: evaluated after every cut, grows without end (1.24 M triangles at cut 700, 10.7 M at cut 740;
+#: over 10 GB and an hour before cut 800; 459 K at cut 700 even with a 1e-6 mm tolerance).
+#: Evaluated at the checkpoints only (its CSG tree then subtracts each 100 sweeps at once) it runs
+#: the whole job in seconds: the volumes are those of the same cuts, the triangle counts
+#: manifold3d's at the checkpoints.
+MANIFOLD_SETTINGS = {"coincide_1200": (None, CHECK_EVERY)}
+
+
+def manifold_cuts(run: Run, tolerance: float | None = None, evaluate_every: int = 1):
     """manifold3d applying the run's cuts one by one: hulls of the tool mesh between each cut's
-    start and end points (the swept solids millsim built, unnudged).
+    start and end points (the swept solids millsim built, unnudged); with `tolerance`, the stock
+    is given that Manifold tolerance (which its Boolean results inherit); the result is
+    evaluated after every `evaluate_every` cuts and at the checkpoints (the triangle counts of
+    the cuts between repeat the last evaluated one).
 
     Returns (triangles : (cuts,) ints, volumes : {cut: volume} at the run's checkpoints).
     """
@@ -214,13 +227,18 @@ def manifold_cuts(run: Run):
 
     wanted = {cut for cut, _, _ in run.checkpoints}
     stock = to_manifold(run.sim.job.stock.build())
+    if tolerance is not None:
+        stock = stock.set_tolerance(tolerance)
     triangles, volumes = [], {}
     for record in run.records:
         if record.start != record.end:
             solid = run.sim.tool_plan(record.tool).sweep(np.array(record.start), np.array(record.end))
             if solid is not None:
                 stock = stock - to_manifold(solid)
-        triangles.append(stock.num_tri())
+        if record.index % evaluate_every == 0 or record.index in wanted or not triangles:
+            triangles.append(stock.num_tri())
+        else:
+            triangles.append(triangles[-1])
         if record.index in wanted:
             volumes[record.index] = stock.volume()
     return triangles, volumes

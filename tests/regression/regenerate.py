@@ -29,17 +29,17 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import golden  # noqa: E402
 
 
-def _manifold_side(name, fingerprint, manifold_version, run):
+def _manifold_side(name, fingerprint, manifold_version, tolerance, run):
     """manifold3d's checkpoint volumes and triangle counts, peak and final, from the existing
-    data file when it was made from the very same cuts (fingerprint), the same manifold3d and as
-    many cuts; else None."""
+    data file when it was made from the very same cuts (fingerprint), the same manifold3d and
+    tolerance and as many cuts; else None."""
     try:
         old = golden.load(name)
     except (OSError, ValueError):
         return None
     side = old.get("manifold3d", {})
     if (side.get("cuts_fingerprint") != fingerprint or side.get("version") != manifold_version
-            or old.get("cuts") != len(run.records)):
+            or side.get("tolerance") != tolerance or old.get("cuts") != len(run.records)):
         return None
     rows = {row["cut"]: row for row in old["checkpoints"]}
     if any(cut not in rows for cut, _, _ in run.checkpoints):
@@ -60,9 +60,10 @@ def regenerate(name: str, rerun_manifold: bool = False) -> bool:
         run = golden.run_job(name, expect_failure=True)
     seconds = time.perf_counter() - t0
     fingerprint = golden.cuts_fingerprint(run)
-    reused = None if rerun_manifold else _manifold_side(name, fingerprint, version("manifold3d"), run)
+    tolerance, every = golden.MANIFOLD_SETTINGS.get(name, (None, 1))
+    reused = None if rerun_manifold else _manifold_side(name, fingerprint, version("manifold3d"), tolerance, run)
     if reused is None:
-        mf_triangles, mf_volumes = golden.manifold_cuts(run)
+        mf_triangles, mf_volumes = golden.manifold_cuts(run, tolerance, every)
         mf_at = {cut: mf_triangles[cut - 1] for cut in mf_volumes}
         mf_peak, mf_final = max(mf_triangles, default=0), (mf_triangles[-1] if mf_triangles else 0)
     else:
@@ -91,7 +92,9 @@ def regenerate(name: str, rerun_manifold: bool = False) -> bool:
                        "triangles_peak": mf_peak,
                        "triangles_final": mf_final,
                        "max_volume_difference_of_stock": worst,
-                       "cuts_fingerprint": fingerprint},
+                       "cuts_fingerprint": fingerprint,
+                       "tolerance": tolerance,
+                       "evaluated_every": every},
         "checkpoints": rows,
         "triangles_per_cut": run.triangles,
     }

@@ -34,10 +34,7 @@ from millsim.sim import CutError
 #: test expects a CutError or an invalid workpiece at a checkpoint (and still checks every cut
 #: before it against the golden data); once the engine is fixed it fails (strict) until the
 #: golden data are regenerated.
-KNOWN_FAILURES: dict[str, str] = {
-    "coincide_1200": "CutError at cut 741 (line 789): self-intersecting face pairs among the faces "
-                     "the cut made with the tool shrunk and grown, and in the 10 nudged attempts",
-}
+KNOWN_FAILURES: dict[str, str] = {}
 
 
 def _params():
