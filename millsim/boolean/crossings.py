@@ -11,7 +11,7 @@ import numpy as np
 
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion,
-                                        orient3d_sos, orient3d_sos_rows)
+                                        orient3d_sos_rows)
 from millsim.jit import njit
 
 

@@ -59,7 +59,7 @@ def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vb
     tri = np.ascontiguousarray(faces_other[cr.face[crossing]], dtype=np.int64)
     # the perturbed points: B's face (3) or B's vertex (1)
     inside = _behind(np.ascontiguousarray(vertices_other), tri, np.ascontiguousarray(vertices), ends,
-                     1 if side == 1 else 3, centre, float(s))
+                     1 if side == 1 else 3, centre, int(s))  # an int, as everywhere: one specialization
     gid = ends + vbase
     order = np.argsort(gid, kind="stable")
     gid, inside = gid[order], inside[order]

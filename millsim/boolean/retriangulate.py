@@ -15,7 +15,7 @@ import numpy as np
 from millsim import arrays
 
 from millsim.errors import BooleanError
-from millsim.jit import njit
+from millsim.jit import inner, njit
 from millsim.boolean.order import order_on_edge
 from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast,
                                          new_edge_registry)
@@ -377,6 +377,18 @@ def _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase
     return pieces
 
 
+@inner
+def _insertion_sort(a, lo, hi):
+    """Sort a[lo:hi] in place (a face's few plane rows; numba's np.sort costs a second to compile)."""
+    for i in range(lo + 1, hi):
+        x = a[i]
+        j = i - 1
+        while j >= lo and a[j] > x:
+            a[j + 1] = a[j]
+            j -= 1
+        a[j + 1] = x
+
+
 @njit
 def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq_keys, seq_start, seq_items,
                  cross_base, n_cross):
@@ -475,7 +487,7 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
         for t in range(n_pts):
             row_gid[n_rows] = cross_base + points[t]
             n_rows += 1
-        row_gid[row0:n_rows] = np.sort(row_gid[row0:n_rows])
+        _insertion_sort(row_gid, row0, n_rows)
         plane_start[i + 1] = n_rows
         if status[i] == 0:
             used = np.zeros(nb, dtype=np.bool_)

@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from millsim.geometry.predicates import orient2d
-from millsim.jit import njit
+from millsim.jit import inner, njit
 
 
 def simplify(V: np.ndarray, F: np.ndarray, candidates, tol: float, frozen=frozenset()) -> np.ndarray:
@@ -270,7 +270,7 @@ def _clip_side(V, v, ring, n, closed):
 MAX_RING = 48  # vertices with more faces than this are left alone
 
 
-@njit
+@inner
 def _fan_normal_k(V, v, ring, lo, hi, closed):
     """Unit area-weighted normal of the fan v-ring[lo..hi] (closed: all of ring), or zeros."""
     n0 = 0.0
@@ -301,7 +301,7 @@ def _fan_normal_k(V, v, ring, lo, hi, closed):
     return out
 
 
-@njit
+@inner
 def _deviation_k(V, v, ids, n):
     d = 0.0
     for x in ids:
@@ -311,7 +311,7 @@ def _deviation_k(V, v, ids, n):
     return d
 
 
-@njit
+@inner
 def _clip_k(V, v, poly, n, closed, out, n_out):
     """Ear-clip `poly` in the projection along n (see _clip_side); appends triangles to out
     from row n_out. Returns the new row count, or -1."""

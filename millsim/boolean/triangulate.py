@@ -234,7 +234,7 @@ def bridge_holes(outer, holes, plane: PerturbedPlane):
 
 # ------------------------------------------------------------------ compiled fast path
 
-@njit
+@inner
 def _orient_rows(P, DE, DT, scale, a, b, c):
     """PerturbedPlane.orient on row indices (the same rule, compiled)."""
     ux = P[b, 0] - P[a, 0]

@@ -33,7 +33,7 @@ import numpy as np
 MIN_MAGNITUDE = 2.0 ** -200
 MAX_MAGNITUDE = 2.0 ** 200
 
-from millsim.jit import njit
+from millsim.jit import inner, njit
 
 EPS = 2.0 ** -53
 SPLITTER = 2.0 ** 27 + 1.0
@@ -135,7 +135,7 @@ def _expansion_sum(e, elen, f, flen, h):
     return hi
 
 
-@njit
+@inner
 def _scale_expansion(e, elen, b, h):
     """h = b * e (Shewchuk's scale_expansion_zeroelim). Returns the length of h."""
     if elen == 0 or b == 0.0:
@@ -172,7 +172,7 @@ def _expansion_sign(e, elen):
     return 0
 
 
-@njit
+@inner
 def _minor_expansion(px, py, qx, qy, out, scratch):
     """out = px*qy - py*qx exactly; returns its length (<= 4). scratch: 4 doubles."""
     a1, a0 = _two_product(px, qy)
@@ -189,7 +189,7 @@ def _minor_expansion(px, py, qx, qy, out, scratch):
 DET3_SCRATCH = 64
 
 
-@njit
+@inner
 def _det3_expansion(px, py, pz, qx, qy, qz, rx, ry, rz, out, scratch):
     """out = det[p; q; r] = p . (q x r) exactly; returns its length (<= 24).
     scratch: DET3_SCRATCH doubles (the expansion arithmetic allocates nothing)."""
@@ -215,13 +215,13 @@ def _det3_expansion(px, py, pz, qx, qy, qz, rx, ry, rz, out, scratch):
     return n
 
 
-@njit
+@inner
 def _det3_rows_expansion(p, q, r, out, scratch):
     """out = det[p; q; r] for (3,) rows; see `_det3_expansion`."""
     return _det3_expansion(p[0], p[1], p[2], q[0], q[1], q[2], r[0], r[1], r[2], out, scratch)
 
 
-@njit
+@inner
 def _negate(e, n):
     for i in range(n):
         e[i] = -e[i]
@@ -342,7 +342,7 @@ def orient2d(ax, ay, bx, by, cx, cy):
     return _cross_diff_sign(bx, ax, cy, ay, by, ay, cx, ax)
 
 
-@njit
+@inner
 def _cross_diff_sign(p1, p0, q1, q0, r1, r0, s1, s0):
     """Exact sign of (p1 - p0) * (q1 - q0) - (r1 - r0) * (s1 - s0), all doubles."""
     e = np.empty(32)
@@ -368,14 +368,14 @@ def _cross_diff_sign(p1, p0, q1, q0, r1, r0, s1, s0):
     return _expansion_sign(e, n)
 
 
-@njit
+@inner
 def _cross_component_sign(u1, u0, v1, v0, i, j):
     """Exact sign of ((u1 - u0) x (v1 - v0)) component k, where (i, j) are the two other axes
     in cyclic order: component = (u1-u0)_i (v1-v0)_j - (u1-u0)_j (v1-v0)_i."""
     return _cross_diff_sign(u1[i], u0[i], v1[j], v0[j], u1[j], u0[j], v1[i], v0[i])
 
 
-@njit
+@inner
 def _lex_sign_of_cross(u1, u0, v1, v0):
     """Sign of ((u1 - u0) x (v1 - v0)) . (1, eta, eta^2) for infinitesimal eta."""
     s = _cross_component_sign(u1, u0, v1, v0, 1, 2)

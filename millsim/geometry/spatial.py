@@ -99,8 +99,12 @@ def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
     """
     if len(lo_a) == 0 or len(lo_b) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return _sweep_pairs(np.ascontiguousarray(lo_a, dtype=np.float64), np.ascontiguousarray(hi_a, dtype=np.float64),
-                        np.ascontiguousarray(lo_b, dtype=np.float64), np.ascontiguousarray(hi_b, dtype=np.float64))
+    lo_a = np.ascontiguousarray(lo_a, dtype=np.float64)
+    lo_b = np.ascontiguousarray(lo_b, dtype=np.float64)
+    # sorted here: numba's own argsort would add seconds to the first run's compile time
+    return _sweep_pairs(lo_a, np.ascontiguousarray(hi_a, dtype=np.float64), lo_b,
+                        np.ascontiguousarray(hi_b, dtype=np.float64), np.argsort(lo_a[:, 0], kind="stable"),
+                        np.argsort(lo_b[:, 0], kind="stable"))
 
 
 def _as_boxes(lo, hi):
@@ -301,11 +305,10 @@ def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, ou
 
 
 @njit
-def _sweep_pairs(lo_a, hi_a, lo_b, hi_b):
+def _sweep_pairs(lo_a, hi_a, lo_b, hi_b, order_a, order_b):
+    """sweep_pairs with the boxes' orders by lower x given."""
     na = lo_a.shape[0]
     nb = lo_b.shape[0]
-    order_a = np.argsort(lo_a[:, 0], kind="mergesort")
-    order_b = np.argsort(lo_b[:, 0], kind="mergesort")
     open_a = np.empty(na, dtype=np.int64)
     open_b = np.empty(nb, dtype=np.int64)
     n_open_a = 0
