@@ -25,7 +25,10 @@ from millsim.geometry.mesh import Mesh
 
 
 MILLING_GROWTH = -1
-PATCH_MARGIN = 1.0  # in grid cells
+#: How far beyond the sweep's box the patch reaches, in grid cells (about the cutter's radius): the
+#: cleanup and growth control keep the patch's open boundary fixed and the faces they make are
+#: checked against the workpiece outside the patch, so a narrow margin only has to give them room.
+PATCH_MARGIN = 0.25
 #: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
 #: rounded to a valid patch with either perturbation sign; None is the sweep as given.
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
