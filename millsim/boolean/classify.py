@@ -86,7 +86,8 @@ def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
     clash = np.flatnonzero(first_label[seed_root] != seed_label)
     if len(clash):
         raise BooleanError(f"labels contradict in the part of vertex {int(seed_gid[clash[0]])}")
-    comp = dict(zip(arrays.unique(seed_root).tolist(), first_label[arrays.unique(seed_root)].tolist()))
+    seeded = arrays.unique(seed_root)
+    comp = dict(zip(seeded.tolist(), first_label[seeded].tolist()))
 
     def root_label(r):
         lab = comp.get(r)
@@ -129,7 +130,7 @@ def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
     a, b = gid, gid[following]
     span = np.int64(max(int(gid.max()) + 1, 1))
     side_key = np.minimum(a, b) * span + np.maximum(a, b)
-    curves = np.array(sorted(pieces.curve_edges), dtype=np.int64).reshape(-1, 2)
+    curves = pieces.curves
     on_curve = np.flatnonzero(arrays.member(side_key, curves[:, 0] * span + curves[:, 1]))
     face = pieces.face_of[piece_of[on_curve]]
     order = np.lexsort((piece_of[on_curve], side_key[on_curve], face))

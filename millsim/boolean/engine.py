@@ -44,15 +44,15 @@ def perturbation_motion(va, vb, cr, centre, s):
     return d_eps, d_tau
 
 
-def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, seqs, vbase, centre, s):
+def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, sequences, vbase, centre, s):
     """Inside (1) / outside (0) label of each endpoint of a crossed edge, from the face that edge
     crosses first as seen from the endpoint: (global ids (k,), labels (k,) int8), one row per
-    vertex."""
-    keys = np.array(sorted(seqs), dtype=np.int64)
+    vertex. sequences : the crossed edges (Pieces.sequences)."""
+    keys, start, items = sequences
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int8)
-    first = np.array([seqs[int(k)][0] for k in keys], dtype=np.int64)
-    last = np.array([seqs[int(k)][-1] for k in keys], dtype=np.int64)
+    first = items[start[:-1]]
+    last = items[start[1:] - 1]
     lo, hi = et.ends(keys)
     ends = np.concatenate([lo, hi]).astype(np.int64)
     crossing = np.concatenate([first, last])
@@ -87,11 +87,11 @@ def _behind(VO, tri, V, points, nb, centre, s):
     return out
 
 
-def _uncrossed_edges(faces, hit, keys, seqs, base):
-    """(k, 2) global ids of the edges of the hit faces that no curve crosses."""
+def _uncrossed_edges(faces, hit, keys, crossed, base):
+    """(k, 2) global ids of the edges of the hit faces that no curve crosses (crossed: the
+    sorted keys of the crossed ones)."""
     if len(hit) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    crossed = np.array(sorted(seqs), dtype=np.int64)
     out = []
     for i in range(3):
         free = ~arrays.member(keys.face_edge(hit, i), crossed, pool_sorted=True)
@@ -181,17 +181,17 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     hit_a, hit_b = pieces_a.hit, pieces_b.hit
     if len(steiner):
         points = np.concatenate([points, steiner])
-    lab_a = _vertex_labels(0, ea, va, fb, vb, cr, seq_a, 0, centre, s)
-    lab_b = _vertex_labels(1, eb, vb, fa, va, cr, seq_b, na, centre, s)
+    lab_a = _vertex_labels(0, ea, va, fb, vb, cr, pieces_a.sequences, 0, centre, s)
+    lab_b = _vertex_labels(1, eb, vb, fa, va, cr, pieces_b.sequences, na, centre, s)
     if b_inside_a is None:
         b_query = lambda vid: classify_stage.point_in_solid(points[vid], True, va, fa, centre, s)
     else:
         b_query = lambda vid: b_inside_a(points[vid])
     face_in_a, piece_in_a = classify_stage.label_parts(
-        fa, 0, na, hit_a, _uncrossed_edges(fa, hit_a, ea, seq_a, 0), lab_a, pieces_a,
+        fa, 0, na, hit_a, _uncrossed_edges(fa, hit_a, ea, pieces_a.sequences[0], 0), lab_a, pieces_a,
         lambda vid: classify_stage.point_in_solid(points[vid], False, vb, fb, centre, s))
     face_in_b, piece_in_b = classify_stage.label_parts(
-        fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, seq_b, na), lab_b, pieces_b,
+        fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, pieces_b.sequences[0], na), lab_b, pieces_b,
         b_query)
     tris_a = np.concatenate([fa[face_in_a >= 0], new_a])
     in_a = np.concatenate([face_in_a[face_in_a >= 0], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])

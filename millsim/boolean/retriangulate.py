@@ -98,10 +98,24 @@ def subdivide_reference(side, vertices, faces, et, vbase, cr, cross_base, seqs, 
     return hit_list, all_pieces, _curve_edges(cr.seg, cross_base)
 
 
+def _curve_ends(seg, cross_base):
+    """(s, 2) int64 the curve segments' global ids, each row ascending."""
+    return np.sort(np.asarray(seg, dtype=np.int64).reshape(-1, 2) + cross_base, axis=1)
+
+
 def _curve_edges(seg, cross_base):
     """The curve segments as a set of (i, j), i < j, global ids."""
-    ends = np.sort(np.asarray(seg, dtype=np.int64).reshape(-1, 2) + cross_base, axis=1)
-    return set(map(tuple, ends.tolist()))
+    return set(map(tuple, _curve_ends(seg, cross_base).tolist()))
+
+
+def flat_sequences(seqs):
+    """edge_sequences' dict as arrays: sorted edge keys (E,) and each edge's crossings
+    items[start[e]:start[e + 1]] in order."""
+    keys = np.array(sorted(seqs), dtype=np.int64)
+    lists = [seqs[int(k)] for k in keys]
+    start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
+    items = np.array([c for x in lists for c in x], dtype=np.int64)
+    return keys, start, items
 
 
 def _face_pieces(side, f, row, seg_ids, et, vbase, cr, cross_base, seqs, point_xyz, motion, projection):
@@ -245,10 +259,12 @@ class Pieces:
     scale      : (h,) float64 per face (PerturbedPlane.scale)
     start      : (k + 1,) int64 piece j's polygon is rows[start[j]:start[j + 1]] (plane rows)
     face_of    : (k,) int64 index into `faces` of each piece
-    curve_edges: set of (i, j), i < j, global ids of the curve segments
+    curves     : (s, 2) int64 global ids of the curve segments' ends, each row ascending
+    sequences  : flat_sequences of this mesh's crossed edges (keys, start, items)
     """
 
-    def __init__(self, hit, faces, row_gid, plane_start, P, DE, DT, scale, start, rows, face_of, curve_edges):
+    def __init__(self, hit, faces, row_gid, plane_start, P, DE, DT, scale, start, rows, face_of, curves,
+                 sequences):
         self.hit = hit
         self.faces = faces
         self.row_gid = row_gid
@@ -258,8 +274,14 @@ class Pieces:
         self.start = start
         self.rows = rows
         self.face_of = face_of
-        self.curve_edges = curve_edges
+        self.curves = curves
+        self.sequences = sequences
         self._planes = {}
+
+    @property
+    def curve_edges(self):
+        """The curve segments as a set of (i, j), i < j (subdivide_reference's form)."""
+        return set(map(tuple, self.curves.tolist()))
 
     def __len__(self):
         return len(self.face_of)
@@ -299,15 +321,13 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
     order = np.argsort(first_seg, kind="stable")
     face_list = seg_face[first_seg[order]] if len(first_seg) else np.zeros(0, dtype=np.int64)
     counts = np.bincount(np.searchsorted(hit, seg_face), minlength=len(hit))  # per sorted face
-    sorted_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     rank = np.searchsorted(hit, face_list)
     seg_start = np.concatenate([[0], np.cumsum(counts[rank])]).astype(np.int64)
-    seg_items = np.concatenate([by_face[sorted_start[r]:sorted_start[r + 1]] for r in rank]) \
-        if len(rank) else np.zeros(0, dtype=np.int64)
-    keys = np.array(sorted(seqs), dtype=np.int64)
-    lists = [seqs[int(k)] for k in keys]
-    seq_start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
-    seq_items = np.array([c for x in lists for c in x], dtype=np.int64)
+    # segments grouped by their face's place in face_list, ascending within a face
+    place = np.empty(len(hit), dtype=np.int64)
+    place[rank] = np.arange(len(rank))
+    seg_items = np.argsort(place[np.searchsorted(hit, seg_face)], kind="stable").astype(np.int64)
+    keys, seq_start, seq_items = sequences = flat_sequences(seqs)
     n_cross = len(cr.point)
     status, info, row_gid, plane_start, rows, piece_start, piece_face = _trace_faces(
         np.ascontiguousarray(faces, dtype=np.int64), np.int64(vbase), np.int64(et.n), face_list,
@@ -329,7 +349,7 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
     P, DE, DT = planes
     scale = np.maximum(scales.astype(np.float64), 1e-300)
     pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, scale, piece_start, rows, piece_face,
-                    _curve_edges(cr.seg, cross_base))
+                    _curve_ends(cr.seg, cross_base), sequences)
     loops = np.flatnonzero(status == 1)
     if len(loops):
         pieces = _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase, cr, cross_base, seqs,
