@@ -4,7 +4,7 @@ fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of
 """
 import numba
 
-NUMBA_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False)
+NUMBA_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False, _nrt=True)
 
 
 def njit(*args, **kwargs):
@@ -19,3 +19,12 @@ def inner(function):
     """`njit` for helpers that only other kernels call: numba then builds no wrapper that would
     let Python call them, about a third of their compile time."""
     return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+
+
+def leaf(function):
+    """`inner` with numba's reference counting off, for helpers that take arrays but neither
+    allocate nor return one (they may call kernels that do). Every array argument of a call
+    otherwise costs an atomic increment and decrement of its reference count, which numba's
+    pruning cannot remove once the helper is inlined into a loop: in the predicate-heavy loops
+    (the exact checks, the crossings) that was ten times the arithmetic."""
+    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False)

@@ -264,10 +264,14 @@ class Workpiece:
         faces = mesh.faces
         if len(fresh) == 0:
             return None
-        t = mesh.vertices[faces[fresh]].reshape(-1, 3)
-        f_lo, f_hi = t.min(axis=0), t.max(axis=0)
-        if np.all(f_lo > lo) and np.all(f_hi < hi):
-            return None  # every face the new ones can touch meets [lo, hi]: it is in the patch
+        t = mesh.vertices[faces[fresh]]
+        t_lo, t_hi = t.min(axis=1), t.max(axis=1)
+        # a face inside [lo, hi] can only touch faces whose boxes meet [lo, hi]: patch faces
+        escapes = np.any(t_lo < lo, axis=1) | np.any(t_hi > hi, axis=1)
+        if not escapes.any():
+            return None
+        fresh = fresh[escapes]
+        f_lo, f_hi = t_lo[escapes].min(axis=0), t_hi[escapes].max(axis=0)
         outside = arrays.difference(self.faces_near(f_lo, f_hi), patch_ids)
         if len(outside) == 0:
             return None

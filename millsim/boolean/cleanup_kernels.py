@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from millsim.jit import inner as _inner, njit
+from millsim.jit import inner as _inner, leaf as _leaf, njit
 
 # status of cleanup_kernel
 NOTHING_TO_DO = 0  # no degenerate face and no fold among the faces looked at: the input stands
@@ -46,7 +46,7 @@ FIRST, LAST, MARK, FROZEN = 0, 1, 2, 3  # columns of vert
 MADE, STAMP, FULL = 0, 1, 2  # entries of meta
 
 
-@_inner
+@_leaf
 def _link(faces, nxt, vert, f):
     """Append face f to the lists of its three corners."""
     for k in range(3):
@@ -60,7 +60,7 @@ def _link(faces, nxt, vert, f):
         vert[v, LAST] = corner
 
 
-@_inner
+@_leaf
 def _add(faces, alive, nxt, vert, meta, a, b, c):
     """Make face (a, b, c) with the next id; without room, only set meta[FULL]."""
     f = meta[MADE]
@@ -75,12 +75,12 @@ def _add(faces, alive, nxt, vert, meta, a, b, c):
     meta[MADE] = f + 1
 
 
-@_inner
+@_leaf
 def _has(faces, f, v):
     return faces[f, 0] == v or faces[f, 1] == v or faces[f, 2] == v
 
 
-@_inner
+@_leaf
 def _opposite(faces, f, a, b):
     """The first corner of face f that is neither a nor b, or -1."""
     for k in range(3):
@@ -89,14 +89,14 @@ def _opposite(faces, f, a, b):
     return -1
 
 
-@_inner
+@_leaf
 def _length(V, p, q):
     """|V[q] - V[p]|."""
     dx, dy, dz = V[q, 0] - V[p, 0], V[q, 1] - V[p, 1], V[q, 2] - V[p, 2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@_inner
+@_leaf
 def _height(V, a, b, c):
     """Height of triangle (a, b, c) over its longest edge, 0 if that has no length: the
     reference's _height, operation for operation."""
@@ -109,7 +109,7 @@ def _height(V, a, b, c):
     return math.sqrt(nx * nx + ny * ny + nz * nz) / longest
 
 
-@_inner
+@_leaf
 def _turns_over(V, old, new, slack):
     """Would triangle `old` turn over when replaced by `new` (corner id triples)? Degenerate
     ones never block (the reference's _turns_over)."""
@@ -147,7 +147,7 @@ def is_degenerate(V, F, f, slack):
     return math.sqrt(cx * cx + cy * cy + cz * cz) / longest <= slack
 
 
-@_inner
+@_leaf
 def _link_ok(faces, alive, nxt, vert, meta, a, b, x0, x1, adjacent):
     """The link condition for merging b into a: no vertex but x0 and x1 (known to be common
     neighbours) neighbours both, and b neighbours a only if `adjacent`."""
@@ -174,7 +174,7 @@ def _link_ok(faces, alive, nxt, vert, meta, a, b, x0, x1, adjacent):
     return True
 
 
-@_inner
+@_leaf
 def _merge(faces, alive, nxt, vert, meta, keep, gone):
     """Re-make every live face around `gone` with `keep` in its place, in ascending order (as
     the reference's sorted() lists them); none of them may have `keep` already."""
@@ -189,7 +189,7 @@ def _merge(faces, alive, nxt, vert, meta, keep, gone):
                  keep if t2 == gone else t2)
 
 
-@_inner
+@_leaf
 def _collapse(V, faces, alive, nxt, vert, meta, a, b, slack):
     """Merge vertex b into a (the reference's _try_collapse). Returns True if done."""
     if vert[a, FROZEN] or vert[b, FROZEN]:
@@ -231,7 +231,7 @@ def _collapse(V, faces, alive, nxt, vert, meta, a, b, slack):
     return True
 
 
-@_inner
+@_leaf
 def _flip(V, faces, alive, nxt, vert, meta, f, a, b, m, slack):
     """Flip edge a-b of face f whose third corner m lies on it (the reference's _try_flip)."""
     g = -1
@@ -264,7 +264,7 @@ def _flip(V, faces, alive, nxt, vert, meta, f, a, b, m, slack):
     return True
 
 
-@_inner
+@_leaf
 def _fix(V, faces, alive, nxt, vert, meta, f, slack):
     """Try to remove degenerate face f (the reference's _fix). Returns True if anything changed."""
     l0 = _length(V, faces[f, 0], faces[f, 1])  # edge k runs from corner k to corner k + 1
@@ -287,7 +287,7 @@ def _fix(V, faces, alive, nxt, vert, meta, f, slack):
     return 0.0 < along < 1.0 and _flip(V, faces, alive, nxt, vert, meta, f, a, b, m, slack)
 
 
-@_inner
+@_leaf
 def _unfold(faces, alive, nxt, vert, meta, f, g):
     """Remove the fold f, g and merge their third corners (the reference's _try_unfold)."""
     if not (alive[f] and alive[g]):

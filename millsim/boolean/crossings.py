@@ -12,7 +12,7 @@ import numpy as np
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion,
                                         orient3d_sos_rows)
-from millsim.jit import njit
+from millsim.jit import leaf, njit
 
 
 @njit
@@ -100,7 +100,7 @@ def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
 ACCURATE_T = 2.0 ** -40
 
 
-@njit
+@leaf
 def _expansion_value(e, n):
     total = 0.0
     for i in range(n):

@@ -15,7 +15,7 @@ import numpy as np
 from millsim import arrays
 
 from millsim.errors import BooleanError
-from millsim.jit import inner, njit
+from millsim.jit import inner, leaf, njit
 from millsim.boolean.order import order_on_edge
 from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast,
                                          new_edge_registry)
@@ -397,7 +397,7 @@ def _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase
     return pieces
 
 
-@inner
+@leaf
 def _insertion_sort(a, lo, hi):
     """Sort a[lo:hi] in place (a face's few plane rows; numba's np.sort costs a second to compile)."""
     for i in range(lo + 1, hi):

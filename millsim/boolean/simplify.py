@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from millsim.geometry.predicates import orient2d
-from millsim.jit import inner, njit
+from millsim.jit import inner, leaf, njit
 
 
 def simplify(V: np.ndarray, F: np.ndarray, candidates, tol: float, frozen=frozenset()) -> np.ndarray:
@@ -301,7 +301,7 @@ def _fan_normal_k(V, v, ring, lo, hi, closed):
     return out
 
 
-@inner
+@leaf
 def _deviation_k(V, v, ids, n):
     d = 0.0
     for x in ids:

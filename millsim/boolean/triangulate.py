@@ -11,7 +11,7 @@ never overlap: at worst they have zero area, which the cleanup stage removes.
 """
 import numpy as np
 
-from millsim.jit import inner, njit
+from millsim.jit import inner, leaf, njit
 
 # Orientations whose magnitude is below this fraction of (scale * edge lengths) are ties in the
 # limit geometry: crossing points are rounded by about 2**-52 of the coordinate magnitude.
@@ -234,7 +234,7 @@ def bridge_holes(outer, holes, plane: PerturbedPlane):
 
 # ------------------------------------------------------------------ compiled fast path
 
-@inner
+@leaf
 def _orient_rows(P, DE, DT, scale, a, b, c):
     """PerturbedPlane.orient on row indices (the same rule, compiled)."""
     ux = P[b, 0] - P[a, 0]
@@ -373,7 +373,7 @@ def _clip_one(P, DE, DT, scale, poly, row_id, taken, out, m0):
     return m + 1 - m0, 0
 
 
-@inner
+@leaf
 def _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz):
     """Row r becomes vertex vid at the mean of the rows `ring` (position and motions, summed in
     order as numpy's mean does), and xyz its 3-D position, the mean of theirs."""

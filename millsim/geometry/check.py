@@ -37,7 +37,7 @@ from numba import prange
 from millsim.errors import BooleanError, InputError
 from millsim.geometry.predicates import _orient3d_exact, orient2d, orient3d_filter
 from millsim.geometry.spatial import sweep_pairs, triangle_boxes, triangle_pairs
-from millsim.jit import inner, njit
+from millsim.jit import leaf, njit
 
 
 @dataclass(frozen=True)
@@ -253,7 +253,7 @@ def _intersecting_pairs(vertices, faces, axis):
 # ------------------------------------------------------------------ topology kernels
 
 
-@njit
+@leaf
 def _slot_ends(faces, s):
     """Directed edge slot s = 3 f + k runs from corner k of face f to corner k + 1."""
     f = s // 3
@@ -293,7 +293,7 @@ def _edge_slots_by_key(faces, n):
     return order
 
 
-@njit
+@leaf
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -301,7 +301,7 @@ def _find(parent, i):
     return i
 
 
-@njit
+@leaf
 def _union(parent, i, j):
     ri = _find(parent, i)
     rj = _find(parent, j)
@@ -457,7 +457,7 @@ def _projection_axes(vertices, faces):
     return axis
 
 
-@inner
+@leaf
 def _o2(V, ax, a, b, c):
     """orient2d of vertices a, b, c projected along axis ax (cyclic axes, so the sign is that of
     the normal's component ax)."""
@@ -466,7 +466,7 @@ def _o2(V, ax, a, b, c):
     return orient2d(V[a, i], V[a, j], V[b, i], V[b, j], V[c, i], V[c, j])
 
 
-@inner
+@leaf
 def _o3(V, a, b, c, d):
     """orient3d of vertices a, b, c, d. The first stage of `orient3d` (the same static filter with
     the same bound) runs here on scalars, because building the four (3,) views costs more than
@@ -485,12 +485,12 @@ def _o3(V, a, b, c, d):
     return _orient3d_exact(V[a], V[b], V[c], V[d])
 
 
-@inner
+@leaf
 def _same_position(V, a, b):
     return a == b or (V[a, 0] == V[b, 0] and V[a, 1] == V[b, 1] and V[a, 2] == V[b, 2])
 
 
-@inner
+@leaf
 def _point_in_triangle_2d(V, ax, p, t0, t1, t2):
     """Closed triangle t0 t1 t2 (not degenerate in projection ax) contains coplanar point p."""
     s = _o2(V, ax, t0, t1, t2)
@@ -498,7 +498,7 @@ def _point_in_triangle_2d(V, ax, p, t0, t1, t2):
             and _o2(V, ax, t2, t0, p) * s >= 0)
 
 
-@inner
+@leaf
 def _segments_meet_2d(V, ax, p1, p2, p3, p4):
     """Closed coplanar segments [p1, p2] and [p3, p4] meet (projection ax)."""
     d1 = _o2(V, ax, p3, p4, p1)
@@ -518,7 +518,7 @@ def _segments_meet_2d(V, ax, p1, p2, p3, p4):
     return True
 
 
-@inner
+@leaf
 def _coplanar_triangles_meet(V, ax, p0, p1, p2, q0, q1, q2):
     """Closed coplanar triangles meet (projection ax is not degenerate for either)."""
     if _point_in_triangle_2d(V, ax, p0, q0, q1, q2) or _point_in_triangle_2d(V, ax, q0, p0, p1, p2):
@@ -532,7 +532,7 @@ def _coplanar_triangles_meet(V, ax, p0, p1, p2, q0, q1, q2):
     return False
 
 
-@inner
+@leaf
 def _segment_meets_triangle(V, a, b, oa, ob, t0, t1, t2, ax):
     """Closed segment [a, b] meets closed triangle t0 t1 t2; oa, ob = o3(T, a), o3(T, b)."""
     if oa * ob > 0:
@@ -554,14 +554,14 @@ def _segment_meets_triangle(V, a, b, oa, ob, t0, t1, t2, ax):
     return not ((s0 > 0 or s1 > 0 or s2 > 0) and (s0 < 0 or s1 < 0 or s2 < 0))
 
 
-@inner
+@leaf
 def _in_angle(V, ax, v, t1, t2, b):
     """Coplanar point b lies in the closed angle of triangle v t1 t2 at corner v."""
     s = _o2(V, ax, v, t1, t2)
     return _o2(V, ax, v, t1, b) * s >= 0 and _o2(V, ax, v, b, t2) * s >= 0
 
 
-@inner
+@leaf
 def _match(V, F, f, i, g):
     """Which corner of face g is at the position of corner i of face f, or -1."""
     a = F[f, i]
@@ -571,7 +571,7 @@ def _match(V, F, f, i, g):
     return -1
 
 
-@inner
+@leaf
 def _improper(V, F, axis, f, g):
     """Faces f and g intersect improperly (module docstring). Zero-area faces are skipped."""
     axf = axis[f]
@@ -657,7 +657,7 @@ def _improper_flags(V, F, axis, pairs):
     return _improper_flags_serial(V, F, axis, pairs)
 
 
-@inner
+@leaf
 def _flag_improper(V, F, axis, pairs, flags, lo, hi):
     """flags[r] = 1 where pair r (lo <= r < hi) intersects improperly."""
     for r in range(lo, hi):

@@ -166,7 +166,9 @@ class Mesh:
         try:
             if ext == ".ply":
                 write_ply_double(tmp, self.vertices, self.faces)
-            elif ext in (".stl", ".obj"):
+            elif ext == ".stl":
+                write_stl_binary(tmp, self.vertices, self.faces)
+            elif ext == ".obj":
                 data = self.to_trimesh().export(file_type=ext[1:])
                 with open(tmp, "wb") as fh:
                     fh.write(data if isinstance(data, bytes) else data.encode())
@@ -185,6 +187,22 @@ def weld_exact(vertices: np.ndarray, faces: np.ndarray):
     """
     unique, inverse = np.unique(vertices + 0.0, axis=0, return_inverse=True)  # +0.0 folds -0.0
     return unique, inverse.reshape(-1)[faces]
+
+
+def write_stl_binary(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Binary STL: an 80-byte header, the facet count, then per facet its unit normal and three
+    corners as float32 and a zero attribute word (what trimesh writes, without building one)."""
+    t = vertices[faces]
+    normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    normal /= np.where(length > 0, length, 1.0)[:, None]
+    record = np.zeros(len(faces), dtype=[("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+    record["normal"] = normal
+    record["corners"] = t
+    with open(path, "wb") as fh:
+        fh.write(b"millsim binary STL".ljust(80, b" "))
+        fh.write(np.uint32(len(faces)).tobytes())
+        fh.write(record.tobytes())
 
 
 def write_ply_double(path: str, vertices: np.ndarray, faces: np.ndarray) -> None:

@@ -33,7 +33,7 @@ import numpy as np
 MIN_MAGNITUDE = 2.0 ** -200
 MAX_MAGNITUDE = 2.0 ** 200
 
-from millsim.jit import inner, njit
+from millsim.jit import inner, leaf, njit
 
 EPS = 2.0 ** -53
 SPLITTER = 2.0 ** 27 + 1.0
@@ -68,7 +68,7 @@ def _two_product(a, b):
     return x, alo * blo - err
 
 
-@njit
+@leaf
 def _expansion_sum(e, elen, f, flen, h):
     """h = e + f (Shewchuk's fast_expansion_sum_zeroelim). Returns the length of h."""
     if elen == 0:
@@ -135,7 +135,7 @@ def _expansion_sum(e, elen, f, flen, h):
     return hi
 
 
-@inner
+@leaf
 def _scale_expansion(e, elen, b, h):
     """h = b * e (Shewchuk's scale_expansion_zeroelim). Returns the length of h."""
     if elen == 0 or b == 0.0:
@@ -172,7 +172,7 @@ def _expansion_sign(e, elen):
     return 0
 
 
-@inner
+@leaf
 def _minor_expansion(px, py, qx, qy, out, scratch):
     """out = px*qy - py*qx exactly; returns its length (<= 4). scratch: 4 doubles."""
     a1, a0 = _two_product(px, qy)
@@ -189,7 +189,7 @@ def _minor_expansion(px, py, qx, qy, out, scratch):
 DET3_SCRATCH = 64
 
 
-@inner
+@leaf
 def _det3_expansion(px, py, pz, qx, qy, qz, rx, ry, rz, out, scratch):
     """out = det[p; q; r] = p . (q x r) exactly; returns its length (<= 24).
     scratch: DET3_SCRATCH doubles (the expansion arithmetic allocates nothing)."""
@@ -215,13 +215,13 @@ def _det3_expansion(px, py, pz, qx, qy, qz, rx, ry, rz, out, scratch):
     return n
 
 
-@inner
+@leaf
 def _det3_rows_expansion(p, q, r, out, scratch):
     """out = det[p; q; r] for (3,) rows; see `_det3_expansion`."""
     return _det3_expansion(p[0], p[1], p[2], q[0], q[1], q[2], r[0], r[1], r[2], out, scratch)
 
 
-@inner
+@leaf
 def _negate(e, n):
     for i in range(n):
         e[i] = -e[i]
@@ -441,7 +441,7 @@ def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
     return _lex_sign_of_cross(p1, p0, p2, p3)
 
 
-@njit
+@leaf
 def orient3d_sos_rows(P, i, Q, j, R, k, S, m, nb, centre, s):
     """orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s), the same sign: the filter runs on the
     coordinates in place and only a tie builds the row views (each view costs a reference count

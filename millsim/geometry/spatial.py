@@ -17,7 +17,7 @@ triangles touching at a point must be tested.
 import numpy as np
 
 from millsim.errors import InputError
-from millsim.jit import inner, njit
+from millsim.jit import inner, leaf, njit
 
 LEAF_SIZE = 48
 MAX_DEPTH = 10
@@ -141,7 +141,7 @@ def face_boxes(vertices: np.ndarray, faces: np.ndarray):
     return lo, hi
 
 
-@inner
+@leaf
 def _owned(p, lo, hi, root_hi):
     # A point belongs to the half-open cell [lo, hi), closed at the root's upper faces.
     for k in range(3):
@@ -283,7 +283,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     return out[:n_out]
 
 
-@inner
+@leaf
 def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, out, n_out):
     """Box f against the open boxes of the other set: drops those closed before f's lower x and
     writes the overlapping pairs into out from row n_out (A's id first; out has room for
