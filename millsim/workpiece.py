@@ -186,7 +186,7 @@ class Workpiece:
             vt = vb if shift is None else _moved(vb, shift)
             for growth in (s, -s):
                 try:
-                    points, faces = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
+                    points, faces, _ = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
                                                   b_inside_a=lambda p: self.contains(p, centre, growth))
                     cleaned = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen,
                                                     first_new_vertex=len(va) + len(vt))

@@ -17,13 +17,21 @@ TINY = 1e-14
 
 
 def assert_same(mesh, **options):
-    """cleanup and cleanup_reference agree exactly on `mesh`; returns the result."""
+    """cleanup and cleanup_reference agree exactly on `mesh`, and the sources cleanup_sources gives
+    name the input rows it kept; returns the result."""
     want = stage.cleanup_reference(mesh, **options)
-    got = stage.cleanup(mesh, **options)
+    got, source = stage.cleanup_sources(mesh, **options)
     assert (got is mesh) == (want is mesh)
     assert got.faces.dtype == want.faces.dtype == np.int64
     assert np.array_equal(got.faces, want.faces)
     assert np.array_equal(got.vertices, want.vertices)
+    if source is not None:
+        # the faces it names are the input's rows, untouched, in order; the others are new
+        kept = np.flatnonzero(source >= 0)
+        assert np.all(np.diff(source[kept]) > 0)
+        assert np.array_equal(got.vertices[got.faces[kept]], mesh.vertices[mesh.faces[source[kept]]])
+        made = np.flatnonzero(source < 0)
+        assert np.all(made > (kept.max() if len(kept) else -1))
     return want
 
 
@@ -229,7 +237,7 @@ def test_boolean_results():
     from millsim.boolean import engine
 
     seen = []
-    compiled = engine.cleanup_stage.cleanup
+    compiled = engine.cleanup_stage.cleanup_sources
 
     def recording(mesh, resolve_pinches=True, frozen=None, first_new_vertex=0):
         seen.append((Mesh(mesh.vertices.copy(), mesh.faces.copy()), first_new_vertex))
@@ -237,7 +245,7 @@ def test_boolean_results():
 
     a = Mesh.box((0, 0, 0), (2, 2, 2))
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(engine.cleanup_stage, "cleanup", recording)
+        patch.setattr(engine.cleanup_stage, "cleanup_sources", recording)
         for b in (Mesh.box((1, 1, 0), (3, 3, 2)), Mesh.box((0.5, 0.5, 1), (1.5, 1.5, 3)),
                   Mesh.from_trimesh(trimesh.creation.icosphere(2, 1.0)).transformed(translation=(2.0, 1.0, 1.0))):
             for op in (boolean.union, boolean.difference, boolean.intersection):

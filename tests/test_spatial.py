@@ -85,6 +85,28 @@ def test_sweep_pairs_match_brute_force(kind):
     assert len(spatial.sweep_pairs(lo_a[:0], hi_a[:0], lo_b, hi_b)) == 0
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_near_boxes_keep_every_box_that_meets_a_query(kind):
+    """The grid filter of the checker keeps every box that meets a query box (touching ones
+    included), and leaves out boxes far from all of them."""
+    lo, hi = random_boxes(kind, 300)
+    q_lo, q_hi = lo[::7], hi[::7]
+    near = spatial.near_boxes(lo, hi, q_lo, q_hi)
+    meets = {i for i, _ in naive.box_pairs(lo, hi, q_lo, q_hi)}
+    assert meets <= set(np.flatnonzero(near).tolist())
+    far_lo = lo + 1000.0
+    assert not spatial.near_boxes(far_lo, far_lo + (hi - lo), q_lo, q_hi).any()
+    assert not spatial.near_boxes(lo, hi, q_lo[:0], q_hi[:0]).any()
+
+
+def test_near_boxes_with_the_grid_capped(monkeypatch):
+    """Tiny query boxes spread far apart: the cells grow to keep the grid small, nothing missed."""
+    monkeypatch.setattr(spatial, "NEAR_CELLS", 64)
+    lo, hi = random_boxes("mixed_sizes", 300)
+    near = spatial.near_boxes(lo, hi, lo[::5], hi[::5])
+    assert {i for i, _ in naive.box_pairs(lo, hi, lo[::5], hi[::5])} <= set(np.flatnonzero(near).tolist())
+
+
 @pytest.mark.parametrize("kind", ["uniform", "integer", "cluster"])
 def test_deep_octrees_with_tiny_leaves(kind, monkeypatch):
     """With tiny leaves the octree splits down to MAX_DEPTH; each pair still comes out once."""

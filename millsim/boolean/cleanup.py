@@ -58,12 +58,10 @@ def degenerate_mask(vertices: np.ndarray, faces: np.ndarray, slack: float) -> np
 @njit
 def _zero_area_kernel(V, F, out):
     for f in range(F.shape[0]):
-        p = V[F[f, 0]]
-        q = V[F[f, 1]]
-        r = V[F[f, 2]]
-        out[f] = (orient2d(p[0], p[1], q[0], q[1], r[0], r[1]) == 0
-                  and orient2d(p[1], p[2], q[1], q[2], r[1], r[2]) == 0
-                  and orient2d(p[2], p[0], q[2], q[0], r[2], r[0]) == 0)
+        p, q, r = F[f, 0], F[f, 1], F[f, 2]  # scalars, not row views: a view costs a refcount
+        out[f] = (orient2d(V[p, 0], V[p, 1], V[q, 0], V[q, 1], V[r, 0], V[r, 1]) == 0
+                  and orient2d(V[p, 1], V[p, 2], V[q, 1], V[q, 2], V[r, 1], V[r, 2]) == 0
+                  and orient2d(V[p, 2], V[p, 0], V[q, 2], V[q, 0], V[r, 2], V[r, 0]) == 0)
 
 
 def zero_area_mask(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -383,7 +381,17 @@ def _find_folds(S, V, slack, faces):
 
 
 def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_vertex: int = 0) -> Mesh:
+    """Remove degenerate triangles by collapses and flips (see module docstring); `cleanup_sources`
+    without the sources."""
+    return cleanup_sources(mesh, resolve_pinches, frozen, first_new_vertex)[0]
+
+
+def cleanup_sources(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_vertex: int = 0):
     """Remove degenerate triangles by collapses and flips (see module docstring).
+
+    Returns (the cleaned Mesh, sources): sources (k,) int64 gives for each face of the result
+    the row of `mesh.faces` it is (untouched), or -1 for a face the edits made; None when that
+    is not known (pinches were split). The mesh is `mesh` itself when there was nothing to do.
 
     first_new_vertex : faces whose vertex ids are all below it are inputs of the operation
     (valid already) and are only looked at as neighbours.
@@ -394,7 +402,7 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_ver
     The edits run compiled (cleanup_kernels); the result is cleanup_reference's, face for face.
     """
     if len(mesh.faces) == 0:
-        return mesh
+        return mesh, np.arange(0)
     V = mesh.vertices
     slack = slack_of(V)
     frozen_mask = np.zeros(len(V), dtype=np.bool_)
@@ -409,10 +417,27 @@ def cleanup(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_ver
             break
         capacity *= 4
     if status == NOTHING_TO_DO:
-        return mesh
+        return mesh, np.arange(len(mesh.faces))
     if status != CLEANED:  # a face repeats a corner: the kernels assume none does
-        return cleanup_reference(mesh, resolve_pinches, frozen, first_new_vertex)
-    return _finish(V, faces, n_left > 0, frozen, resolve_pinches, slack, cleanup)
+        return cleanup_reference(mesh, resolve_pinches, frozen, first_new_vertex), None
+    result, pinched = _finish(V, faces, n_left > 0, frozen, resolve_pinches, slack, cleanup)
+    return result, (None if pinched else _surviving_rows(mesh.faces, faces))
+
+
+@njit
+def _surviving_rows(F, out):
+    """The kernel's faces are the live ones in id order: the input's rows that survived, in
+    order, then the faces the edits made. For each row of out, its row in F, or -1."""
+    source = np.full(len(out), -1, dtype=np.int64)
+    j = 0
+    for i in range(len(out)):
+        while j < len(F) and not (F[j, 0] == out[i, 0] and F[j, 1] == out[i, 1] and F[j, 2] == out[i, 2]):
+            j += 1
+        if j == len(F):
+            break
+        source[i] = j
+        j += 1
+    return source
 
 
 def cleanup_reference(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first_new_vertex: int = 0) -> Mesh:
@@ -444,12 +469,13 @@ def cleanup_reference(mesh: Mesh, resolve_pinches: bool = True, frozen=None, fir
             break
         fresh = [f for f in range(n_before, len(S.alive)) if S.alive[f] and S.height(S.face(f)) <= slack]
         work = _degenerate_pass(S, V, slack, work + fresh)
-    return _finish(V, S.to_array(), bool(work), frozen, resolve_pinches, slack, cleanup_reference)
+    return _finish(V, S.to_array(), bool(work), frozen, resolve_pinches, slack, cleanup_reference)[0]
 
 
 def _finish(V, faces, left, frozen, resolve_pinches, slack, again):
-    """The cleaned Mesh from the faces left, (k, 3) int64; where degenerate faces are `left`
-    and resolve_pinches, the pinches split and the result cleaned once more by `again`."""
+    """(the cleaned Mesh from the faces left, (k, 3) int64, whether pinches were split): where
+    degenerate faces are `left` and resolve_pinches, the pinches split and the result cleaned
+    once more by `again`. Unless pinched, the faces keep their rows."""
     if frozen is not None:
         # ids stay (the caller maps them back into the workpiece); vertex copies are appended
         result = Mesh(V, faces)
@@ -457,16 +483,16 @@ def _finish(V, faces, left, frozen, resolve_pinches, slack, again):
             frozen = frozenset(int(v) for v in frozen)
             pinched = split_pinches(result.vertices, result.faces, slack, frozen, compact=False)
             if pinched is not None:
-                return again(pinched, resolve_pinches=False, frozen=frozen)
-        return result
+                return again(pinched, resolve_pinches=False, frozen=frozen), True
+        return result, False
     result = Mesh(V, faces).compact()
     if left and resolve_pinches:
         # What is left are needles whose collapse would pinch the surface: solids that touch
         # along an edge or at a point. Merge them anyway, then split the pinch into manifold fans.
         pinched = split_pinches(result.vertices, result.faces, slack)
         if pinched is not None:
-            return again(pinched, resolve_pinches=False)
-    return result
+            return again(pinched, resolve_pinches=False), True
+    return result, False
 
 
 def split_pinches(V, F, slack, frozen=frozenset(), compact=True):

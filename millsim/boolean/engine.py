@@ -109,31 +109,46 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     if len(a.faces) == 0 or len(b.faces) == 0:
         return _with_empty(a, b, op)
     problems = []
-    known = np.sort(np.concatenate([_corner_hashes(a.vertices[a.faces]), _corner_hashes(b.vertices[b.faces]),
-                                    _corner_hashes(b.vertices[b.faces[:, ::-1]])]))
+    known = None
     for growth in (GROWTH[op], -GROWTH[op]):
-        points, faces = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
+        points, faces, made = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
         n_inputs = len(a.vertices) + len(b.vertices)
         # input ids survive compaction in order, below the number of distinct ones the result uses
         used = np.zeros(len(points), dtype=np.bool_)
         used[faces.reshape(-1)] = True
         first_new = int(np.count_nonzero(used[:n_inputs]))
-        result = cleanup_stage.cleanup(Mesh(points, faces).compact(), first_new_vertex=first_new)
-        problem = _new_face_problem(result, known)
+        compacted = Mesh(points, faces).compact()
+        result, source = cleanup_stage.cleanup_sources(compacted, first_new_vertex=first_new)
+        if source is not None:  # the faces made: the pieces and what the cleanup's edits made
+            fresh = np.flatnonzero((source < 0) | made[np.maximum(source, 0)])
+        else:  # pinches were split: tell the new faces by their corners
+            if known is None:
+                known = np.sort(np.concatenate([_corner_hashes(a.vertices[a.faces]),
+                                                _corner_hashes(b.vertices[b.faces]),
+                                                _corner_hashes(b.vertices[b.faces[:, ::-1]])]))
+            fresh = _unknown_faces(result, known)
+        problem = _new_face_problem(result, fresh)
         if problem is None:
             return result
         problems.append(f"with B {'grown' if growth > 0 else 'shrunk'}: {problem}")
     raise BooleanError(f"{op}: the rounded result is not valid ({'; '.join(problems)})")
 
 
-def _new_face_problem(result: Mesh, known: np.ndarray):
-    """Zero-area faces or self-intersections among the faces of `result` whose corner hashes are
-    not in `known` (sorted: the inputs' faces, and B's reversed), or None."""
+def _unknown_faces(result: Mesh, known: np.ndarray) -> np.ndarray:
+    """Ids of the faces of `result` whose corner hashes are not in `known` (sorted: the inputs'
+    faces, and B's reversed)."""
+    if len(result.faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(~arrays.member(_corner_hashes(result.vertices[result.faces]), known, pool_sorted=True))
+
+
+def _new_face_problem(result: Mesh, fresh: np.ndarray):
+    """Zero-area faces or self-intersections among the faces `fresh` of `result` (the faces the
+    operation made; the others are input faces, valid among themselves), or None."""
     from millsim.geometry.check import new_face_problems
 
     if len(result.faces) == 0:
         return None
-    fresh = np.flatnonzero(~arrays.member(_corner_hashes(result.vertices[result.faces]), known, pool_sorted=True))
     zero, bad = new_face_problems(result.vertices, result.faces, fresh)
     if zero == 0 and len(bad) == 0:
         return None
@@ -153,8 +168,10 @@ def _corner_hashes(tris: np.ndarray) -> np.ndarray:
 
 
 def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
-    """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3)) before compaction and
-    cleanup. Global vertex ids: A's, then B's, then one per crossing.
+    """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3), made (k,) bool) before
+    compaction and cleanup: `made` marks the faces the operation made (pieces of intersected
+    faces), the others are input faces kept whole. Global vertex ids: A's, then B's, then one
+    per crossing.
 
     A may be an open patch of a larger closed mesh (the milling fast path) when every face of
     the larger mesh whose box meets B's box is in the patch; then `b_inside_a(point)` must
@@ -193,17 +210,19 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     face_in_b, piece_in_b = classify_stage.label_parts(
         fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, pieces_b.sequences[0], na), lab_b, pieces_b,
         b_query)
-    tris_a = np.concatenate([fa[face_in_a >= 0], new_a])
-    in_a = np.concatenate([face_in_a[face_in_a >= 0], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])
-    tris_b = np.concatenate([fb[face_in_b >= 0] + na, new_b])
-    in_b = np.concatenate([face_in_b[face_in_b >= 0], np.asarray(piece_in_b, dtype=np.int8)[owner_b]])
-    if op == "union":
-        parts = [tris_a[in_a == 0], tris_b[in_b == 0]]
-    elif op == "intersection":
-        parts = [tris_a[in_a == 1], tris_b[in_b == 1]]
-    else:
-        parts = [tris_a[in_a == 0], tris_b[in_b == 1][:, ::-1]]
-    return points, np.concatenate(parts).astype(np.int64)
+    whole_a = face_in_a >= 0
+    whole_b = face_in_b >= 0
+    tris_a = np.concatenate([fa[whole_a], new_a])
+    in_a = np.concatenate([face_in_a[whole_a], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])
+    made_a = np.arange(len(tris_a)) >= np.count_nonzero(whole_a)
+    tris_b = np.concatenate([fb[whole_b] + na, new_b])
+    in_b = np.concatenate([face_in_b[whole_b], np.asarray(piece_in_b, dtype=np.int8)[owner_b]])
+    made_b = np.arange(len(tris_b)) >= np.count_nonzero(whole_b)
+    keep_a = in_a == (1 if op == "intersection" else 0)
+    keep_b = in_b == (0 if op == "union" else 1)
+    b_part = tris_b[keep_b] if op != "difference" else tris_b[keep_b][:, ::-1]
+    faces = np.concatenate([tris_a[keep_a], b_part]).astype(np.int64)
+    return points, faces, np.concatenate([made_a[keep_a], made_b[keep_b]])
 
 
 def _with_empty(a, b, op):

@@ -21,40 +21,71 @@ from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, 
                                          new_edge_registry)
 
 
+class Sequences:
+    """The ordered crossings of every crossed edge of one mesh, flat: sorted edge keys (E,), and
+    the crossings of keys[e] in order from its low end, items[start[e]:start[e + 1]] (indices
+    into the crossings). Reads like the dict edge key -> list of crossing ids it replaces."""
+
+    def __init__(self, keys, start, items):
+        self.keys, self.start, self.items = keys, start, items
+
+    def get(self, key, default=None):
+        e = int(np.searchsorted(self.keys, key))
+        if e == len(self.keys) or self.keys[e] != key:
+            return default
+        return self.items[self.start[e]:self.start[e + 1]].tolist()
+
+    def __getitem__(self, key):
+        seq = self.get(key)
+        if seq is None:
+            raise KeyError(key)
+        return seq
+
+    def __contains__(self, key):
+        return self.get(key) is not None
+
+    def __iter__(self):
+        return iter(self.keys.tolist())
+
+    def __len__(self):
+        return len(self.keys)
+
+
 def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_base, centre, s):
     """For every edge of mesh `side` (0 = A, 1 = B) that has crossings, the ordered global ids
     of its crossing vertices from edges[e, 0] to edges[e, 1], and the first / last crossing.
 
-    Returns dict edge -> list of crossing ids (indices into cr).
+    Returns a Sequences (edge key -> crossing ids, indices into cr, in order).
     """
     mine = np.flatnonzero(cr.kind == side)
     if len(mine) == 0:
-        return {}
-    order = mine[np.lexsort((cr.t[mine], cr.edge[mine]))]
+        return Sequences(np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
+    order = mine[np.lexsort((cr.t[mine], cr.edge[mine]))].astype(np.int64)
     edges = cr.edge[order]
-    cut = np.flatnonzero(np.diff(edges)) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [len(order)]])
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(edges)) + 1]).astype(np.int64)
+    bounds = np.concatenate([starts, [len(order)]]).astype(np.int64)
     # a group is settled by its float parameters when consecutive error intervals are apart
+    # and every parameter has a finite error bound
     t = cr.t[order]
     err = cr.t_err[order]
-    apart = np.concatenate([(t[1:] - err[1:]) > (t[:-1] + err[:-1]), [True]])
-    apart &= np.isfinite(err)
-    out = {}
-    for a, b in zip(starts.tolist(), ends.tolist()):
+    finite = np.isfinite(err)
+    ok = np.concatenate([(t[1:] - err[1:]) > (t[:-1] + err[:-1]), [True]]) & finite
+    last = bounds[1:] - 1
+    ok[last] = finite[last]
+    settled = np.logical_and.reduceat(ok, starts) | (np.diff(bounds) == 1)
+    items = order.copy()
+    for g in np.flatnonzero(~settled).tolist():
+        a, b = int(bounds[g]), int(bounds[g + 1])
         ids = order[a:b].tolist()
         e = int(edges[a])
-        if b - a == 1 or (apart[a:b - 1].all() and np.isfinite(err[b - 1])):
-            out[e] = ids
-            continue
         lo, hi = et.ends(e)
         tris = [vertices_other[faces_other[cr.face[c]]] for c in ids]
         try:
-            out[e] = order_on_edge(ids, [cr.t[c] for c in ids], [cr.t_err[c] for c in ids], vertices[lo],
-                                   vertices[hi], tris, side == 1, centre, s)
+            items[a:b] = order_on_edge(ids, [cr.t[c] for c in ids], [cr.t_err[c] for c in ids], vertices[lo],
+                                       vertices[hi], tris, side == 1, centre, s)
         except ValueError as exc:
             raise BooleanError(f"cannot order crossings on edge {e}: {exc}") from exc
-    return out
+    return Sequences(edges[starts].astype(np.int64), bounds, items)
 
 
 def _projections(point_xyz, faces, hit, vbase):
@@ -109,8 +140,10 @@ def _curve_edges(seg, cross_base):
 
 
 def flat_sequences(seqs):
-    """edge_sequences' dict as arrays: sorted edge keys (E,) and each edge's crossings
-    items[start[e]:start[e + 1]] in order."""
+    """edge_sequences' result (or such a dict) as arrays: sorted edge keys (E,) and each edge's
+    crossings items[start[e]:start[e + 1]] in order."""
+    if isinstance(seqs, Sequences):
+        return seqs.keys, seqs.start, seqs.items
     keys = np.array(sorted(seqs), dtype=np.int64)
     lists = [seqs[int(k)] for k in keys]
     start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)

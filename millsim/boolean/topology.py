@@ -54,23 +54,35 @@ def vertex_faces(faces, n_vertices):
 def half_edge_status(faces, n_vertices):
     """0 if every directed edge appears once and its twin once; else 1 (a directed edge
     repeats) or 2 (a half-edge has no twin), with the count of offending half-edges."""
-    start, items = vertex_faces(faces, n_vertices)
+    # the half-edges leaving each vertex, as their end vertices (CSR by start vertex)
+    start = np.zeros(n_vertices + 1, dtype=np.int64)
+    m = faces.shape[0]
+    for f in range(m):
+        for k in range(3):
+            start[faces[f, k] + 1] += 1
+    for v in range(n_vertices):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    ends = np.empty(3 * m, dtype=np.int64)
+    for f in range(m):
+        for k in range(3):
+            u = faces[f, k]
+            ends[fill[u]] = faces[f, (k + 1) % 3]
+            fill[u] += 1
     repeats = 0
     missing = 0
-    for f in range(faces.shape[0]):
+    for f in range(m):
         for k in range(3):
             u = faces[f, k]
             v = faces[f, (k + 1) % 3]
             same = 0
-            twin = 0
             for j in range(start[u], start[u + 1]):
-                g = items[j]
-                for kk in range(3):
-                    if faces[g, kk] == u:
-                        if faces[g, (kk + 1) % 3] == v:
-                            same += 1
-                        if faces[g, (kk + 2) % 3] == v:
-                            twin += 1
+                if ends[j] == v:
+                    same += 1
+            twin = 0
+            for j in range(start[v], start[v + 1]):
+                if ends[j] == u:
+                    twin += 1
             if same > 1:
                 repeats += 1
             if twin != 1:

@@ -36,7 +36,7 @@ from numba import prange
 
 from millsim.errors import BooleanError, InputError
 from millsim.geometry.predicates import _orient3d_exact, orient2d, orient3d_filter
-from millsim.geometry.spatial import sweep_pairs, triangle_boxes, triangle_pairs
+from millsim.geometry.spatial import near_boxes, sweep_pairs, triangle_boxes, triangle_pairs
 from millsim.jit import leaf, njit
 
 
@@ -220,8 +220,11 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
         pairs[:, 1] = others[pairs[:, 1]]
         pairs = np.ascontiguousarray(pairs)
     else:
-        pairs = sweep_pairs(lo[fresh], hi[fresh], lo, hi)
+        # only faces near the fresh ones can meet them (a grid over the fresh faces' boxes)
+        near = np.flatnonzero(near_boxes(lo, hi, lo[fresh], hi[fresh]))
+        pairs = sweep_pairs(lo[fresh], hi[fresh], lo[near], hi[near])
         pairs[:, 0] = fresh[pairs[:, 0]]
+        pairs[:, 1] = near[pairs[:, 1]]
         is_fresh = np.zeros(len(faces), dtype=np.bool_)
         is_fresh[fresh] = True
         # a pair of two fresh faces comes out both ways (and a face with itself): keep it once

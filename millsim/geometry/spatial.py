@@ -107,6 +107,34 @@ def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
                         np.argsort(lo_b[:, 0], kind="stable"))
 
 
+#: Cells at most in the grid of `near_boxes` (a byte each).
+NEAR_CELLS = 1 << 22
+
+
+def near_boxes(lo, hi, q_lo, q_hi) -> np.ndarray:
+    """(m,) bool: a superset of the boxes [lo, hi] that meet some query box [q_lo, q_hi] (closed
+    boxes), from a uniform grid over the query boxes: a box is kept when a cell it covers is
+    covered by a query box. Two closed boxes that meet share a point, whose cell both cover, so
+    none is missed. The cells are about twice the median query box (at most NEAR_CELLS of them).
+
+    lo, hi : (m, 3) float64;  q_lo, q_hi : (k, 3) float64
+    """
+    lo = np.ascontiguousarray(lo, dtype=np.float64)
+    hi = np.ascontiguousarray(hi, dtype=np.float64)
+    if len(q_lo) == 0:
+        return np.zeros(len(lo), dtype=np.bool_)
+    q_lo = np.ascontiguousarray(q_lo, dtype=np.float64)
+    q_hi = np.ascontiguousarray(q_hi, dtype=np.float64)
+    origin = q_lo.min(axis=0)
+    extent = q_hi.max(axis=0) - origin
+    size = float(np.median((q_hi - q_lo).max(axis=1)))
+    cell = max(2.0 * size, float(extent.max()) / 2.0 ** 20, 1e-300)
+    while np.prod(np.floor(extent / cell) + 1.0) > NEAR_CELLS:
+        cell *= 2.0
+    dims = (np.floor(extent / cell) + 1.0).astype(np.int64)
+    return _near_boxes(lo, hi, q_lo, q_hi, origin, q_hi.max(axis=0), np.float64(cell), dims)
+
+
 def _as_boxes(lo, hi):
     lo = np.ascontiguousarray(lo, dtype=np.float64).reshape(-1, 3)
     hi = np.ascontiguousarray(hi, dtype=np.float64).reshape(-1, 3)
@@ -281,6 +309,47 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             stack_a.append(sel_a)
             stack_b.append(sel_b)
     return out[:n_out]
+
+
+@leaf
+def _cell_range(lo, hi, f, origin, cell, dims, out):
+    """The cells box f covers, clamped to the grid: out[0:3] low, out[3:6] high indices. The same
+    formula for every coordinate keeps it monotone, so boxes that meet share a cell."""
+    for k in range(3):
+        top = float(dims[k] - 1)  # clamped as floats: a far box's index may not fit an integer
+        out[k] = int(min(max(np.floor((lo[f, k] - origin[k]) / cell), 0.0), top))
+        out[3 + k] = int(min(max(np.floor((hi[f, k] - origin[k]) / cell), 0.0), top))
+
+
+@njit
+def _near_boxes(lo, hi, q_lo, q_hi, origin, top, cell, dims):
+    marked = np.zeros(dims[0] * dims[1] * dims[2], dtype=np.uint8)
+    r = np.empty(6, dtype=np.int64)
+    for f in range(q_lo.shape[0]):
+        _cell_range(q_lo, q_hi, f, origin, cell, dims, r)
+        for i in range(r[0], r[3] + 1):
+            for j in range(r[1], r[4] + 1):
+                for k in range(r[2], r[5] + 1):
+                    marked[(i * dims[1] + j) * dims[2] + k] = 1
+    near = np.zeros(lo.shape[0], dtype=np.bool_)
+    for f in range(lo.shape[0]):
+        if (lo[f, 0] > top[0] or lo[f, 1] > top[1] or lo[f, 2] > top[2] or hi[f, 0] < origin[0]
+                or hi[f, 1] < origin[1] or hi[f, 2] < origin[2]):
+            continue  # apart from the box of all the queries
+        _cell_range(lo, hi, f, origin, cell, dims, r)
+        found = False
+        for i in range(r[0], r[3] + 1):
+            for j in range(r[1], r[4] + 1):
+                for k in range(r[2], r[5] + 1):
+                    if marked[(i * dims[1] + j) * dims[2] + k]:
+                        found = True
+                        break
+                if found:
+                    break
+            if found:
+                break
+        near[f] = found
+    return near
 
 
 @leaf
