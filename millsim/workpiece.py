@@ -16,7 +16,7 @@ from millsim import arrays
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
-from millsim.boolean.engine import boolean_faces, perturbation_centre
+from millsim.boolean.engine import WHOLE_A, boolean_faces, perturbation_centre
 from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
@@ -186,18 +186,25 @@ class Workpiece:
             vt = vb if shift is None else _moved(vb, shift)
             for growth in (s, -s):
                 try:
-                    points, faces, _ = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
-                                                  b_inside_a=lambda p: self.contains(p, centre, growth))
-                    cleaned = cleanup_stage.cleanup(Mesh(points, faces), frozen=frozen,
-                                                    first_new_vertex=len(va) + len(vt))
+                    points, faces, origin = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
+                                                          b_inside_a=lambda p: self.contains(p, centre, growth))
+                    cleaned, source = cleanup_stage.cleanup_sources(Mesh(points, faces), frozen=frozen,
+                                                                    first_new_vertex=len(va) + len(vt))
                 except BooleanError as exc:
                     failures.append((shift, growth, str(exc)))
                     continue
-                options = [(cleaned, _new_faces(cleaned.faces, fa, len(cleaned.vertices)))]
+                if source is not None:  # new to the workpiece: all but the patch's faces kept whole
+                    made = np.flatnonzero((source < 0) | (origin[np.maximum(source, 0)] != WHOLE_A))
+                else:
+                    made = _new_faces(cleaned.faces, fa, len(cleaned.vertices))
+                options = [(cleaned, made)]
                 if self.simplify_tolerance > 0:
                     simple = self._simplified(cleaned, options[0][1], frozen)
-                    if simple is not None:
-                        options.insert(0, (simple, _new_faces(simple.faces, fa, len(simple.vertices))))
+                    if simple is not None:  # its faces are the cleaned ones that survived, then new ones
+                        source = cleanup_stage.surviving_rows(cleaned.faces, simple.faces)
+                        is_made = np.zeros(len(cleaned.faces), dtype=np.bool_)
+                        is_made[made] = True
+                        options.insert(0, (simple, np.flatnonzero((source < 0) | is_made[np.maximum(source, 0)])))
                 problem = None
                 for option, fresh in options:
                     problem = _patch_problem(option, boundary, len(va), fresh)

@@ -202,7 +202,7 @@ def milling_inputs():
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "finish_1200.yaml"))
     job = dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=40))
     seen = []
-    compiled = workpiece.cleanup_stage.cleanup
+    compiled = workpiece.cleanup_stage.cleanup_sources
 
     def recording(mesh, resolve_pinches=True, frozen=None, first_new_vertex=0):
         seen.append((Mesh(mesh.vertices.copy(), mesh.faces.copy()), resolve_pinches,
@@ -211,7 +211,7 @@ def milling_inputs():
         return compiled(mesh, resolve_pinches, frozen, first_new_vertex)
 
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(workpiece.cleanup_stage, "cleanup", recording)
+        patch.setattr(workpiece.cleanup_stage, "cleanup_sources", recording)
         Simulation(job).run()
     return seen
 

@@ -421,13 +421,13 @@ def cleanup_sources(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first
     if status != CLEANED:  # a face repeats a corner: the kernels assume none does
         return cleanup_reference(mesh, resolve_pinches, frozen, first_new_vertex), None
     result, pinched = _finish(V, faces, n_left > 0, frozen, resolve_pinches, slack, cleanup)
-    return result, (None if pinched else _surviving_rows(mesh.faces, faces))
+    return result, (None if pinched else surviving_rows(mesh.faces, faces))
 
 
 @njit
-def _surviving_rows(F, out):
-    """The kernel's faces are the live ones in id order: the input's rows that survived, in
-    order, then the faces the edits made. For each row of out, its row in F, or -1."""
+def surviving_rows(F, out):
+    """For faces `out` made from F by edits that keep the rows they leave alone in order and
+    append what they make (the cleanup and simplify kernels), each row's row in F, or -1."""
     source = np.full(len(out), -1, dtype=np.int64)
     j = 0
     for i in range(len(out)):

@@ -29,6 +29,10 @@ OPS = ("union", "intersection", "difference")
 GROWTH = {"union": 1, "intersection": -1, "difference": 1}
 
 
+#: Where a face of boolean_faces' result comes from.
+WHOLE_A, WHOLE_B, MADE = 0, 1, 2
+
+
 def perturbation_centre(vb: np.ndarray) -> np.ndarray:
     """An interior point of B for convex B (the vertex centroid), the homothety centre."""
     return np.ascontiguousarray(vb.mean(axis=0))
@@ -120,7 +124,7 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
         compacted = Mesh(points, faces).compact()
         result, source = cleanup_stage.cleanup_sources(compacted, first_new_vertex=first_new)
         if source is not None:  # the faces made: the pieces and what the cleanup's edits made
-            fresh = np.flatnonzero((source < 0) | made[np.maximum(source, 0)])
+            fresh = np.flatnonzero((source < 0) | (made[np.maximum(source, 0)] == MADE))
         else:  # pinches were split: tell the new faces by their corners
             if known is None:
                 known = np.sort(np.concatenate([_corner_hashes(a.vertices[a.faces]),
@@ -168,10 +172,10 @@ def _corner_hashes(tris: np.ndarray) -> np.ndarray:
 
 
 def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
-    """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3), made (k,) bool) before
-    compaction and cleanup: `made` marks the faces the operation made (pieces of intersected
-    faces), the others are input faces kept whole. Global vertex ids: A's, then B's, then one
-    per crossing.
+    """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3), origin (k,) int8) before
+    compaction and cleanup: origin WHOLE_A or WHOLE_B for an input face kept whole, MADE for a
+    face the operation made (a piece of an intersected face). Global vertex ids: A's, then B's,
+    then one per crossing.
 
     A may be an open patch of a larger closed mesh (the milling fast path) when every face of
     the larger mesh whose box meets B's box is in the patch; then `b_inside_a(point)` must
@@ -214,10 +218,10 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     whole_b = face_in_b >= 0
     tris_a = np.concatenate([fa[whole_a], new_a])
     in_a = np.concatenate([face_in_a[whole_a], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])
-    made_a = np.arange(len(tris_a)) >= np.count_nonzero(whole_a)
+    made_a = np.where(np.arange(len(tris_a)) >= np.count_nonzero(whole_a), MADE, WHOLE_A).astype(np.int8)
     tris_b = np.concatenate([fb[whole_b] + na, new_b])
     in_b = np.concatenate([face_in_b[whole_b], np.asarray(piece_in_b, dtype=np.int8)[owner_b]])
-    made_b = np.arange(len(tris_b)) >= np.count_nonzero(whole_b)
+    made_b = np.where(np.arange(len(tris_b)) >= np.count_nonzero(whole_b), MADE, WHOLE_B).astype(np.int8)
     keep_a = in_a == (1 if op == "intersection" else 0)
     keep_b = in_b == (0 if op == "union" else 1)
     b_part = tris_b[keep_b] if op != "difference" else tris_b[keep_b][:, ::-1]
