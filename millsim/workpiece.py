@@ -16,7 +16,7 @@ from millsim import arrays
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
-from millsim.boolean.engine import WHOLE_A, boolean_faces, perturbation_centre
+from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B, boolean_faces, perturbation_centre
 from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
@@ -193,21 +193,25 @@ class Workpiece:
                 except BooleanError as exc:
                     failures.append((shift, growth, str(exc)))
                     continue
-                if source is not None:  # new to the workpiece: all but the patch's faces kept whole
-                    made = np.flatnonzero((source < 0) | (origin[np.maximum(source, 0)] != WHOLE_A))
+                # new to the workpiece: all but the patch's faces kept whole; the sweep's faces
+                # kept whole are valid among themselves (`tool_faces`; a moved sweep is re-tested)
+                if source is not None:
+                    came = np.where(source < 0, MADE, origin[np.maximum(source, 0)])
+                    made, tool_faces = np.flatnonzero(came != WHOLE_A), (came == WHOLE_B) if shift is None else None
                 else:
-                    made = _new_faces(cleaned.faces, fa, len(cleaned.vertices))
-                options = [(cleaned, made)]
+                    made, tool_faces = _new_faces(cleaned.faces, fa, len(cleaned.vertices)), None
+                options = [(cleaned, made, tool_faces)]
                 if self.simplify_tolerance > 0:
-                    simple = self._simplified(cleaned, options[0][1], frozen)
+                    simple = self._simplified(cleaned, made, frozen)
                     if simple is not None:  # its faces are the cleaned ones that survived, then new ones
-                        source = cleanup_stage.surviving_rows(cleaned.faces, simple.faces)
+                        kept = cleanup_stage.surviving_rows(cleaned.faces, simple.faces)
                         is_made = np.zeros(len(cleaned.faces), dtype=np.bool_)
                         is_made[made] = True
-                        options.insert(0, (simple, np.flatnonzero((source < 0) | is_made[np.maximum(source, 0)])))
+                        options.insert(0, (simple, np.flatnonzero((kept < 0) | is_made[np.maximum(kept, 0)]),
+                                           None if tool_faces is None else (kept >= 0) & tool_faces[np.maximum(kept, 0)]))
                 problem = None
-                for option, fresh in options:
-                    problem = _patch_problem(option, boundary, len(va), fresh)
+                for option, fresh, alike in options:
+                    problem = _patch_problem(option, boundary, len(va), fresh, alike)
                     if problem is None and option is not cleaned:
                         problem = self._outside_problem(option, fresh, ids, blo - margin, bhi + margin)
                     if problem is not None:
@@ -396,7 +400,7 @@ def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
     return np.sort(key[~arrays.member(twin, key)])
 
 
-def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.ndarray):
+def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.ndarray, alike=None):
     """Why the cut patch is not a valid replacement, or None: it must keep the patch's open
     boundary exactly, repeat no directed edge, and the faces the cut made must have no zero
     area and cross no face of the patch (checked exactly). Faces the cut kept as they were were
@@ -415,7 +419,7 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.nda
     old = (boundary // max(n_patch, 1)) * np.int64(n) + boundary % max(n_patch, 1)
     if not np.array_equal(open_now, np.sort(old)):
         return "the patch boundary changed"
-    zero, bad = new_face_problems(mesh.vertices, faces, fresh)
+    zero, bad = new_face_problems(mesh.vertices, faces, fresh, alike=alike)
     if zero == 0 and len(bad) == 0:
         return None
     shown = ", ".join(f"{a}-{b}" for a, b in bad[:3]) + (", ..." if len(bad) > 3 else "")

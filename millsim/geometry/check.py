@@ -197,13 +197,20 @@ def intersecting_pairs(mesh) -> np.ndarray:
     return _intersecting_pairs(vertices, faces, _projection_axes(vertices, faces))
 
 
-def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray, others=None):
+#: Meshes from which new_face_problems gathers the faces near the fresh ones before pairing
+#: (below it the grid costs more than sweeping all faces).
+NEAR_FILTER_FACES = 20_000
+
+
+def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray, others=None, alike=None):
     """What `check` would find wrong with the faces `fresh` of a mesh whose other faces are known
     to be valid among themselves (an operation's output: only what it made is tested).
 
     vertices : (n, 3) float64;  faces : (m, 3) int64;  fresh : (k,) int64 face ids
     others : (j,) int64 face ids, none of them fresh: test fresh faces against these only (the
     fresh faces were tested among themselves already); default every face, fresh ones included
+    alike : (m,) bool or None, faces valid among themselves although fresh (the faces of one
+    valid input kept whole): a pair of two of them is not tested
     Returns (number of zero-area faces among fresh, (p, 2) int64 improper pairs with a fresh face).
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
@@ -220,15 +227,21 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
         pairs[:, 1] = others[pairs[:, 1]]
         pairs = np.ascontiguousarray(pairs)
     else:
-        # only faces near the fresh ones can meet them (a grid over the fresh faces' boxes)
-        near = np.flatnonzero(near_boxes(lo, hi, lo[fresh], hi[fresh]))
-        pairs = sweep_pairs(lo[fresh], hi[fresh], lo[near], hi[near])
+        if len(faces) > NEAR_FILTER_FACES and len(faces) > 8 * len(fresh):
+            # only faces near the fresh ones can meet them (a grid over the fresh faces' boxes)
+            near = np.flatnonzero(near_boxes(lo, hi, lo[fresh], hi[fresh]))
+            pairs = sweep_pairs(lo[fresh], hi[fresh], lo[near], hi[near])
+            pairs[:, 1] = near[pairs[:, 1]]
+        else:
+            pairs = sweep_pairs(lo[fresh], hi[fresh], lo, hi)
         pairs[:, 0] = fresh[pairs[:, 0]]
-        pairs[:, 1] = near[pairs[:, 1]]
         is_fresh = np.zeros(len(faces), dtype=np.bool_)
         is_fresh[fresh] = True
         # a pair of two fresh faces comes out both ways (and a face with itself): keep it once
-        pairs = np.ascontiguousarray(pairs[~is_fresh[pairs[:, 1]] | (pairs[:, 0] < pairs[:, 1])])
+        keep = ~is_fresh[pairs[:, 1]] | (pairs[:, 0] < pairs[:, 1])
+        if alike is not None:
+            keep &= ~(alike[pairs[:, 0]] & alike[pairs[:, 1]])
+        pairs = np.ascontiguousarray(pairs[keep])
     bad = pairs[_improper_flags(vertices, faces, axis, pairs).view(np.bool_)]
     return int(np.count_nonzero(axis[fresh] < 0)), bad
 
