@@ -76,15 +76,23 @@ class FaceGrid:
         if self.large:
             self.large.difference_update(ids.tolist())
 
-    def query(self, lo, hi, alive: np.ndarray) -> np.ndarray:
+    def query(self, lo, hi, alive: np.ndarray, face_lo=None, face_hi=None) -> np.ndarray:
         """Live faces in the cells the box [lo, hi] meets, and the large faces: a superset of
-        the faces whose boxes meet it, each once, unsorted."""
-        a, b = self._cells(np.asarray(lo, dtype=np.float64)[None, :], np.asarray(hi, dtype=np.float64)[None, :])
+        the faces whose boxes meet it, each once, unsorted. Given the faces' boxes (face_lo,
+        face_hi: (m, 3) by face id), exactly the faces whose closed boxes meet [lo, hi]."""
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        a, b = self._cells(lo[None, :], hi[None, :])
         self.query_count += 1
+        exact = face_lo is not None
+        if not exact:
+            face_lo = face_hi = np.zeros((0, 3))
         found, self.free = _query(self.head, self.item, self.link, self.free, alive, a[0], b[0], self.dims,
-                                  self.stamp, self.query_count)
+                                  self.stamp, self.query_count, exact, face_lo, face_hi, lo, hi)
         if self.large:
             large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
+            if exact:
+                large = large[np.all(face_lo[large] <= hi, axis=1) & np.all(face_hi[large] >= lo, axis=1)]
             found = np.concatenate([found, large])
         return found
 
@@ -110,7 +118,7 @@ def _insert(head, item, link, used, free, ids, a, b, dims):
 
 
 @njit
-def _query(head, item, link, free, alive, a, b, dims, stamp, mark):
+def _query(head, item, link, free, alive, a, b, dims, stamp, mark, exact, face_lo, face_hi, lo, hi):
     n = 0
     # room for every face at once: growing an array inside the loop would make numba reload
     # (and reference count) it at every write; np.empty touches no memory it does not write
@@ -135,8 +143,11 @@ def _query(head, item, link, free, alive, a, b, dims, stamp, mark):
                     else:
                         if stamp[f] != mark:
                             stamp[f] = mark
-                            out[n] = f
-                            n += 1
+                            if not exact or (face_lo[f, 0] <= hi[0] and face_lo[f, 1] <= hi[1]
+                                             and face_lo[f, 2] <= hi[2] and face_hi[f, 0] >= lo[0]
+                                             and face_hi[f, 1] >= lo[1] and face_hi[f, 2] >= lo[2]):
+                                out[n] = f
+                                n += 1
                         prev = e
                     e = following
     return out[:n].copy(), free

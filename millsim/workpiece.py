@@ -22,6 +22,7 @@ from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import new_face_problems
 from millsim.geometry.mesh import Mesh
+from millsim.jit import leaf, njit
 
 
 MILLING_GROWTH = -1
@@ -112,17 +113,13 @@ class Workpiece:
         hi = np.asarray(hi, dtype=np.float64)
         if np.any(lo > self.box_hi) or np.any(hi < self.box_lo):
             return np.zeros(0, dtype=np.int64)  # every face lies in the stock's box
-        ids = self.grid.query(lo, hi, self.alive.data)
-        if len(ids) == 0:
-            return ids
-        flo, fhi = self.lo.view[ids], self.hi.view[ids]
-        keep = np.all(flo <= hi, axis=1) & np.all(fhi >= lo, axis=1)
-        return np.sort(ids[keep])
+        ids = self.grid.query(lo, hi, self.alive.data, self.lo.data, self.hi.data)
+        ids.sort()
+        return ids
 
     # ------------------------------------------------------------------ cutting
     def _signed_volume(self, faces: np.ndarray) -> float:
-        t = self.V.view[faces] - self.origin
-        return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
+        return _signed_volume(self.V.view, np.ascontiguousarray(faces, dtype=np.int64), self.origin)
 
     def contains(self, p, centre, s) -> bool:
         """Is point p of the (perturbed) tool inside the workpiece? Exact ray parity along +x,
@@ -431,28 +428,76 @@ def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:
     """Edges of the faces a cut made whose two faces lie back to back (unit normals opposite to
     within FIN_COSINE): the two sides of an infinitesimal skin or slit. A milled surface has no
     such dihedral angle (a fraction of a microradian) otherwise."""
-    V, F = mesh.vertices, mesh.faces
-    if len(F) == 0:
+    if len(mesh.faces) == 0 or len(fresh) == 0:
         return 0
-    n = max(int(F.max()) + 1, 1)
-    if len(fresh) == 0:
-        return 0
-    t = V[F]
-    normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    length = np.linalg.norm(normal, axis=1)
-    normal /= np.where(length > 0, length, 1.0)[:, None]
-    start = F.reshape(-1)
-    end = np.roll(F, -1, axis=1).reshape(-1)
-    key = start * np.int64(n) + end
-    order = np.argsort(key)
-    sorted_keys = key[order]
-    mine = (3 * fresh[:, None] + np.arange(3)[None, :]).reshape(-1)
-    twin = end[mine] * np.int64(n) + start[mine]
-    pos = np.minimum(np.searchsorted(sorted_keys, twin), len(key) - 1)
-    found = sorted_keys[pos] == twin
-    other = order[pos[found]] // 3
-    cosine = np.einsum("ij,ij->i", normal[mine[found] // 3], normal[other])
-    return int(np.count_nonzero(cosine < -FIN_COSINE))
+    return int(_fins(mesh.vertices, mesh.faces, np.ascontiguousarray(fresh, dtype=np.int64), FIN_COSINE))
+
+
+@njit
+def _signed_volume(V, F, origin):
+    """The signed volume the faces F enclose with `origin` (a sum of tetrahedra)."""
+    total = 0.0
+    for f in range(F.shape[0]):
+        a, b, c = F[f, 0], F[f, 1], F[f, 2]
+        ax, ay, az = V[a, 0] - origin[0], V[a, 1] - origin[1], V[a, 2] - origin[2]
+        bx, by, bz = V[b, 0] - origin[0], V[b, 1] - origin[1], V[b, 2] - origin[2]
+        cx, cy, cz = V[c, 0] - origin[0], V[c, 1] - origin[1], V[c, 2] - origin[2]
+        total += ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+    return total / 6.0
+
+
+@leaf
+def _unit_normal(V, F, f, out):
+    a, b, c = F[f, 0], F[f, 1], F[f, 2]
+    ux, uy, uz = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
+    wx, wy, wz = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
+    out[0] = uy * wz - uz * wy
+    out[1] = uz * wx - ux * wz
+    out[2] = ux * wy - uy * wx
+    length = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    if length > 0.0:
+        out[0] /= length
+        out[1] /= length
+        out[2] /= length
+
+
+@njit
+def _fins(V, F, fresh, fin_cosine):
+    """_fin_count's kernel: the edges of the fresh faces whose twin's face has the opposite unit
+    normal (cosine below -fin_cosine). Twins are found among the half-edges leaving the edge's
+    end vertex."""
+    n = V.shape[0]
+    m = F.shape[0]
+    start = np.zeros(n + 1, dtype=np.int64)
+    for f in range(m):
+        for k in range(3):
+            start[F[f, k] + 1] += 1
+    for v in range(n):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    slot = np.empty(3 * m, dtype=np.int64)  # half-edges 3 f + k by their start vertex
+    for f in range(m):
+        for k in range(3):
+            u = F[f, k]
+            slot[fill[u]] = 3 * f + k
+            fill[u] += 1
+    p = np.empty(3)
+    q = np.empty(3)
+    count = 0
+    for r in range(len(fresh)):
+        f = fresh[r]
+        _unit_normal(V, F, f, p)
+        for k in range(3):
+            u = F[f, k]
+            v = F[f, (k + 1) % 3]
+            for j in range(start[v], start[v + 1]):
+                g, kk = slot[j] // 3, slot[j] % 3
+                if F[g, (kk + 1) % 3] == u:
+                    _unit_normal(V, F, g, q)
+                    if p[0] * q[0] + p[1] * q[1] + p[2] * q[2] < -fin_cosine:
+                        count += 1
+                    break
+    return count
 
 
 def _new_faces(faces: np.ndarray, old_faces: np.ndarray, n: int) -> np.ndarray:

@@ -142,3 +142,45 @@ def test_fold_kernel_matches_the_numpy_reference():
     start, items = vertex_faces(F, len(V))
     got = cleanup._fold_kernel(V, F, np.arange(len(F)), np.ones(len(F), dtype=np.bool_), start, items, slack)
     assert {tuple(sorted(p)) for p in got.tolist()} == want and want
+
+
+# ------------------------------------------------------------------ the workpiece's kernels
+
+def _fin_count_reference(V, F, fresh, fin_cosine):
+    """Twins by sorted directed-edge keys, normals by numpy."""
+    n = len(V)
+    t = V[F]
+    normal = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    normal /= np.where(length > 0, length, 1.0)[:, None]
+    start = F.reshape(-1)
+    end = np.roll(F, -1, axis=1).reshape(-1)
+    key = start * n + end
+    count = 0
+    for f in fresh:
+        for k in range(3):
+            twin = np.flatnonzero(key == end[3 * f + k] * n + start[3 * f + k])
+            if len(twin) and normal[f] @ normal[twin[0] // 3] < -fin_cosine:
+                count += 1
+    return count
+
+
+def test_fins_and_signed_volume_match_references():
+    """A box with a zero-thickness fin glued on (two faces back to back) and a sphere."""
+    from millsim.workpiece import FIN_COSINE, _fins, _signed_volume
+
+    box = Mesh.box((0, 0, 0), (1, 1, 1))
+    # a slit: a flap of two triangles back to back on the box's top edge
+    V = np.concatenate([box.vertices, [[0.5, 0.5, 2.0]]])
+    top = [i for i, f in enumerate(box.faces) if np.all(box.vertices[f][:, 2] == 1)]
+    a, b = box.faces[top[0]][:2]
+    F = np.concatenate([box.faces, [[a, b, 8], [b, a, 8]]])
+    for V_, F_ in ((V, F), (sphere(2).vertices, sphere(2).faces)):
+        F_ = np.ascontiguousarray(F_, dtype=np.int64)
+        fresh = np.arange(len(F_) - 6, len(F_), dtype=np.int64)
+        assert _fins(V_, F_, fresh, FIN_COSINE) == _fin_count_reference(V_, F_, fresh, FIN_COSINE)
+        origin = np.array([0.25, -0.5, 0.125])
+        t = V_[F_] - origin
+        want = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0
+        assert abs(_signed_volume(V_, F_, origin) - want) <= 1e-12 * max(1.0, abs(want))
+    assert _fins(V, F, np.array([len(F) - 2, len(F) - 1]), FIN_COSINE) > 0  # the flap is found
