@@ -16,6 +16,7 @@ from millsim import arrays
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
+from millsim.boolean.candidates import face_boxes
 from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B, boolean_faces, perturbation_centre
 from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
@@ -210,7 +211,9 @@ class Workpiece:
                 for option, fresh, alike in options:
                     problem = _patch_problem(option, boundary, len(va), fresh, alike)
                     if problem is None and option is not cleaned:
-                        problem = self._outside_problem(option, fresh, ids, blo - margin, bhi + margin)
+                        # only the fans growth control made can reach past the patch
+                        fans = np.flatnonzero(kept < 0)
+                        problem = self._outside_problem(option, fans, ids, blo - margin, bhi + margin)
                     if problem is not None:
                         continue
                     if _fin_count(option, fresh) == 0:
@@ -265,7 +268,7 @@ class Workpiece:
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
 
     def _outside_problem(self, mesh: Mesh, fresh: np.ndarray, patch_ids: np.ndarray, lo, hi):
-        """Do the faces growth control made cross a workpiece face outside the patch? A removal
+        """Do the faces growth control made (`fresh`) cross a workpiece face outside the patch? A removal
         re-triangulates a fan within the tolerance, and a fan may reach beyond the box [lo, hi]
         the patch was gathered with (a big face), where faces not in the patch may lie within the
         tolerance of it. Those faces are gathered by the new faces' box and checked exactly."""
@@ -297,9 +300,7 @@ class Workpiece:
         return f"growth control crosses {len(bad)} faces outside the patch"
 
     def _kill_faces(self, ids):
-        touched = arrays.unique(self.F.view[ids])
-        np.subtract.at(self.refs.view, self.F.view[ids].reshape(-1), 1)
-        self.n_live_vertices -= int(np.count_nonzero(self.refs.view[touched] == 0))
+        self.n_live_vertices -= _count_references(self.refs.data, self.F.view[ids].reshape(-1), -1)
         self.alive.view[ids] = False
         self.grid.remove(ids)
         self.n_faces -= len(ids)
@@ -307,15 +308,12 @@ class Workpiece:
     def _add_faces(self, faces):
         if len(faces) == 0:
             return
-        t = self.V.view[faces]
-        touched = arrays.unique(faces)
-        was_dead = self.refs.view[touched] == 0
-        np.add.at(self.refs.view, faces.reshape(-1), 1)
-        self.n_live_vertices += int(np.count_nonzero(was_dead))
+        self.n_live_vertices += _count_references(self.refs.data, np.ascontiguousarray(faces).reshape(-1), 1)
         ids = self.F.extend(faces)
         self.alive.extend(np.ones(len(faces), dtype=np.bool_))
-        self.lo.extend(t.min(axis=1))
-        self.hi.extend(t.max(axis=1))
+        lo, hi = face_boxes(self.V.view, faces)
+        self.lo.extend(lo)
+        self.hi.extend(hi)
         self.n_faces += len(faces)
         self._insert(ids)
 
@@ -431,6 +429,21 @@ def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:
     if len(mesh.faces) == 0 or len(fresh) == 0:
         return 0
     return int(_fins(mesh.vertices, mesh.faces, np.ascontiguousarray(fresh, dtype=np.int64), FIN_COSINE))
+
+
+@njit
+def _count_references(refs, corners, delta):
+    """Add delta (+1 or -1) to the reference count of every corner; returns how many vertices
+    came alive (delta +1: their count left 0) or died (delta -1: it reached 0)."""
+    changed = 0
+    for i in range(len(corners)):
+        v = corners[i]
+        if delta > 0 and refs[v] == 0:
+            changed += 1
+        refs[v] += delta
+        if delta < 0 and refs[v] == 0:
+            changed += 1
+    return changed
 
 
 @njit

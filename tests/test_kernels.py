@@ -184,3 +184,18 @@ def test_fins_and_signed_volume_match_references():
         want = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0
         assert abs(_signed_volume(V_, F_, origin) - want) <= 1e-12 * max(1.0, abs(want))
     assert _fins(V, F, np.array([len(F) - 2, len(F) - 1]), FIN_COSINE) > 0  # the flap is found
+
+
+def test_count_references_matches_numpy():
+    from millsim.workpiece import _count_references
+
+    refs = rng.integers(0, 3, 50).astype(np.int64)
+    corners = rng.integers(0, 50, 200).astype(np.int64)
+    want = refs.copy()
+    np.add.at(want, corners, 1)
+    got = refs.copy()
+    assert _count_references(got, corners, 1) == np.count_nonzero((refs == 0) & (want > 0))
+    assert np.array_equal(got, want)
+    back = got.copy()
+    assert _count_references(back, corners, -1) == np.count_nonzero((got > 0) & (refs == 0))
+    assert np.array_equal(back, refs)
