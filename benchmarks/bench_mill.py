@@ -2,7 +2,8 @@
 
 For a job (default: configs/finish_1200.yaml) it runs millsim's Simulation (no rendering; run once
 before to warm the numba cache), then manifold3d on the very same swept solids one by one, and
-prints a side-by-side table: wall time, median cut, final and peak triangle counts, volumes.
+prints a side-by-side table: wall time, median cut, final and peak triangle counts, volumes, and
+the wall time of the whole `millsim run JOB --no-render` in a new process (what a user waits for).
 With --growth-off millsim runs a second time with growth control off
 (simulation.simplify_tolerance 0), in a column next to the first; the ratio of their median
 cuts is the cost of growth control (issue 4 asks for at most 1.2). With --tessellated N (box
@@ -47,6 +48,25 @@ def run_millsim(job):
         summary = None
         error = f"{type(exc).__name__}: {exc}"
     return sim, records, summary, time.perf_counter() - start, error
+
+
+def run_cli(job_path, max_cuts):
+    """Wall time of the whole `millsim run JOB --no-render` in a new process (interpreter start,
+    imports, numba's cache, the G-code, the cuts, the final check and the files)."""
+    import subprocess
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as out:
+        command = [sys.executable, "-m", "millsim", "run", job_path, "--no-render", "--out", out]
+        if max_cuts is not None:
+            command += ["--max-cuts", str(max_cuts)]
+        start = time.perf_counter()
+        done = subprocess.run(command, capture_output=True, text=True)
+        seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        print(f"  millsim run failed ({done.returncode}): {done.stderr.strip()[-300:]}")
+        return float("nan")
+    return seconds
 
 
 def run_manifold(sim, records):
@@ -131,6 +151,7 @@ def main(argv=None):
             stock = dataclasses.replace(job.stock, box_min=None, box_max=None, mesh=path)
             runs.append((f"millsim {len(mesh.faces):,} tris", run_millsim(dataclasses.replace(job, stock=stock))))
     sim, records = runs[0][1][0], runs[0][1][1]
+    t_cli = run_cli(args.job, args.max_cuts)
     stock, t_mf, mf_cuts, mf_tris = run_manifold(sim, records)
 
     print(f"job: {args.job}  cuts: {len(records)}")
@@ -157,6 +178,8 @@ def main(argv=None):
     for title, key, fmt in rows:
         value = [c[key] * 1000 if key == "median" else c[key] for c in columns]
         print(f"{title:24}" + "".join(f" {fmt.format(v):>{width}}" for v in value))
+    print(f"{'whole millsim run, s':24} {t_cli:>{width}.2f}   (a new process: `millsim run --no-render`; "
+          f"manifold3d / it: {t_mf / t_cli:.2f})")
     if args.growth_off and columns[1]["median"] > 0:
         print(f"median cut, growth control on / off: {columns[0]['median'] / columns[1]['median']:.2f}")
     if args.tessellated:

@@ -199,3 +199,31 @@ def test_count_references_matches_numpy():
     back = got.copy()
     assert _count_references(back, corners, -1) == np.count_nonzero((got > 0) & (refs == 0))
     assert np.array_equal(back, refs)
+
+
+@pytest.mark.parametrize("case", ["spheres", "boxes"])
+def test_crossing_geometry_matches_the_reference(case):
+    """The fused crossing kernel gives the points and parameters of _crossing_points bit for bit
+    and the motions of crossing_motion to rounding (numpy sums the dot products in its own order;
+    the motions only break ties). Spheres; boxes with coplanar faces and axis-normal planes."""
+    from millsim.boolean import crossings
+    from millsim.boolean.engine import perturbation_centre
+    from millsim.boolean.topology import EdgeKeys
+
+    if case == "spheres":
+        a, b = sphere(3), sphere(3, (0.3, 0.2, 0.1))
+    else:
+        a, b = Mesh.box((0, 0, 0), (2, 2, 2)), Mesh.box((1, 0.5, 0), (3, 1.5, 2.5))
+    lo_a, hi_a = candidates.face_boxes(a.vertices, a.faces)
+    lo_b, hi_b = candidates.face_boxes(b.vertices, b.faces)
+    pairs = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
+    ea, eb = EdgeKeys(a.faces, len(a.vertices)), EdgeKeys(b.faces, len(b.vertices))
+    centre = perturbation_centre(b.vertices)
+    cr = crossings.find_crossings(a.vertices, a.faces, ea, b.vertices, b.faces, eb, pairs, centre, 1)
+    assert len(cr.kind) > 0
+    want = crossings.crossing_geometry_reference(cr.kind, cr.edge, cr.face, a.vertices, a.faces, ea,
+                                                 b.vertices, b.faces, eb, centre, 1)
+    for got, expected in zip((cr.point, cr.t, cr.t_err), want[:3]):
+        assert np.array_equal(got, expected)
+    for got, expected in zip((cr.d_eps, cr.d_tau), want[3:]):
+        assert np.allclose(got, expected, rtol=1e-13, atol=1e-13 * np.abs(expected).max())

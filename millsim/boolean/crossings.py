@@ -188,6 +188,98 @@ def _crossing_points(p, q, sp, fv, tri_of_cross):
     return pts, ts, terr
 
 
+@leaf
+def _edge_parameter(a, b, c, p, q):
+    """(t, error bound of t) where segment p->q meets the plane of triangle a b c (rows of
+    float64 arrays; see _crossing_points)."""
+    nx = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1])
+    ny = (b[2] - a[2]) * (c[0] - a[0]) - (b[0] - a[0]) * (c[2] - a[2])
+    nz = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    dp = nx * (p[0] - a[0]) + ny * (p[1] - a[1]) + nz * (p[2] - a[2])
+    dq = nx * (q[0] - a[0]) + ny * (q[1] - a[1]) + nz * (q[2] - a[2])
+    ax_ = abs((b[1] - a[1]) * (c[2] - a[2])) + abs((b[2] - a[2]) * (c[1] - a[1]))
+    ay_ = abs((b[2] - a[2]) * (c[0] - a[0])) + abs((b[0] - a[0]) * (c[2] - a[2]))
+    az_ = abs((b[0] - a[0]) * (c[1] - a[1])) + abs((b[1] - a[1]) * (c[0] - a[0]))
+    ep = O3D_ERRBOUND * (ax_ * abs(p[0] - a[0]) + ay_ * abs(p[1] - a[1]) + az_ * abs(p[2] - a[2]))
+    eq = O3D_ERRBOUND * (ax_ * abs(q[0] - a[0]) + ay_ * abs(q[1] - a[1]) + az_ * abs(q[2] - a[2]))
+    denom = dp - dq
+    err = np.inf
+    if orient3d(a, b, c, p) == 0:
+        t = 0.0
+        err = 0.0
+    elif orient3d(a, b, c, q) == 0:
+        t = 1.0
+        err = 0.0
+    else:
+        t = 0.5 if denom == 0.0 else dp / denom
+        mp, mq = abs(dp), abs(dq)
+        if mp > ep and mq > eq:
+            lo_t = (mp - ep) / (mp + ep + mq + eq)
+            hi_t = (mp + ep) / (mp - ep + mq - eq)
+            err = max(hi_t - t, t - lo_t) + 4.0 * EPS
+    if err > ACCURATE_T:
+        t = _exact_parameter(a, b, c, p, q)
+        err = 4.0 * EPS
+    if t < 0.0:
+        t = 0.0
+    elif t > 1.0:
+        t = 1.0
+    return t, err
+
+
+@njit
+def _crossing_geometry(kind, edge, face, va, fa, vb, fb, n_a, n_b, centre, s):
+    """For each crossing (kind, edge key, face), its point, t, t_err and first-order motion
+    d_eps, d_tau: _crossing_points and crossing_motion in one pass, read from the meshes."""
+    c = len(kind)
+    point = np.empty((c, 3))
+    ts = np.empty(c)
+    terr = np.empty(c)
+    d_eps = np.empty((c, 3))
+    d_tau = np.empty((c, 3))
+    for r in range(c):
+        if kind[r] == 0:
+            p, q = va[edge[r] // n_a], va[edge[r] % n_a]
+            t0, t1, t2 = vb[fb[face[r], 0]], vb[fb[face[r], 1]], vb[fb[face[r], 2]]
+        else:
+            p, q = vb[edge[r] // n_b], vb[edge[r] % n_b]
+            t0, t1, t2 = va[fa[face[r], 0]], va[fa[face[r], 1]], va[fa[face[r], 2]]
+        t, err = _edge_parameter(t0, t1, t2, p, q)
+        ts[r] = t
+        terr[r] = err
+        for k in range(3):
+            point[r, k] = p[k] + t * (q[k] - p[k])
+        if t == 0.0:
+            point[r, 0], point[r, 1], point[r, 2] = p[0], p[1], p[2]
+        elif t == 1.0:
+            point[r, 0], point[r, 1], point[r, 2] = q[0], q[1], q[2]
+        for k in range(3):  # an axis-normal plane holds the crossing exactly (_crossing_points)
+            if t0[k] == t1[k] and t1[k] == t2[k]:
+                point[r, k] = t0[k]
+        # crossing_motion
+        ax, ay, az = t1[0] - t0[0], t1[1] - t0[1], t1[2] - t0[2]
+        bx, by, bz = t2[0] - t0[0], t2[1] - t0[1], t2[2] - t0[2]
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        ou = nx * (p[0] - t0[0]) + ny * (p[1] - t0[1]) + nz * (p[2] - t0[2])
+        ov = nx * (q[0] - t0[0]) + ny * (q[1] - t0[1]) + nz * (q[2] - t0[2])
+        oc = nx * (centre[0] - t0[0]) + ny * (centre[1] - t0[1]) + nz * (centre[2] - t0[2])
+        nd = nx * DELTA[0] + ny * DELTA[1] + nz * DELTA[2]
+        denom = ou - ov
+        if denom == 0.0:
+            denom = 1.0
+        rate = s * oc / denom
+        for k in range(3):
+            if kind[r] == 0:
+                d_eps[r, k] = rate * (q[k] - p[k])
+                d_tau[r, k] = (-nd / denom) * (q[k] - p[k])
+            else:
+                d_eps[r, k] = s * (point[r, k] - centre[k]) - rate * (q[k] - p[k])
+                d_tau[r, k] = DELTA[k]
+    return point, ts, terr, d_eps, d_tau
+
+
 @dataclass
 class Crossings:
     """All crossings of an A-B pair and the face-pair segments between them.
@@ -249,7 +341,15 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     kind = uniq[:, 0].astype(np.int8)
     edge = uniq[:, 1]
     face = uniq[:, 2]
-    # endpoints of the crossing edge and the triangle crossed
+    point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, np.ascontiguousarray(fa), vb,
+                                                       np.ascontiguousarray(fb), ea.n, eb.n, centre,
+                                                       np.float64(s))
+    return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg,
+                     d_eps, d_tau, t_err)
+
+
+def crossing_geometry_reference(kind, edge, face, va, fa, ea, vb, fb, eb, centre, s):
+    """_crossing_geometry in numpy and the per-row kernel _crossing_points (the reference)."""
     lo_a, hi_a = ea.ends(np.where(kind == 0, edge, 0))
     lo_b, hi_b = eb.ends(np.where(kind == 1, edge, 0))
     p = np.where((kind == 0)[:, None], va[lo_a], vb[lo_b])
@@ -259,8 +359,7 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
                    fa[np.where(kind == 1, face, 0)])
     point, t, t_err = _crossing_points(p, q, None, both_v, tri)
     d_eps, d_tau = crossing_motion(kind, p, q, point, both_v[tri], centre, s)
-    return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg,
-                     d_eps, d_tau, t_err)
+    return point, t, t_err, d_eps, d_tau
 
 
 # The translation direction delta = (1, eta, eta^2) made concrete for tie-breaking geometry.
