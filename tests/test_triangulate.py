@@ -2,7 +2,10 @@
 import numpy as np
 import pytest
 
+import trimesh
+
 from millsim.boolean.triangulate import PerturbedPlane, ear_clip, ear_clip_fast
+from millsim.geometry.mesh import Mesh
 
 rng = np.random.default_rng(3)
 
@@ -138,6 +141,38 @@ def test_compiled_subdivide_is_the_python_reference(monkeypatch):
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
     Simulation(dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=39))).run()
     assert seen["calls"] >= 60 and seen["pieces"] > 1000 and seen.get("loop faces", 0) > 0, seen
+
+
+def test_piece_labels_kernel_matches_the_reference(monkeypatch):
+    """label_parts (pieces labelled in the kernel _label_pieces) gives label_parts_reference's
+    labels, face for face and piece for piece, on the demo's cuts and on general Booleans."""
+    import dataclasses
+    import os
+
+    import millsim.boolean as mb
+    from millsim.boolean import classify
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    seen = {"calls": 0, "pieces": 0}
+    compiled = classify.label_parts
+
+    def both(*args):
+        want = classify.label_parts_reference(*args)
+        got = compiled(*args)
+        assert np.array_equal(want[0], got[0]) and np.array_equal(want[1], got[1])
+        seen["calls"] += 1
+        seen["pieces"] += len(got[1])
+        return got
+
+    monkeypatch.setattr(classify, "label_parts", both)
+    job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
+    Simulation(dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=39))).run()
+    a = Mesh.from_trimesh(trimesh.creation.icosphere(3, 1.0))
+    for b in (a.transformed(translation=(0.3, 0.2, 0.1)), Mesh.box((0, 0, 0), (2, 2, 2))):
+        for op in (mb.union, mb.intersection, mb.difference):
+            op(a, b)
+    assert seen["calls"] >= 60 and seen["pieces"] > 1000, seen
 
 
 def test_label_propagation_kernel_matches_a_breadth_first_search():

@@ -63,17 +63,11 @@ def point_in_solid(p, p_in_b, vo, fo, centre, s) -> bool:
     return bool(_ray_parity(np.asarray(p, dtype=np.float64), q, p_in_b, vo, fo, centre, s))
 
 
-def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
-    """Inside (1) / outside (0) labels of the unchanged faces and of the pieces of one mesh.
-
-    faces     : (m, 3) int64 this mesh's faces in global ids (own vertices own_lo .. own_lo+n_own)
-    hit       : (h,) int64 faces replaced by pieces
-    uncrossed : (k, 2) int64 global ids of the edges of hit faces that no curve crosses
-    seeds     : (global vertex ids (k,), labels (k,) int8), from the crossed edges
-    pieces    : retriangulate.Pieces (polygons of global ids, their faces, the curve edges)
-    ray_query : function(global vertex id) -> bool, for parts no label reaches
-    Returns (face_label (m,) int8 with -1 on hit faces, piece_label (k,) int8).
-    """
+def _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query):
+    """label_parts' first half: the parts the unchanged faces and uncrossed edges join the own
+    vertices into, each labelled from its seeds or else by a ray query. Returns (face_label
+    (m,) int8, -1 on hit faces; root (n_own,) each own vertex's part; lut (n_own,) int8 the
+    label of each part that has one, by root)."""
     keep = np.ones(len(faces), dtype=np.bool_)
     keep[hit] = False
     links = np.concatenate([faces[keep], np.stack([uncrossed[:, 0], uncrossed[:, 1], uncrossed[:, 1]], axis=1)
@@ -88,29 +82,62 @@ def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
         raise BooleanError(f"labels contradict in the part of vertex {int(seed_gid[clash[0]])}")
     seeded = arrays.unique(seed_root)
     comp = dict(zip(seeded.tolist(), first_label[seeded].tolist()))
-
-    def root_label(r):
-        lab = comp.get(r)
-        if lab is None:
-            lab = 1 if ray_query(r + own_lo) else 0
-            comp[r] = lab
-        return lab
-
     face_label = np.full(len(faces), -1, dtype=np.int8)
     kept = np.flatnonzero(keep)
-    # pieces: from their own vertices, else across curve segments of the same face
-    sizes = np.diff(pieces.start)
-    gid = pieces.row_gid[pieces.rows]
-    piece_of = np.repeat(np.arange(len(pieces)), sizes)
     own = (gid >= own_lo) & (gid < own_lo + n_own)
-    own_roots = root[gid[own] - own_lo]
     face_roots = root[faces[kept, 0] - own_lo] if len(kept) else np.zeros(0, dtype=np.int64)
-    for r in arrays.unique(np.concatenate([face_roots, own_roots])).tolist():
-        root_label(r)
+    for r in arrays.unique(np.concatenate([face_roots, root[gid[own] - own_lo]])).tolist():
+        if r not in comp:
+            comp[r] = 1 if ray_query(r + own_lo) else 0
     lut = np.full(n_own, -1, dtype=np.int8)
     for r, lab in comp.items():
         lut[r] = lab
     face_label[kept] = lut[face_roots]
+    return face_label, root, lut
+
+
+def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
+    """Inside (1) / outside (0) labels of the unchanged faces and of the pieces of one mesh.
+
+    faces     : (m, 3) int64 this mesh's faces in global ids (own vertices own_lo .. own_lo+n_own)
+    hit       : (h,) int64 faces replaced by pieces
+    uncrossed : (k, 2) int64 global ids of the edges of hit faces that no curve crosses
+    seeds     : (global vertex ids (k,), labels (k,) int8), from the crossed edges
+    pieces    : retriangulate.Pieces (polygons of global ids, their faces, the curve edges)
+    ray_query : function(global vertex id) -> bool, for parts no label reaches
+    Returns (face_label (m,) int8 with -1 on hit faces, piece_label (k,) int8).
+    """
+    gid = pieces.row_gid[pieces.rows]
+    face_label, root, lut = _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query)
+    if len(pieces) == 0:
+        return face_label, np.full(0, -1, dtype=np.int8)
+    span = np.int64(max(int(gid.max()) + 1, 1))
+    curve_keys = np.sort(pieces.curves[:, 0] * span + pieces.curves[:, 1])
+    status, i, key, count, piece_label = _label_pieces(
+        np.ascontiguousarray(gid, dtype=np.int64), np.ascontiguousarray(pieces.start, dtype=np.int64),
+        np.ascontiguousarray(pieces.face_of, dtype=np.int64), np.int64(len(pieces.faces)), np.int64(own_lo),
+        np.int64(n_own), root, lut, curve_keys, span)
+    if status == 1:
+        raise BooleanError(f"a piece of face {int(pieces.faces[pieces.face_of[i]])} has vertices inside and outside")
+    if status == 2:
+        raise BooleanError(f"curve edge {(int(key) // int(span), int(key) % int(span))} borders "
+                           f"{int(count)} pieces of face {int(pieces.faces[i])}")
+    if status == 3:
+        raise BooleanError(f"labels of the pieces of face {int(pieces.faces[pieces.face_of[i]])} contradict")
+    if status == 4:
+        raise BooleanError(f"a piece of face {int(pieces.faces[pieces.face_of[i]])} has no label")
+    return face_label, piece_label
+
+
+def label_parts_reference(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
+    """label_parts with the pieces' labels grouped by numpy sorts (the reference of the kernel
+    _label_pieces); the same arguments and result."""
+    gid = pieces.row_gid[pieces.rows]
+    face_label, root, lut = _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query)
+    sizes = np.diff(pieces.start)
+    piece_of = np.repeat(np.arange(len(pieces)), sizes)
+    own = (gid >= own_lo) & (gid < own_lo + n_own)
+    own_roots = root[gid[own] - own_lo]
     piece_label = np.full(len(pieces), -1, dtype=np.int8)
     if len(pieces) == 0:
         return face_label, piece_label
@@ -150,6 +177,95 @@ def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
     if len(unlabelled):
         raise BooleanError(f"a piece of face {int(pieces.faces[pieces.face_of[unlabelled[0]]])} has no label")
     return face_label, piece_label
+
+
+@njit
+def _label_pieces(gid, start, face_of, n_faces, own_lo, n_own, root, lut, curve_keys, span):
+    """The pieces' labels (label_parts): from their own vertices' parts, then flipped across each
+    curve side, which borders exactly two pieces of its face. Returns (status, i, key, count,
+    labels): status 0, or 1 a piece (i) mixes labels, 2 curve edge `key` borders `count` pieces
+    of face i (the first such face and key), 3 piece i's labels contradict, 4 piece i has none."""
+    n_pieces = len(start) - 1
+    label = np.full(n_pieces, -1, dtype=np.int8)
+    for j in range(n_pieces):
+        low = 2
+        high = -1
+        for r in range(start[j], start[j + 1]):
+            g = gid[r]
+            if own_lo <= g < own_lo + n_own:
+                lab = lut[root[g - own_lo]]
+                low = min(low, lab)
+                high = max(high, lab)
+        if high >= 0:
+            if low != high:
+                return 1, j, 0, 0, label
+            label[j] = high
+    # the sides on curve segments, grouped by face (a counting sort)
+    ent_key = np.empty(len(gid), dtype=np.int64)
+    ent_piece = np.empty(len(gid), dtype=np.int64)
+    n_ent = 0
+    per_face = np.zeros(n_faces + 1, dtype=np.int64)
+    for j in range(n_pieces):
+        for r in range(start[j], start[j + 1]):
+            a = gid[r]
+            b = gid[r + 1] if r + 1 < start[j + 1] else gid[start[j]]
+            key = min(a, b) * span + max(a, b)
+            lo = 0
+            hi = len(curve_keys)
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if curve_keys[mid] < key:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo < len(curve_keys) and curve_keys[lo] == key:
+                ent_key[n_ent] = key
+                ent_piece[n_ent] = j
+                n_ent += 1
+                per_face[face_of[j] + 1] += 1
+    for f in range(n_faces):
+        per_face[f + 1] += per_face[f]
+    fill = per_face[:-1].copy()
+    by_face = np.empty(n_ent, dtype=np.int64)
+    for e in range(n_ent):
+        f = face_of[ent_piece[e]]
+        by_face[fill[f]] = e
+        fill[f] += 1
+    p = np.empty(n_ent, dtype=np.int64)
+    q = np.empty(n_ent, dtype=np.int64)
+    n_pairs = 0
+    for f in range(n_faces):
+        bad_key = -1
+        bad_count = 0
+        for x in range(per_face[f], per_face[f + 1]):
+            key = ent_key[by_face[x]]
+            count = 0
+            first = -1
+            other = -1
+            for y in range(per_face[f], per_face[f + 1]):
+                if ent_key[by_face[y]] == key:
+                    count += 1
+                    if first < 0:
+                        first = y
+                    elif other < 0:
+                        other = y
+            if count != 2:
+                if bad_key < 0 or key < bad_key:
+                    bad_key = key
+                    bad_count = count
+            elif first == x:  # each pair once, from its first side
+                p[n_pairs] = ent_piece[by_face[first]]
+                q[n_pairs] = ent_piece[by_face[other]]
+                n_pairs += 1
+        if bad_key >= 0:
+            return 2, f, bad_key, bad_count, label
+    problem = _propagate(label, p[:n_pairs], q[:n_pairs])
+    if problem >= 0:
+        return 3, problem, 0, 0, label
+    for j in range(n_pieces):
+        if label[j] < 0:
+            return 4, j, 0, 0, label
+    return 0, 0, 0, 0, label
 
 
 @njit

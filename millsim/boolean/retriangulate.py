@@ -100,6 +100,51 @@ def _projections(point_xyz, faces, hit, vbase):
     return axes, flips, scales
 
 
+@njit
+def _face_planes(point_xyz, d_eps, d_tau, faces, hit, vbase, row_gid, plane_start):
+    """_projections of the faces `hit`, and every face's rows (row_gid[plane_start[i]:
+    plane_start[i + 1]] for face i) projected on its two kept axes: positions P and motions
+    DE, DT, (r, 2) each."""
+    k = len(hit)
+    axes = np.empty(k, dtype=np.int64)
+    flips = np.empty(k, dtype=np.bool_)
+    scales = np.empty(k)
+    rows = len(row_gid)
+    P = np.empty((rows, 2))
+    DE = np.empty((rows, 2))
+    DT = np.empty((rows, 2))
+    for i in range(k):
+        a, b, c = faces[hit[i], 0] + vbase, faces[hit[i], 1] + vbase, faces[hit[i], 2] + vbase
+        ux, uy, uz = point_xyz[b, 0] - point_xyz[a, 0], point_xyz[b, 1] - point_xyz[a, 1], point_xyz[b, 2] - point_xyz[a, 2]
+        wx, wy, wz = point_xyz[c, 0] - point_xyz[a, 0], point_xyz[c, 1] - point_xyz[a, 1], point_xyz[c, 2] - point_xyz[a, 2]
+        n0 = uy * wz - uz * wy
+        n1 = uz * wx - ux * wz
+        n2 = ux * wy - uy * wx
+        axis = 0
+        big = abs(n0)
+        if abs(n1) > big:
+            axis = 1
+            big = abs(n1)
+        if abs(n2) > big:
+            axis = 2
+        comp = n0 if axis == 0 else (n1 if axis == 1 else n2)
+        axes[i] = axis
+        flips[i] = comp < 0
+        top = 0.0
+        for v in (a, b, c):
+            for d in range(3):
+                top = max(top, abs(point_xyz[v, d]))
+        scales[i] = top
+        c0 = (axis + 2) % 3 if comp < 0 else (axis + 1) % 3
+        c1 = (axis + 1) % 3 if comp < 0 else (axis + 2) % 3
+        for r in range(plane_start[i], plane_start[i + 1]):
+            g = row_gid[r]
+            P[r, 0], P[r, 1] = point_xyz[g, c0], point_xyz[g, c1]
+            DE[r, 0], DE[r, 1] = d_eps[g, c0], d_eps[g, c1]
+            DT[r, 0], DT[r, 1] = d_tau[g, c0], d_tau[g, c1]
+    return axes, flips, scales, P, DE, DT
+
+
 def _kept_axes(axis, flip):
     """The two coordinates a face keeps in its counter-clockwise projection."""
     return [(axis + 2) % 3, (axis + 1) % 3] if flip else [(axis + 1) % 3, (axis + 2) % 3]
@@ -372,15 +417,11 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
         i = int(bad[0])
         f = int(face_list[i])
         raise BooleanError(f"face {f} of {'AB'[side]}: " + _TRACE_ERRORS[int(status[i])].format(*info[i]))
-    axes, flips, scales = _projections(point_xyz, faces, face_list, vbase)
-    face_of_row = np.repeat(np.arange(len(face_list)), np.diff(plane_start))
-    c0 = np.where(flips, (axes + 2) % 3, (axes + 1) % 3)[face_of_row]
-    c1 = np.where(flips, (axes + 1) % 3, (axes + 2) % 3)[face_of_row]
-    planes = []
-    for X in (point_xyz, motion[0], motion[1]):
-        planes.append(np.stack([X[row_gid, c0], X[row_gid, c1]], axis=1) if len(row_gid) else np.zeros((0, 2)))
-    P, DE, DT = planes
-    scale = np.maximum(scales.astype(np.float64), 1e-300)
+    axes, flips, scales, P, DE, DT = _face_planes(point_xyz, motion[0], motion[1],
+                                                  np.ascontiguousarray(faces, dtype=np.int64),
+                                                  np.ascontiguousarray(face_list, dtype=np.int64), np.int64(vbase),
+                                                  row_gid, plane_start)
+    scale = np.maximum(scales, 1e-300)
     pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, scale, piece_start, rows, piece_face,
                     _curve_ends(cr.seg, cross_base), sequences)
     loops = np.flatnonzero(status == 1)
