@@ -162,8 +162,11 @@ def test_orient3d_sos_rows_is_orient3d_sos():
 
     for nb in (1, 2, 3):
         for s in (1, -1):
-            for _ in range(300):
+            for trial in range(600):
                 pts = rng.integers(-2, 3, (5, 3)).astype(float) * 0.5
-                centre = pts[4] + 0.25
+                if trial % 2:  # a repeated point: the tie orient3d_sos_rows settles in place
+                    i, j = rng.choice(4, 2, replace=False)
+                    pts[j] = pts[i]
+                centre = pts[4] + (0.25 if trial % 3 else 0.0)  # sometimes on the grid: deeper ties
                 want = P.orient3d_sos(pts[0], pts[1], pts[2], pts[3], nb, centre, s)
                 assert on_rows(pts[:2].copy(), pts[2:4].copy(), nb, centre, s) == want

@@ -452,5 +452,33 @@ def orient3d_sos_rows(P, i, Q, j, R, k, S, m, nb, centre, s):
         return 1
     if det < -bound:
         return -1
+    if (_rows_equal(P, i, S, m) or _rows_equal(Q, j, S, m) or _rows_equal(R, k, S, m)
+            or _rows_equal(P, i, Q, j) or _rows_equal(P, i, R, k) or _rows_equal(Q, j, R, k)):
+        # The common tie: a repeated point (meshes that share vertices) makes the determinant
+        # exactly zero, and the homothety's term decides (orient3d_sos's next step), here on
+        # the coordinates in place while its filter certifies it.
+        if nb == 2:  # -(O[p2 -> c] + O[p3 -> c]), as _orient3d_sum_sign filters it
+            det0, bound0 = orient3d_filter(P[i, 0], P[i, 1], P[i, 2], Q[j, 0], Q[j, 1], Q[j, 2],
+                                           centre[0], centre[1], centre[2], S[m, 0], S[m, 1], S[m, 2])
+            det1, bound1 = orient3d_filter(P[i, 0], P[i, 1], P[i, 2], Q[j, 0], Q[j, 1], Q[j, 2],
+                                           R[k, 0], R[k, 1], R[k, 2], centre[0], centre[1], centre[2])
+            total = (det0 + det1) * (1.0 - 2.0 * EPS)
+            bound = (bound0 + bound1) * (1.0 + 4.0 * EPS)
+            if total > bound:
+                return -1 * s
+            if total < -bound:
+                return 1 * s
+        else:
+            det, bound = orient3d_filter(P[i, 0], P[i, 1], P[i, 2], Q[j, 0], Q[j, 1], Q[j, 2],
+                                         R[k, 0], R[k, 1], R[k, 2], centre[0], centre[1], centre[2])
+            if det > bound:
+                return (-1 if nb == 1 else 1) * s
+            if det < -bound:
+                return (1 if nb == 1 else -1) * s
     return orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s)
+
+
+@leaf
+def _rows_equal(P, i, Q, j):
+    return P[i, 0] == Q[j, 0] and P[i, 1] == Q[j, 1] and P[i, 2] == Q[j, 2]
 
