@@ -22,6 +22,7 @@ from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import new_face_problems
+from millsim.geometry.spatial import sweep_pairs
 from millsim.geometry.mesh import Mesh
 from millsim.jit import leaf, njit
 
@@ -286,6 +287,12 @@ class Workpiece:
         outside = arrays.difference(self.faces_near(f_lo, f_hi), patch_ids)
         if len(outside) == 0:
             return None
+        # of those, the faces whose boxes meet an escaping fan's (the fans lie around the patch:
+        # their common box holds many faces none of them is near)
+        near = sweep_pairs(t_lo[escapes], t_hi[escapes], self.lo.view[outside], self.hi.view[outside])
+        if len(near) == 0:
+            return None
+        outside = outside[arrays.unique(near[:, 1])]
         # the outside faces' corners are appended as vertices of their own: the exact test
         # takes corners at one position as shared, so contact along the patch boundary is fine.
         # The new faces were tested against the patch and each other already: here only
