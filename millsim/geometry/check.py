@@ -535,8 +535,25 @@ def _segments_meet_2d(V, ax, p1, p2, p3, p4):
 
 
 @leaf
+def _edge_separates(V, ax, t0, t1, t2, q0, q1, q2):
+    """Some edge of triangle t0 t1 t2 (not degenerate in projection ax) has q0, q1, q2 strictly
+    on the side away from the triangle."""
+    s = _o2(V, ax, t0, t1, t2)
+    for e in range(3):
+        a = t0 if e == 0 else (t1 if e == 1 else t2)
+        b = t1 if e == 0 else (t2 if e == 1 else t0)
+        if _o2(V, ax, a, b, q0) * s < 0 and _o2(V, ax, a, b, q1) * s < 0 and _o2(V, ax, a, b, q2) * s < 0:
+            return True
+    return False
+
+
+@leaf
 def _coplanar_triangles_meet(V, ax, p0, p1, p2, q0, q1, q2):
     """Closed coplanar triangles meet (projection ax is not degenerate for either)."""
+    # apart when an edge of one has the other's three corners strictly on its outer side (the
+    # usual answer for the neighbours of a flat region: settled before the full tests)
+    if _edge_separates(V, ax, p0, p1, p2, q0, q1, q2) or _edge_separates(V, ax, q0, q1, q2, p0, p1, p2):
+        return False
     if _point_in_triangle_2d(V, ax, p0, q0, q1, q2) or _point_in_triangle_2d(V, ax, q0, p0, p1, p2):
         return True
     for e in range(3):
