@@ -18,12 +18,13 @@ from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.candidates import face_boxes
 from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B, boolean_faces, perturbation_centre
+from millsim.boolean.topology import outgoing_half_edges
 from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import new_face_problems
-from millsim.geometry.spatial import sweep_pairs
 from millsim.geometry.mesh import Mesh
+from millsim.geometry.spatial import sweep_pairs
 from millsim.jit import leaf, njit
 
 
@@ -199,21 +200,21 @@ class Workpiece:
                     made, tool_faces = np.flatnonzero(came != WHOLE_A), (came == WHOLE_B) if shift is None else None
                 else:
                     made, tool_faces = _new_faces(cleaned.faces, fa, len(cleaned.vertices)), None
-                options = [(cleaned, made, tool_faces)]
+                options = [(cleaned, made, tool_faces, None)]
                 if self.simplify_tolerance > 0:
                     simple = self._simplified(cleaned, made, frozen)
                     if simple is not None:  # its faces are the cleaned ones that survived, then new ones
                         kept = cleanup_stage.surviving_rows(cleaned.faces, simple.faces)
                         is_made = np.zeros(len(cleaned.faces), dtype=np.bool_)
                         is_made[made] = True
+                        # (the fans growth control made, the only faces that can reach past the patch)
                         options.insert(0, (simple, np.flatnonzero((kept < 0) | is_made[np.maximum(kept, 0)]),
-                                           None if tool_faces is None else (kept >= 0) & tool_faces[np.maximum(kept, 0)]))
+                                           None if tool_faces is None else (kept >= 0) & tool_faces[np.maximum(kept, 0)],
+                                           np.flatnonzero(kept < 0)))
                 problem = None
-                for option, fresh, alike in options:
+                for option, fresh, alike, fans in options:
                     problem = _patch_problem(option, boundary, len(va), fresh, alike)
-                    if problem is None and option is not cleaned:
-                        # only the fans growth control made can reach past the patch
-                        fans = np.flatnonzero(kept < 0)
+                    if problem is None and fans is not None:
                         problem = self._outside_problem(option, fans, ids, blo - margin, bhi + margin)
                     if problem is not None:
                         continue
@@ -486,21 +487,7 @@ def _fins(V, F, fresh, fin_cosine):
     """_fin_count's kernel: the edges of the fresh faces whose twin's face has the opposite unit
     normal (cosine below -fin_cosine). Twins are found among the half-edges leaving the edge's
     end vertex."""
-    n = V.shape[0]
-    m = F.shape[0]
-    start = np.zeros(n + 1, dtype=np.int64)
-    for f in range(m):
-        for k in range(3):
-            start[F[f, k] + 1] += 1
-    for v in range(n):
-        start[v + 1] += start[v]
-    fill = start[:-1].copy()
-    slot = np.empty(3 * m, dtype=np.int64)  # half-edges 3 f + k by their start vertex
-    for f in range(m):
-        for k in range(3):
-            u = F[f, k]
-            slot[fill[u]] = 3 * f + k
-            fill[u] += 1
+    start, slot = outgoing_half_edges(F, V.shape[0])
     p = np.empty(3)
     q = np.empty(3)
     count = 0

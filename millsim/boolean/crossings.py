@@ -137,41 +137,7 @@ def _crossing_points(p, q, sp, fv, tri_of_cross):
         a = fv[tri_of_cross[r, 0]]
         b = fv[tri_of_cross[r, 1]]
         c = fv[tri_of_cross[r, 2]]
-        nx = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1])
-        ny = (b[2] - a[2]) * (c[0] - a[0]) - (b[0] - a[0]) * (c[2] - a[2])
-        nz = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-        dp = nx * (p[r, 0] - a[0]) + ny * (p[r, 1] - a[1]) + nz * (p[r, 2] - a[2])
-        dq = nx * (q[r, 0] - a[0]) + ny * (q[r, 1] - a[1]) + nz * (q[r, 2] - a[2])
-        ax_ = abs((b[1] - a[1]) * (c[2] - a[2])) + abs((b[2] - a[2]) * (c[1] - a[1]))
-        ay_ = abs((b[2] - a[2]) * (c[0] - a[0])) + abs((b[0] - a[0]) * (c[2] - a[2]))
-        az_ = abs((b[0] - a[0]) * (c[1] - a[1])) + abs((b[1] - a[1]) * (c[0] - a[0]))
-        ep = O3D_ERRBOUND * (ax_ * abs(p[r, 0] - a[0]) + ay_ * abs(p[r, 1] - a[1]) + az_ * abs(p[r, 2] - a[2]))
-        eq = O3D_ERRBOUND * (ax_ * abs(q[r, 0] - a[0]) + ay_ * abs(q[r, 1] - a[1]) + az_ * abs(q[r, 2] - a[2]))
-        denom = dp - dq
-        err = np.inf
-        if orient3d(a, b, c, p[r]) == 0:
-            t = 0.0
-            err = 0.0
-        elif orient3d(a, b, c, q[r]) == 0:
-            t = 1.0
-            err = 0.0
-        else:
-            t = 0.5 if denom == 0.0 else dp / denom
-            # a bound on the error of t from the bounds on dp and dq (their signs are opposite)
-            mp, mq = abs(dp), abs(dq)
-            if mp > ep and mq > eq:
-                lo_t = (mp - ep) / (mp + ep + mq + eq)
-                hi_t = (mp + ep) / (mp - ep + mq - eq)
-                err = max(hi_t - t, t - lo_t) + 4.0 * EPS
-        if err > ACCURATE_T:
-            # ill-conditioned (edge nearly parallel to the plane): the float determinants are
-            # mostly rounding, so take them exactly and round t once
-            t = _exact_parameter(a, b, c, p[r], q[r])
-            err = 4.0 * EPS
-        if t < 0.0:
-            t = 0.0
-        elif t > 1.0:
-            t = 1.0
+        t, err = _edge_parameter(a, b, c, p[r], q[r])
         ts[r] = t
         terr[r] = err
         for k3 in range(3):
@@ -212,12 +178,15 @@ def _edge_parameter(a, b, c, p, q):
         err = 0.0
     else:
         t = 0.5 if denom == 0.0 else dp / denom
+        # a bound on the error of t from the bounds on dp and dq (their signs are opposite)
         mp, mq = abs(dp), abs(dq)
         if mp > ep and mq > eq:
             lo_t = (mp - ep) / (mp + ep + mq + eq)
             hi_t = (mp + ep) / (mp - ep + mq - eq)
             err = max(hi_t - t, t - lo_t) + 4.0 * EPS
     if err > ACCURATE_T:
+        # ill-conditioned (edge nearly parallel to the plane): the float determinants are
+        # mostly rounding, so take them exactly and round t once
         t = _exact_parameter(a, b, c, p, q)
         err = 4.0 * EPS
     if t < 0.0:

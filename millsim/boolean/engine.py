@@ -115,7 +115,7 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     problems = []
     known = None
     for growth in (GROWTH[op], -GROWTH[op]):
-        points, faces, made = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
+        points, faces, origin = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
         n_inputs = len(a.vertices) + len(b.vertices)
         # input ids survive compaction in order, below the number of distinct ones the result uses
         used = np.zeros(len(points), dtype=np.bool_)
@@ -124,7 +124,7 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
         compacted = Mesh(points, faces).compact()
         result, source = cleanup_stage.cleanup_sources(compacted, first_new_vertex=first_new)
         if source is not None:  # the faces made: the pieces and what the cleanup's edits made
-            fresh = np.flatnonzero((source < 0) | (made[np.maximum(source, 0)] == MADE))
+            fresh = np.flatnonzero((source < 0) | (origin[np.maximum(source, 0)] == MADE))
         else:  # pinches were split: tell the new faces by their corners
             if known is None:
                 known = np.sort(np.concatenate([_corner_hashes(a.vertices[a.faces]),
@@ -218,15 +218,15 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     whole_b = face_in_b >= 0
     tris_a = np.concatenate([fa[whole_a], new_a])
     in_a = np.concatenate([face_in_a[whole_a], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])
-    made_a = np.where(np.arange(len(tris_a)) >= np.count_nonzero(whole_a), MADE, WHOLE_A).astype(np.int8)
+    origin_a = np.where(np.arange(len(tris_a)) >= np.count_nonzero(whole_a), MADE, WHOLE_A).astype(np.int8)
     tris_b = np.concatenate([fb[whole_b] + na, new_b])
     in_b = np.concatenate([face_in_b[whole_b], np.asarray(piece_in_b, dtype=np.int8)[owner_b]])
-    made_b = np.where(np.arange(len(tris_b)) >= np.count_nonzero(whole_b), MADE, WHOLE_B).astype(np.int8)
+    origin_b = np.where(np.arange(len(tris_b)) >= np.count_nonzero(whole_b), MADE, WHOLE_B).astype(np.int8)
     keep_a = in_a == (1 if op == "intersection" else 0)
     keep_b = in_b == (0 if op == "union" else 1)
     b_part = tris_b[keep_b] if op != "difference" else tris_b[keep_b][:, ::-1]
     faces = np.concatenate([tris_a[keep_a], b_part]).astype(np.int64)
-    return points, faces, np.concatenate([made_a[keep_a], made_b[keep_b]])
+    return points, faces, np.concatenate([origin_a[keep_a], origin_b[keep_b]])
 
 
 def _with_empty(a, b, op):

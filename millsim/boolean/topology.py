@@ -51,24 +51,35 @@ def vertex_faces(faces, n_vertices):
 
 
 @njit
-def half_edge_status(faces, n_vertices):
-    """0 if every directed edge appears once and its twin once; else 1 (a directed edge
-    repeats) or 2 (a half-edge has no twin), with the count of offending half-edges."""
-    # the half-edges leaving each vertex, as their end vertices (CSR by start vertex)
-    start = np.zeros(n_vertices + 1, dtype=np.int64)
+def outgoing_half_edges(faces, n_vertices):
+    """CSR lists of the half-edges leaving each vertex: start (n + 1,), slot (3m,) with half-edge
+    3 f + k running from corner k of face f to corner k + 1 (a counting sort, O(n + m))."""
     m = faces.shape[0]
+    start = np.zeros(n_vertices + 1, dtype=np.int64)
     for f in range(m):
         for k in range(3):
             start[faces[f, k] + 1] += 1
     for v in range(n_vertices):
         start[v + 1] += start[v]
     fill = start[:-1].copy()
-    ends = np.empty(3 * m, dtype=np.int64)
+    slot = np.empty(3 * m, dtype=np.int64)
     for f in range(m):
         for k in range(3):
             u = faces[f, k]
-            ends[fill[u]] = faces[f, (k + 1) % 3]
+            slot[fill[u]] = 3 * f + k
             fill[u] += 1
+    return start, slot
+
+
+@njit
+def half_edge_status(faces, n_vertices):
+    """0 if every directed edge appears once and its twin once; else 1 (a directed edge
+    repeats) or 2 (a half-edge has no twin), with the count of offending half-edges."""
+    m = faces.shape[0]
+    start, slot = outgoing_half_edges(faces, n_vertices)
+    ends = np.empty(3 * m, dtype=np.int64)  # the half-edges leaving each vertex, by end vertex
+    for j in range(3 * m):
+        ends[j] = faces[slot[j] // 3, (slot[j] % 3 + 1) % 3]
     repeats = 0
     missing = 0
     for f in range(m):
