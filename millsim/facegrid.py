@@ -8,9 +8,10 @@ insert. Cuts remove material where earlier cuts did, so the dead entries are met
 by the cuts that follow them; the lists hold about the live faces.
 
 Every face of a workpiece lies in the stock's closed box (a difference stays inside its first
-operand), so the grid covering that box covers every face. Faces spanning more than
-`LARGE_FACE_CELLS` cells on an axis (the stock's own big faces) would flood the grid: they are
-kept in a set instead and returned by every query.
+operand), so the grid covering that box covers every face. Faces spanning `LARGE_FACE_CELLS`
+cells or more on an axis (a raster's long strips) would flood the grid: they are listed in a
+second, coarser grid, and the few spanning that many of its cells too (a big stock's own sides)
+are kept in a set that every query walks.
 """
 from __future__ import annotations
 
@@ -23,8 +24,51 @@ LARGE_FACE_CELLS = 4
 MAX_CELLS = 1 << 22
 
 
+#: The coarse level's cell, in fine cells: faces too long for the fine cells go there.
+COARSE = 4 * LARGE_FACE_CELLS
+
+
+class _Level:
+    """One uniform grid of cell lists over the stock's box (see the module docstring)."""
+
+    def __init__(self, origin: np.ndarray, extent: np.ndarray, cell: float):
+        self.origin = origin
+        self.cell = cell
+        self.dims = (np.floor(extent / cell) + 1).astype(np.int64)
+        self.head = np.full(int(np.prod(self.dims)), -1, dtype=np.int64)
+        self.item = np.empty(1024, dtype=np.int64)
+        self.link = np.empty(1024, dtype=np.int64)
+        self.used = 0        # entries ever handed out (the arrays' filled prefix)
+        self.free = -1       # first recycled entry
+
+    def cells(self, lo, hi):
+        last = self.dims - 1
+        a = np.clip(np.floor((lo - self.origin) / self.cell), 0, last).astype(np.int64)
+        b = np.clip(np.floor((hi - self.origin) / self.cell), 0, last).astype(np.int64)
+        return a, b
+
+    def insert(self, ids, a, b):
+        need = int((b - a + 1).prod(axis=1).sum())
+        if self.used + need > len(self.item):
+            size = max(2 * len(self.item), self.used + need)
+            self.item = np.concatenate([self.item[:self.used], np.empty(size - self.used, dtype=np.int64)])
+            self.link = np.concatenate([self.link[:self.used], np.empty(size - self.used, dtype=np.int64)])
+        self.used, self.free = _insert(self.head, self.item, self.link, self.used, self.free,
+                                       np.ascontiguousarray(ids, dtype=np.int64), a, b, self.dims)
+
+    def query(self, lo, hi, alive, stamp, mark, exact, face_lo, face_hi):
+        a, b = self.cells(lo[None, :], hi[None, :])
+        found, self.free = _query(self.head, self.item, self.link, self.free, alive, a[0], b[0], self.dims,
+                                  stamp, mark, exact, face_lo, face_hi, lo, hi)
+        return found
+
+
 class FaceGrid:
-    """origin, top : the stock box's corners;  cell : the wanted cell edge (mm)."""
+    """origin, top : the stock box's corners;  cell : the wanted cell edge (mm).
+
+    Two levels: faces spanning fewer than LARGE_FACE_CELLS cells on every axis are listed in
+    the fine cells, longer ones in cells COARSE times larger (a raster's long strips), and the
+    few longer still (the stock's own sides) in the set `large`."""
 
     def __init__(self, origin: np.ndarray, top: np.ndarray, cell: float):
         origin = np.asarray(origin, dtype=np.float64)
@@ -34,42 +78,36 @@ class FaceGrid:
             cell *= 2.0
         self.origin = origin
         self.cell = cell
-        self.dims = (np.floor(extent / cell) + 1).astype(np.int64)
-        self.head = np.full(int(np.prod(self.dims)), -1, dtype=np.int64)
-        self.item = np.empty(1024, dtype=np.int64)
-        self.link = np.empty(1024, dtype=np.int64)
-        self.used = 0        # entries ever handed out (the arrays' filled prefix)
-        self.free = -1       # first recycled entry
+        self.levels = (_Level(origin, extent, cell), _Level(origin, extent, cell * COARSE))
         self.stamp = np.zeros(1024, dtype=np.int64)  # per face: the last query that took it
         self.query_count = 0
         self.large: set[int] = set()
 
-    def _cells(self, lo, hi):
-        last = self.dims - 1
-        a = np.clip(np.floor((lo - self.origin) / self.cell), 0, last).astype(np.int64)
-        b = np.clip(np.floor((hi - self.origin) / self.cell), 0, last).astype(np.int64)
-        return a, b
+    @property
+    def head(self):
+        return self.levels[0].head
+
+    @property
+    def used(self):
+        return sum(level.used for level in self.levels)
 
     def insert(self, ids: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
         """Add faces `ids` with boxes lo, hi ((k, 3) each)."""
         if len(ids) == 0:
             return
-        a, b = self._cells(lo, hi)
-        large = (b - a).max(axis=1) >= LARGE_FACE_CELLS
-        if large.any():
-            self.large.update(ids[large].tolist())
-            ids, a, b = ids[~large], a[~large], b[~large]
-        need = int((b - a + 1).prod(axis=1).sum())
-        if self.used + need > len(self.item):
-            size = max(2 * len(self.item), self.used + need)
-            self.item = np.concatenate([self.item[:self.used], np.empty(size - self.used, dtype=np.int64)])
-            self.link = np.concatenate([self.link[:self.used], np.empty(size - self.used, dtype=np.int64)])
-        top = int(ids.max()) + 1 if len(ids) else 0
+        top = int(ids.max()) + 1
         if top > len(self.stamp):
             self.stamp = np.concatenate([self.stamp, np.zeros(max(top, 2 * len(self.stamp)) - len(self.stamp),
                                                                dtype=np.int64)])
-        self.used, self.free = _insert(self.head, self.item, self.link, self.used, self.free,
-                                       np.ascontiguousarray(ids, dtype=np.int64), a, b, self.dims)
+        for level in self.levels:
+            a, b = level.cells(lo, hi)
+            longer = (b - a).max(axis=1) >= LARGE_FACE_CELLS
+            if not longer.all():
+                level.insert(ids[~longer], a[~longer], b[~longer])
+            ids, lo, hi = ids[longer], lo[longer], hi[longer]
+            if len(ids) == 0:
+                return
+        self.large.update(ids.tolist())
 
     def remove(self, ids: np.ndarray) -> None:
         """Forget faces `ids`; the caller has cleared their alive flags (grid entries go lazily)."""
@@ -82,19 +120,18 @@ class FaceGrid:
         face_hi: (m, 3) by face id), exactly the faces whose closed boxes meet [lo, hi]."""
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
-        a, b = self._cells(lo[None, :], hi[None, :])
         self.query_count += 1
         exact = face_lo is not None
         if not exact:
             face_lo = face_hi = np.zeros((0, 3))
-        found, self.free = _query(self.head, self.item, self.link, self.free, alive, a[0], b[0], self.dims,
-                                  self.stamp, self.query_count, exact, face_lo, face_hi, lo, hi)
+        found = [level.query(lo, hi, alive, self.stamp, self.query_count, exact, face_lo, face_hi)
+                 for level in self.levels]
         if self.large:
             large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
             if exact:
                 large = large[np.all(face_lo[large] <= hi, axis=1) & np.all(face_hi[large] >= lo, axis=1)]
-            found = np.concatenate([found, large])
-        return found
+            found.append(large)
+        return np.concatenate(found)
 
 
 @njit

@@ -11,11 +11,13 @@ def brute(lo, hi, alive, qlo, qhi):
     return np.flatnonzero(hit)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_queries_match_brute_force_through_inserts_and_kills(seed):
+@pytest.mark.parametrize("seed, cell", [(0, 3.0), (1, 3.0), (2, 3.0), (3, 0.5)])
+def test_queries_match_brute_force_through_inserts_and_kills(seed, cell):
+    """Both levels and the large set (with cell 0.5 the longest boxes span more than
+    LARGE_FACE_CELLS coarse cells), exact queries too."""
     rng = np.random.default_rng(seed)
     origin, top = np.array([0.0, 0.0, -20.0]), np.array([60.0, 40.0, 0.0])
-    grid = FaceGrid(origin, top, 3.0)
+    grid = FaceGrid(origin, top, cell)
     lo = np.zeros((0, 3))
     hi = np.zeros((0, 3))
     alive = np.zeros(0, dtype=bool)
@@ -42,6 +44,9 @@ def test_queries_match_brute_force_through_inserts_and_kills(seed):
             assert alive[got].all()                              # only live faces
             got = got[np.all(lo[got] <= c + r, axis=1) & np.all(hi[got] >= c - r, axis=1)]
             assert np.array_equal(np.sort(got), brute(lo, hi, alive, c - r, c + r))
+            exact = grid.query(c - r, c + r, alive, lo, hi)
+            assert np.array_equal(np.sort(exact), brute(lo, hi, alive, c - r, c + r))
+    assert grid.levels[1].used > 0 and (cell > 1 or grid.large)
     # the recycled entries keep the lists near the live faces' size
     assert grid.used < 3 * sum(int(np.prod(np.floor((hi[f] - origin) / grid.cell) - np.floor((lo[f] - origin) / grid.cell) + 1))
                                for f in range(len(lo))) + 1024
