@@ -207,108 +207,135 @@ def _child_bits(flo, fhi, ids, mid, split, counts):
     return out
 
 
-@inner
-def _with_bit(ids, bits, child):
-    """The ids whose bit `child` is set, in order."""
-    out = np.empty(len(ids), dtype=np.int64)
-    n = 0
-    for i in range(len(ids)):
-        if (bits[i] >> child) & 1:
-            out[n] = ids[i]
-            n += 1
-    return out[:n].copy()
-
-
 @njit
 def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth):
     cap = 1024
     out = np.empty((cap, 2), dtype=np.int64)
     n_out = 0
-    stack_lo = [root_lo.copy()]
-    stack_hi = [root_hi.copy()]
-    stack_depth = [0]
-    stack_a = [a_ids.copy()]
-    stack_b = [b_ids.copy()]
+    # The nodes still to visit, last in first out (children pushed in order, the last visited
+    # first): box, depth, and where their A and B ids lie in `pool`. A node's children append
+    # their ids after all live ones; when a node is taken, every node pushed after it is done,
+    # so the pool is cut back to the end of its ids.
+    frames = 8 * (max_depth + 1) + 1
+    f_lo = np.empty((frames, 3))
+    f_hi = np.empty((frames, 3))
+    f_info = np.empty((frames, 5), dtype=np.int64)  # depth, A start, A count, B start, B count
+    pool = np.empty(max(1024, 2 * (len(a_ids) + len(b_ids))), dtype=np.int64)
+    pool[:len(a_ids)] = a_ids
+    pool[len(a_ids):len(a_ids) + len(b_ids)] = b_ids
+    for k in range(3):
+        f_lo[0, k] = root_lo[k]
+        f_hi[0, k] = root_hi[k]
+    f_info[0, 0], f_info[0, 1], f_info[0, 2] = 0, 0, len(a_ids)
+    f_info[0, 3], f_info[0, 4] = len(a_ids), len(b_ids)
+    top = 1
+    lo = np.empty(3)
+    hi = np.empty(3)
+    mid = np.empty(3)
     corner = np.empty(3)
-    while len(stack_lo) > 0:
-        lo = stack_lo.pop()
-        hi = stack_hi.pop()
-        depth = stack_depth.pop()
-        la = stack_a.pop()
-        lb = stack_b.pop()
-        if len(la) == 0 or len(lb) == 0:
+    split = np.empty(3, dtype=np.bool_)
+    counts = np.zeros(8, dtype=np.int64)
+    while top > 0:
+        top -= 1
+        for k in range(3):
+            lo[k] = f_lo[top, k]
+            hi[k] = f_hi[top, k]
+        depth, a0, na, b0, nb = f_info[top, 0], f_info[top, 1], f_info[top, 2], f_info[top, 3], f_info[top, 4]
+        used = b0 + nb
+        if na == 0 or nb == 0:
             continue
-        is_leaf = len(la) + len(lb) <= leaf_size or depth >= max_depth
-        mid = 0.5 * (lo + hi)
+        la = pool[a0:a0 + na]
+        lb = pool[b0:b0 + nb]
+        is_leaf = na + nb <= leaf_size or depth >= max_depth
         # an axis without room to split (zero or one-ulp extent) keeps one child, so that the
         # half-open ownership rule still gives every point exactly one cell
-        split = np.empty(3, dtype=np.bool_)
         for k in range(3):
+            mid[k] = 0.5 * (lo[k] + hi[k])
             split[k] = lo[k] < mid[k] < hi[k]
-        counts = np.zeros(8, dtype=np.int64)
+        counts[:] = 0
         bits_a = _child_bits(alo, ahi, la, mid, split, counts) if not is_leaf else np.zeros(0, dtype=np.uint8)
         bits_b = _child_bits(blo, bhi, lb, mid, split, counts) if not is_leaf else np.zeros(0, dtype=np.uint8)
         if not is_leaf:
             # large triangles overlap every child: when a split would not separate the node's
             # triangles (the fullest child keeps nearly all of them), it only multiplies work
-            fullest = counts.max()
-            if fullest * 10 >= 9 * (len(la) + len(lb)):
+            if counts.max() * 10 >= 9 * (na + nb):
                 is_leaf = True
         if is_leaf:
             # room for every pair of the leaf first (an array reassigned in the loop below
             # would be reloaded and reference counted at every write)
-            if n_out + len(la) * len(lb) > cap:
-                cap = max(2 * cap, n_out + len(la) * len(lb))
+            if n_out + na * nb > cap:
+                cap = max(2 * cap, n_out + na * nb)
                 grown = np.empty((cap, 2), dtype=np.int64)
                 grown[:n_out] = out[:n_out]
                 out = grown
-            for i in range(len(la)):
-                fa = la[i]
-                for j in range(len(lb)):
-                    fb = lb[j]
-                    overlap = True
-                    for k in range(3):
-                        if alo[fa, k] > bhi[fb, k] or blo[fb, k] > ahi[fa, k]:
-                            overlap = False
-                            break
-                    if not overlap:
-                        continue
-                    for k in range(3):
-                        corner[k] = max(alo[fa, k], blo[fb, k])
-                    if not _owned(corner, lo, hi, root_hi):
-                        continue
-                    out[n_out, 0] = fa
-                    out[n_out, 1] = fb
-                    n_out += 1
+            n_out = _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, corner, out, n_out)
             continue
         for child in range(8):
             skip = False
             for k in range(3):
                 if (child >> k) & 1 and not split[k]:
                     skip = True
-            if skip:
+            if skip or counts[child] == 0:
                 continue
-            sel_a = _with_bit(la, bits_a, child)
-            if len(sel_a) == 0:
+            if used + na + nb > len(pool):
+                grown_pool = np.empty(2 * (used + na + nb), dtype=np.int64)
+                grown_pool[:used] = pool[:used]
+                pool = grown_pool
+            ca = _select_bit(la, bits_a, child, pool, used)
+            if ca == 0:
                 continue
-            sel_b = _with_bit(lb, bits_b, child)
-            if len(sel_b) == 0:
+            cb = _select_bit(lb, bits_b, child, pool, used + ca)
+            if cb == 0:
                 continue
-            clo = lo.copy()
-            chi = hi.copy()
             for k in range(3):
-                if not split[k]:
-                    continue
-                if (child >> k) & 1:
-                    clo[k] = mid[k]
-                else:
-                    chi[k] = mid[k]
-            stack_lo.append(clo)
-            stack_hi.append(chi)
-            stack_depth.append(depth + 1)
-            stack_a.append(sel_a)
-            stack_b.append(sel_b)
+                f_lo[top, k] = lo[k]
+                f_hi[top, k] = hi[k]
+                if split[k]:
+                    if (child >> k) & 1:
+                        f_lo[top, k] = mid[k]
+                    else:
+                        f_hi[top, k] = mid[k]
+            f_info[top, 0], f_info[top, 1], f_info[top, 2] = depth + 1, used, ca
+            f_info[top, 3], f_info[top, 4] = used + ca, cb
+            used += ca + cb
+            top += 1
     return out[:n_out]
+
+
+@leaf
+def _select_bit(ids, bits, child, pool, at):
+    """Write the ids whose bit `child` is set, in order, into pool from `at`; returns how many."""
+    n = 0
+    for i in range(len(ids)):
+        if (bits[i] >> child) & 1:
+            pool[at + n] = ids[i]
+            n += 1
+    return n
+
+
+@leaf
+def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, corner, out, n_out):
+    """A leaf's overlapping pairs whose overlap's lower corner the leaf owns, into out from row
+    n_out (room for all); returns the new row count."""
+    for i in range(len(la)):
+        fa = la[i]
+        for j in range(len(lb)):
+            fb = lb[j]
+            overlap = True
+            for k in range(3):
+                if alo[fa, k] > bhi[fb, k] or blo[fb, k] > ahi[fa, k]:
+                    overlap = False
+                    break
+            if not overlap:
+                continue
+            for k in range(3):
+                corner[k] = max(alo[fa, k], blo[fb, k])
+            if not _owned(corner, lo, hi, root_hi):
+                continue
+            out[n_out, 0] = fa
+            out[n_out, 1] = fb
+            n_out += 1
+    return n_out
 
 
 @leaf
