@@ -22,7 +22,7 @@ from millsim.boolean.topology import outgoing_half_edges
 from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
-from millsim.geometry.check import new_face_problems
+from millsim.geometry.check import _signed_volumes, new_face_problems
 from millsim.geometry.mesh import Mesh
 from millsim.geometry.spatial import sweep_pairs
 from millsim.jit import leaf, njit
@@ -122,7 +122,7 @@ class Workpiece:
 
     # ------------------------------------------------------------------ cutting
     def _signed_volume(self, faces: np.ndarray) -> float:
-        return _signed_volume(self.V.view, np.ascontiguousarray(faces, dtype=np.int64), self.origin)
+        return float(_signed_volumes(self.V.view, np.ascontiguousarray(faces, dtype=np.int64), self.origin).sum() / 6.0)
 
     def contains(self, p, centre, s) -> bool:
         """Is point p of the (perturbed) tool inside the workpiece? Exact ray parity along +x,
@@ -452,19 +452,6 @@ def _count_references(refs, corners, delta):
         if delta < 0 and refs[v] == 0:
             changed += 1
     return changed
-
-
-@njit
-def _signed_volume(V, F, origin):
-    """The signed volume the faces F enclose with `origin` (a sum of tetrahedra)."""
-    total = 0.0
-    for f in range(F.shape[0]):
-        a, b, c = F[f, 0], F[f, 1], F[f, 2]
-        ax, ay, az = V[a, 0] - origin[0], V[a, 1] - origin[1], V[a, 2] - origin[2]
-        bx, by, bz = V[b, 0] - origin[0], V[b, 1] - origin[1], V[b, 2] - origin[2]
-        cx, cy, cz = V[c, 0] - origin[0], V[c, 1] - origin[1], V[c, 2] - origin[2]
-        total += ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
-    return total / 6.0
 
 
 @leaf

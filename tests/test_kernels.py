@@ -167,7 +167,8 @@ def _fin_count_reference(V, F, fresh, fin_cosine):
 
 def test_fins_and_signed_volume_match_references():
     """A box with a zero-thickness fin glued on (two faces back to back) and a sphere."""
-    from millsim.workpiece import FIN_COSINE, _fins, _signed_volume
+    from millsim.geometry.check import _signed_volumes
+    from millsim.workpiece import FIN_COSINE, _fins
 
     box = Mesh.box((0, 0, 0), (1, 1, 1))
     # a slit: a flap of two triangles back to back on the box's top edge
@@ -182,7 +183,7 @@ def test_fins_and_signed_volume_match_references():
         origin = np.array([0.25, -0.5, 0.125])
         t = V_[F_] - origin
         want = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0
-        assert abs(_signed_volume(V_, F_, origin) - want) <= 1e-12 * max(1.0, abs(want))
+        assert abs(_signed_volumes(V_, F_, origin).sum() / 6.0 - want) <= 1e-12 * max(1.0, abs(want))
     assert _fins(V, F, np.array([len(F) - 2, len(F) - 1]), FIN_COSINE) > 0  # the flap is found
 
 

@@ -24,7 +24,7 @@ from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, 
 class Sequences:
     """The ordered crossings of every crossed edge of one mesh, flat: sorted edge keys (E,), and
     the crossings of keys[e] in order from its low end, items[start[e]:start[e + 1]] (indices
-    into the crossings). Reads like the dict edge key -> list of crossing ids it replaces."""
+    into the crossings). get(key) gives an edge's list, as the dict it replaces did."""
 
     def __init__(self, keys, start, items):
         self.keys, self.start, self.items = keys, start, items
@@ -34,21 +34,6 @@ class Sequences:
         if e == len(self.keys) or self.keys[e] != key:
             return default
         return self.items[self.start[e]:self.start[e + 1]].tolist()
-
-    def __getitem__(self, key):
-        seq = self.get(key)
-        if seq is None:
-            raise KeyError(key)
-        return seq
-
-    def __contains__(self, key):
-        return self.get(key) is not None
-
-    def __iter__(self):
-        return iter(self.keys.tolist())
-
-    def __len__(self):
-        return len(self.keys)
 
 
 def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_base, centre, s):
@@ -185,15 +170,9 @@ def _curve_edges(seg, cross_base):
 
 
 def flat_sequences(seqs):
-    """edge_sequences' result (or such a dict) as arrays: sorted edge keys (E,) and each edge's
-    crossings items[start[e]:start[e + 1]] in order."""
-    if isinstance(seqs, Sequences):
-        return seqs.keys, seqs.start, seqs.items
-    keys = np.array(sorted(seqs), dtype=np.int64)
-    lists = [seqs[int(k)] for k in keys]
-    start = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
-    items = np.array([c for x in lists for c in x], dtype=np.int64)
-    return keys, start, items
+    """edge_sequences' Sequences as arrays: sorted edge keys (E,) and each edge's crossings
+    items[start[e]:start[e + 1]] in order."""
+    return seqs.keys, seqs.start, seqs.items
 
 
 def _face_pieces(side, f, row, seg_ids, et, vbase, cr, cross_base, seqs, point_xyz, motion, projection):
@@ -388,7 +367,7 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
     this is piece for piece), traced for all faces in one compiled pass (`_trace_faces`); a
     face with a closed curve inside it (rare: its pieces need holes) goes to the Python path.
 
-    seqs : dict edge key -> crossing ids in order (edge_sequences). Returns a Pieces.
+    seqs : the crossed edges' crossing ids in order (edge_sequences). Returns a Pieces.
     """
     seg_face = np.asarray(cr.seg_fa if side == 0 else cr.seg_fb, dtype=np.int64)
     hit = arrays.unique(seg_face)

@@ -35,7 +35,7 @@ import numpy as np
 from numba import prange
 
 from millsim.errors import BooleanError, InputError
-from millsim.geometry.predicates import _orient3d_exact, orient2d, orient3d_filter
+from millsim.geometry.predicates import _orient3d_exact, _rows_equal, orient2d, orient3d_filter
 from millsim.geometry.spatial import near_boxes, sweep_pairs, triangle_boxes, triangle_pairs
 from millsim.jit import leaf, njit
 
@@ -503,7 +503,7 @@ def _o3(V, a, b, c, d):
 
 @leaf
 def _same_position(V, a, b):
-    return a == b or (V[a, 0] == V[b, 0] and V[a, 1] == V[b, 1] and V[a, 2] == V[b, 2])
+    return a == b or _rows_equal(V, a, V, b)
 
 
 @leaf
