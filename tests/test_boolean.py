@@ -8,6 +8,7 @@ from hypothesis import given, settings, strategies as st, HealthCheck
 import millsim.boolean as mb
 from millsim.boolean.cleanup import zero_area_mask
 from millsim.errors import InputError
+from millsim.geometry.check import check
 from millsim.geometry.mesh import Mesh
 from booleans_oracle import oracle_volume
 
@@ -31,6 +32,9 @@ NAMED = {
     "coplanar_top_bottom": (box([0, 0, 0], [2, 2, 1]), box([1, 1, 0], [3, 3, 1])),
     "touch_whole_face": (box([0, 0, 0], [1, 1, 1]), box([1, 0, 0], [2, 1, 1])),
     "touch_part_face": (box([0, 0, 0], [1, 1, 1]), box([1, 0.25, 0.25], [2, 0.75, 0.75])),
+    # the other way round, B's face the larger and A's corner on B's face diagonal: the piece of
+    # B's face around A's has no ear and no valid fan (triangulate._finish_piece)
+    "touch_part_face_b_larger": (box([2, 1, 1], [3, 2, 2]), box([0, 0, 0], [2, 2, 2])),
     "identical": (box([0, 0, 0], [1, 1, 1]), box([0, 0, 0], [1, 1, 1])),
     "share_edge": (box([0, 0, 0], [1, 1, 1]), box([1, 1, 0], [2, 2, 1])),
     "share_corner": (box([0, 0, 0], [1, 1, 1]), box([1, 1, 1], [2, 2, 2])),
@@ -162,8 +166,8 @@ def test_random_convex_polytopes(seed, op):
     assert_volume(r, a, b, op)
 
 
-# The examples are derandomized (tests/conftest.py); about 1 pair in 100 of other seeds pinches into a
-# handle the cleanup cannot split and raises BooleanError (seed 3, difference: open in issue 2).
+# The examples are derandomized (tests/conftest.py); 4,000 seeds x 3 operations of this generator
+# and 3,000 x 3 of a coarser one (3 x 3 x 3 grid, 8 points) all pass (session 6).
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**31 - 1), st.sampled_from(OPS))
 def test_random_grid_polytopes(seed, op):
@@ -174,8 +178,53 @@ def test_random_grid_polytopes(seed, op):
     if abs(a.volume) < 1e-9 or abs(b.volume) < 1e-9:
         return
     r = getattr(mb, op)(a, b)
-    assert_valid(r, self_intersections=False)
+    assert_valid(r)
     assert_volume(r, a, b, op)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**31 - 1), st.sampled_from(OPS))
+def test_random_grid_boxes(seed, op):
+    """Boxes with integer corners against boxes and grid polytopes: faces coplanar, touching on
+    whole faces, parts of faces, edges and corners (9,000 operations of this generator pass)."""
+    rng = np.random.default_rng(seed)
+
+    def grid_box():
+        lo = rng.integers(0, 3, 3)
+        return box(lo.astype(float), (lo + rng.integers(1, 3, 3)).astype(float))
+
+    a = grid_box()
+    b = hull(rng.integers(0, 4, size=(10, 3)).astype(float)) if seed % 2 else grid_box()
+    if abs(b.volume) < 1e-9:
+        return
+    r = getattr(mb, op)(a, b)
+    assert_valid(r)
+    assert_volume(r, a, b, op)
+
+
+def test_slit_through_a_face_is_split_into_two_lips():
+    """A difference where an edge of B lies on a face of A from inside: with B grown the limit
+    cuts a slit of zero width through the face, whose two lips end in one vertex at both ends.
+    Each lip gets a midpoint copy of its own (cleanup._separate_paired_edges)."""
+    rng = np.random.default_rng(3)
+    a = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
+    b = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
+    r = mb.difference(a, b)
+    assert_valid(r)
+    assert_volume(r, a, b, "difference")
+
+
+def test_solids_touching_along_an_edge_in_a_face_get_shared_positions():
+    """A union of two polytopes that touch without overlapping: an edge of A lies in a face of B
+    and ends inside an edge of B. Kept whole, the two would touch improperly (the engine tests
+    the pairs kept whole from both inputs); B's edge and face get vertex copies there."""
+    a = hull(np.array([[0, 0, 0], [1, 0, 0], [1, 0, 1], [1, 1, 2], [1, 2, 0], [2, 2, 0], [2, 2, 1]], dtype=float))
+    b = hull(np.array([[0, 0, 2], [0, 2, 2], [1, 2, 0], [2, 2, 2]], dtype=float))
+    for op in OPS:
+        r = getattr(mb, op)(a, b)
+        assert_valid(r)
+        assert_volume(r, a, b, op)
+    assert check(mb.union(a, b)).components == 2
 
 
 def test_coordinates_outside_the_predicates_range_are_rejected():

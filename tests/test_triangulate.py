@@ -99,6 +99,36 @@ def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
     assert seen["calls"] >= 30 and seen["steiner"] > 0, seen
 
 
+def test_slow_path_without_a_valid_fan_is_the_reference(monkeypatch):
+    """A piece left without an ear whose fans are all invalid (B's face around a smaller box
+    touching it, A's corner on B's diagonal: the polygon touches itself there) is finished by
+    clipping the ear only that corner blocked; the compiled slow path (`_finish_piece`) gives the
+    reference's triangles and Steiner vertices, and the union is valid."""
+    from millsim.boolean import engine, retriangulate
+    import millsim.boolean as mb
+    from millsim.geometry.check import check
+
+    batched = retriangulate.triangulate_pieces
+    seen = {"calls": 0}
+
+    def both(piece_sets, points, motion):
+        import copy
+
+        want = retriangulate.triangulate_pieces_reference(copy.deepcopy([x.as_list() for x in piece_sets]), points,
+                                                          motion)
+        got = batched(piece_sets, points, motion)
+        for (wt, wo), (gt, go) in zip(want[:-1], got[:-1]):
+            assert np.array_equal(wt, gt) and np.array_equal(wo, go)
+        assert np.array_equal(want[-1], got[-1])
+        seen["calls"] += 1
+        return got
+
+    monkeypatch.setattr(engine, "triangulate_pieces", both)
+    a, b = Mesh.box([2.0, 1, 1], [3.0, 2, 2]), Mesh.box([0.0, 0, 0], [2.0, 2, 2])
+    assert check(mb.union(a, b)).is_valid
+    assert seen["calls"] >= 1
+
+
 def test_compiled_subdivide_is_the_python_reference(monkeypatch):
     """subdivide (all faces traced in one compiled pass) gives subdivide_reference's pieces
     exactly: the same polygons in the same order, the same faces and planes (rows, positions,

@@ -618,6 +618,8 @@ def split_pinches(V, F, slack, frozen=frozenset(), compact=True):
             for f in extra:
                 H[f][H[f] == v] = next_id
             next_id += 1
+    H, extra_points = _separate_paired_edges(V, G, H, around, partner, next_id)
+    positions.extend(extra_points)
     out = Mesh(np.concatenate(positions), H)
     if not compact:
         return out
@@ -625,3 +627,135 @@ def split_pinches(V, F, slack, frozen=frozenset(), compact=True):
     if half_edge_status(out.faces, len(out.vertices))[0] != 0:
         return None
     return out
+
+
+def _separate_paired_edges(V, G, H, around, partner, next_id):
+    """Give each pair of faces around an edge with more than two an edge of its own.
+
+    The vertex copies of split_pinches separate the pairs of such an edge when a copy of one of
+    its ends belongs to each pair. A zero-width slit (a convex B whose edge lies on A's face from
+    inside, cut with B grown) ends in one fan at both ends: its two lips stay one edge twice. Each
+    of its pairs then gets the edge's midpoint as a vertex of its own (its two faces split
+    there), so that the lips run a-m-b with every copy of m at one position, as the copies of a
+    touching vertex are (all pairs of that edge get a copy: a lip left a-b would touch the other's
+    m inside its edge). Returns (the faces, the new vertices' positions)."""
+    groups = {}
+    for (lo, hi), items in around.items():
+        if len(items) <= 2:
+            continue
+        for f, forward, _ in items:
+            if not forward:
+                continue  # each pair is taken once, from its face running lo -> hi
+            g = partner.get((f, lo, hi))
+            if g is not None:
+                groups.setdefault((_copy_of(G, H, f, lo), _copy_of(G, H, f, hi)), []).append((f, g, lo, hi))
+    split = [pair for pairs in groups.values() if len(pairs) > 1 for pair in pairs]
+    if not split:
+        return H, []
+    rows = [H]
+    points = []
+    dropped = []
+    for f, g, lo, hi in split:
+        m = next_id
+        next_id += 1
+        points.append(((V[lo] + V[hi]) * 0.5)[None, :])
+        for face in (f, g):
+            t = H[face]
+            for k in range(3):
+                a, b = G[face, k], G[face, (k + 1) % 3]
+                if {int(a), int(b)} == {lo, hi}:
+                    p, q, r = t[k], t[(k + 1) % 3], t[(k + 2) % 3]
+                    rows.append(np.array([[p, m, r], [m, q, r]], dtype=np.int64))
+                    break
+            dropped.append(face)
+    keep = np.ones(len(H), dtype=np.bool_)
+    keep[dropped] = False
+    rows[0] = H[keep]
+    return np.concatenate(rows), points
+
+
+def _copy_of(G, H, f, v):
+    """The id face f gives (in H, after the vertex copies) to its corner v of G."""
+    k = int(np.flatnonzero(G[f] == v)[0])
+    return int(H[f, k])
+
+
+def split_contacts(mesh: Mesh, pairs: np.ndarray, max_rounds: int = 8):
+    """Give the contacts of touching solids shared positions: where a corner of a face in one
+    of the improper `pairs` lies exactly inside an edge or inside another such face (solids
+    touching at a vertex, or along an edge that lies in a face), that edge or face gets a vertex
+    copy at the corner's position, so that the contact becomes corners at one position, as
+    Manifold leaves it. Every split is exact (the new triangles tile the old one). Returns the
+    Mesh, or None when no such corner was found; the caller checks the result again."""
+    V = mesh.vertices.copy()
+    F = mesh.faces.copy()
+    alive = np.ones(len(F), dtype=np.bool_)
+    suspects = sorted({int(f) for f in np.asarray(pairs).reshape(-1)})
+    changed = False
+    for _ in range(max_rounds):
+        edit = None
+        for g in suspects:
+            for f in suspects:
+                if f == g:
+                    continue
+                for v in F[f]:
+                    where = _contact_place(V, F[g], V[v])
+                    if where is not None:
+                        edit = (g, where, V[v])
+                        break
+                if edit:
+                    break
+            if edit:
+                break
+        if edit is None:
+            break
+        changed = True
+        g, where, p = edit
+        m = len(V)
+        V = np.concatenate([V, p[None, :]])
+        if where == 3:  # inside the face: three triangles around the copy
+            a, b, c = F[g]
+            rows = [[a, b, m], [b, c, m], [c, a, m]]
+            gone = [g]
+        else:  # inside an edge: both faces on it split there
+            u, w = F[g, where], F[g, (where + 1) % 3]
+            twin = np.flatnonzero(alive & np.any((F == w) & (np.roll(F, -1, axis=1) == u), axis=1))
+            if len(twin) != 1:
+                return None
+            rows, gone = [], [g, int(twin[0])]
+            for h, (s, e) in ((g, (u, w)), (int(twin[0]), (w, u))):
+                k = next(k for k in range(3) if F[h, k] == s and F[h, (k + 1) % 3] == e)
+                x = F[h, (k + 2) % 3]
+                rows += [[s, m, x], [m, e, x]]
+        alive[gone] = False
+        first = len(F)
+        F = np.concatenate([F, np.array(rows, dtype=np.int64)])
+        alive = np.concatenate([alive, np.ones(len(rows), dtype=np.bool_)])
+        suspects = [f for f in suspects if alive[f]] + list(range(first, len(F)))
+    if not changed:
+        return None
+    return Mesh(V, F[alive])
+
+
+def _contact_place(P, tri, p):
+    """Where point p lies on the closed triangle tri (exactly): k for the inside of its edge
+    k -> k + 1, 3 for its inside, None when off it or at one of its corners' positions."""
+    from millsim.geometry.predicates import orient3d
+
+    a, b, c = (P[i] for i in tri)
+    if any(np.array_equal(p, q) for q in (a, b, c)):
+        return None
+    if orient3d(a, b, c, p) != 0:
+        return None
+    normal = np.abs(np.cross(b - a, c - a))
+    i, j = [(1, 2), (2, 0), (0, 1)][int(np.argmax(normal))]
+    area = orient2d(a[i], a[j], b[i], b[j], c[i], c[j])
+    if area == 0:
+        return None
+    sides = [orient2d(q[i], q[j], r[i], r[j], p[i], p[j]) * area for q, r in ((a, b), (b, c), (c, a))]
+    if min(sides) < 0:
+        return None
+    zeros = [k for k in range(3) if sides[k] == 0]
+    if not zeros:
+        return 3
+    return zeros[0] if len(zeros) == 1 else None

@@ -107,15 +107,23 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
     """Union, intersection or difference of two valid closed meshes (already validated).
 
     The faces the operation made are checked exactly (zero area, improper intersections with any
-    face); when rounding the constructed points breaks them, the other sign of the perturbation,
-    an equally valid rule with the same limit, is tried; when both fail, BooleanError.
+    face), and so are the pairs of faces kept whole from A and from B whose boxes meet: no
+    crossing split them, so they do not cross in the perturbed configuration, but they touch
+    where the solids do in the limit (a vertex of one on an edge of the other). When rounding the
+    constructed points breaks the result, or the limit's contact is not a shared vertex or edge,
+    the other sign of the perturbation, an equally valid rule with the same limit, is tried.
+    When both fail, each result in turn has its improper contacts split (a vertex copy where a
+    corner lies exactly inside an edge or face: cleanup.split_contacts) and is checked whole;
+    if neither comes out valid, BooleanError.
     """
     if len(a.faces) == 0 or len(b.faces) == 0:
         return _with_empty(a, b, op)
     problems = []
+    failed = []
     known = None
     for growth in (GROWTH[op], -GROWTH[op]):
-        points, faces, origin = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, growth=growth)
+        points, faces, origin, whole = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op,
+                                                     growth=growth, whole_pairs=True)
         n_inputs = len(a.vertices) + len(b.vertices)
         # input ids survive compaction in order, below the number of distinct ones the result uses
         used = np.zeros(len(points), dtype=np.bool_)
@@ -125,38 +133,62 @@ def boolean(a: Mesh, b: Mesh, op: str) -> Mesh:
         result, source = cleanup_stage.cleanup_sources(compacted, first_new_vertex=first_new)
         if source is not None:  # the faces made: the pieces and what the cleanup's edits made
             fresh = np.flatnonzero((source < 0) | (origin[np.maximum(source, 0)] == MADE))
-        else:  # pinches were split: tell the new faces by their corners
+            row = np.full(len(faces), -1, dtype=np.int64)
+            row[source[source >= 0]] = np.flatnonzero(source >= 0)
+            whole = row[whole]
+            whole = whole[(whole[:, 0] >= 0) & (whole[:, 1] >= 0)]
+        else:  # pinches were split: tell the new faces and the whole ones by their corners
             if known is None:
-                known = np.sort(np.concatenate([_corner_hashes(a.vertices[a.faces]),
-                                                _corner_hashes(b.vertices[b.faces]),
-                                                _corner_hashes(b.vertices[b.faces[:, ::-1]])]))
-            fresh = _unknown_faces(result, known)
-        problem = _new_face_problem(result, fresh)
+                known = (np.sort(_corner_hashes(a.vertices[a.faces])),
+                         np.sort(np.concatenate([_corner_hashes(b.vertices[b.faces]),
+                                                 _corner_hashes(b.vertices[b.faces[:, ::-1]])])))
+            hashes = _corner_hashes(result.vertices[result.faces]) if len(result.faces) else np.zeros(0, np.uint64)
+            from_a = arrays.member(hashes, known[0], pool_sorted=True)
+            from_b = arrays.member(hashes, known[1], pool_sorted=True)
+            fresh = np.flatnonzero(~from_a & ~from_b)
+            whole = (np.flatnonzero(from_a), np.flatnonzero(from_b))
+        problem, bad = _new_face_problem(result, fresh)
+        if problem is None:
+            problem, bad = _contact_problem(result, whole)
         if problem is None:
             return result
         problems.append(f"with B {'grown' if growth > 0 else 'shrunk'}: {problem}")
+        failed.append((result, bad))
+    for result, bad in failed:
+        repaired = cleanup_stage.split_contacts(result, bad) if len(bad) else None
+        if repaired is not None and _new_face_problem(repaired, np.arange(len(repaired.faces)))[0] is None:
+            return repaired
     raise BooleanError(f"{op}: the rounded result is not valid ({'; '.join(problems)})")
 
 
-def _unknown_faces(result: Mesh, known: np.ndarray) -> np.ndarray:
-    """Ids of the faces of `result` whose corner hashes are not in `known` (sorted: the inputs'
-    faces, and B's reversed)."""
-    if len(result.faces) == 0:
-        return np.zeros(0, dtype=np.int64)
-    return np.flatnonzero(~arrays.member(_corner_hashes(result.vertices[result.faces]), known, pool_sorted=True))
+def _contact_problem(result: Mesh, whole):
+    """Improper contacts between faces of `result` kept whole from A and from B: `whole` is the
+    (p, 2) rows of the candidate pairs, or (A's rows, B's rows) to pair by their boxes.
+    Returns (what is wrong or None, the (p, 2) improper pairs)."""
+    from millsim.geometry.check import improper_flags, new_face_problems
+
+    if isinstance(whole, tuple):
+        _, bad = new_face_problems(result.vertices, result.faces, whole[1], others=whole[0])
+        bad = bad[bad[:, 0] != bad[:, 1]]  # a face both inputs have, told by corners alone
+    else:
+        bad = whole[improper_flags(result, whole)] if len(whole) else whole
+    if len(bad) == 0:
+        return None, bad
+    return f"{len(bad)} face pairs kept whole from A and B touch improperly ({bad[0, 0]}-{bad[0, 1]}, ...)", bad
 
 
 def _new_face_problem(result: Mesh, fresh: np.ndarray):
     """Zero-area faces or self-intersections among the faces `fresh` of `result` (the faces the
-    operation made; the others are input faces, valid among themselves), or None."""
+    operation made; the others are input faces, valid among themselves): (what is wrong or None,
+    the (p, 2) improper pairs)."""
     from millsim.geometry.check import new_face_problems
 
     if len(result.faces) == 0:
-        return None
+        return None, np.zeros((0, 2), dtype=np.int64)
     zero, bad = new_face_problems(result.vertices, result.faces, fresh)
     if zero == 0 and len(bad) == 0:
-        return None
-    return f"{zero} zero-area faces, {len(bad)} self-intersecting face pairs among {len(fresh)} new faces"
+        return None, bad
+    return f"{zero} zero-area faces, {len(bad)} self-intersecting face pairs among {len(fresh)} new faces", bad
 
 
 def _corner_hashes(tris: np.ndarray) -> np.ndarray:
@@ -171,11 +203,15 @@ def _corner_hashes(tris: np.ndarray) -> np.ndarray:
     return pair[:, 0] ^ pair[:, 1] ^ pair[:, 2]
 
 
-def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
+def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=False):
     """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3), origin (k,) int8) before
     compaction and cleanup: origin WHOLE_A or WHOLE_B for an input face kept whole, MADE for a
     face the operation made (a piece of an intersected face). Global vertex ids: A's, then B's,
     then one per crossing.
+
+    whole_pairs : also return, fourth, (p, 2) int64 rows of faces (a face of A kept whole, a face
+    of B kept whole) whose boxes meet: the only pairs of faces from the two inputs that no
+    crossing split and that may touch in the limit (solids in contact; see `boolean`).
 
     A may be an open patch of a larger closed mesh (the milling fast path) when every face of
     the larger mesh whose box meets B's box is in the patch; then `b_inside_a(point)` must
@@ -226,7 +262,20 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None):
     keep_b = in_b == (0 if op == "union" else 1)
     b_part = tris_b[keep_b] if op != "difference" else tris_b[keep_b][:, ::-1]
     faces = np.concatenate([tris_a[keep_a], b_part]).astype(np.int64)
-    return points, faces, np.concatenate([origin_a[keep_a], origin_b[keep_b]])
+    origin = np.concatenate([origin_a[keep_a], origin_b[keep_b]])
+    if not whole_pairs:
+        return points, faces, origin
+    # the output row of each input face kept whole (-1: split or dropped); the whole faces
+    # come first on each side, in input order
+    n_kept_a = int(np.count_nonzero(keep_a))
+    row_a = np.full(len(fa), -1, dtype=np.int64)
+    kept = keep_a[:np.count_nonzero(whole_a)]
+    row_a[np.flatnonzero(whole_a)[kept]] = np.arange(np.count_nonzero(kept))
+    row_b = np.full(len(fb), -1, dtype=np.int64)
+    kept = keep_b[:np.count_nonzero(whole_b)]
+    row_b[np.flatnonzero(whole_b)[kept]] = n_kept_a + np.arange(np.count_nonzero(kept))
+    rows = np.stack([row_a[pairs[:, 0]], row_b[pairs[:, 1]]], axis=1) if len(pairs) else np.zeros((0, 2), np.int64)
+    return points, faces, origin, rows[(rows[:, 0] >= 0) & (rows[:, 1] >= 0)]
 
 
 def _with_empty(a, b, op):

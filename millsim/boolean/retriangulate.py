@@ -681,14 +681,16 @@ def triangulate_pieces(piece_sets, points, motion):
     following[wrap] = starts[piece_of[wrap]]
     a, b = row_id[rows], row_id[rows[following]]
     taken = new_edge_registry(arrays.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)))
-    # a piece has at most sizes - 2 ears, or a fan of at most sizes triangles
-    out = np.empty((int(sizes.sum()), 3), dtype=np.int64)
+    # a piece of n corners has at most n - 2 ears; the slow path adds at most n splits of two
+    # triangles and one fan of at most n, each split and the fan a Steiner vertex (a spare row)
+    out = np.empty((4 * int(sizes.sum()), 3), dtype=np.int64)
     owner = np.empty(len(out), dtype=np.int64)
-    spare = np.zeros((n_total, 2))
+    n_spare = n_total + int(sizes.sum())
+    spare = np.zeros((n_spare, 2))
     P, DE, DT = (np.concatenate([x, spare]) for x in (P, DE, DT))
-    row_id = np.concatenate([row_id, np.zeros(n_total, dtype=np.int64)])
-    steiner = np.empty((n_total, 3), dtype=np.float64)
-    m, n_steiner = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, np.int64(len(row_id) - n_total),
+    row_id = np.concatenate([row_id, np.zeros(n_spare, dtype=np.int64)])
+    steiner = np.empty((n_spare, 3), dtype=np.float64)
+    m, n_steiner = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, np.int64(len(row_id) - n_spare),
                                np.ascontiguousarray(points, dtype=np.float64), out, owner, steiner)
     tris = row_id[out[:m]]
     owners = owner[:m]

@@ -68,6 +68,19 @@ class PerturbedPlane:
             return 1 if second > 0 else -1
         return 0
 
+    def orient_limit(self, i, j, k):
+        """The sign of the orientation of vertices i, j, k in the limit: 0 when within the
+        rounding ties (`orient` without the perturbation's terms)."""
+        a, b, c = self.index[i], self.index[j], self.index[k]
+        P = self.pos
+        u = P[b] - P[a]
+        w = P[c] - P[a]
+        det = u[0] * w[1] - u[1] * w[0]
+        size = abs(u[0]) + abs(u[1]) + abs(w[0]) + abs(w[1])
+        if abs(det) > TIE_SLACK * self.scale * size:
+            return 1 if det > 0 else -1
+        return 0
+
     def same(self, i, j):
         a, b = self.index[i], self.index[j]
         return (np.array_equal(self.pos[a], self.pos[b]) and np.array_equal(self.d_eps[a], self.d_eps[b])
@@ -140,6 +153,7 @@ def ear_clip(ids, plane: PerturbedPlane, taken=None, new_vertex=None):
         taken = set()
     poly = list(ids)
     out = []
+    splits = 0
     while len(poly) > 3:
         n = len(poly)
         best = -1
@@ -181,6 +195,34 @@ def ear_clip(ids, plane: PerturbedPlane, taken=None, new_vertex=None):
                     new_vertex.discard(s, plane)
                     s = None
                 if s is None:
+                    # the corners' mean, taken when no side of the polygon clearly faces away
+                    # from it in the limit (a fan that is only a tie off valid has zero area
+                    # where it is wrong, which the cleanup removes)
+                    s = new_vertex(poly, plane)
+                    if any(plane.orient_limit(poly[i], poly[(i + 1) % n], s) < 0 for i in range(n)):
+                        new_vertex.discard(s, plane)
+                        s = None
+                ear = _free_ear(poly, plane, taken) if s is None else -1
+                if ear >= 0:
+                    # no fan is valid even in the limit (the polygon is not star-shaped, or it
+                    # touches itself): clip an ear that only a corner at its apex's position
+                    # blocked, or, when the registry holds its diagonal, split it at a vertex inside
+                    a, b, c = poly[ear - 1], poly[ear], poly[(ear + 1) % n]
+                    if ((a, c) if a < c else (c, a)) not in taken:
+                        taken.add((a, c) if a < c else (c, a))
+                        out.append((a, b, c))
+                        del poly[ear]
+                        continue
+                    if splits < len(ids):
+                        s = new_vertex([a, b, c], plane)
+                        out.extend([(a, b, s), (b, c, s)])
+                        for v in (a, b, c):
+                            taken.add((v, s) if v < s else (s, v))
+                        poly[ear] = s
+                        splits += 1
+                        continue
+                    s = None
+                if s is None:
                     s = new_vertex(poly, plane)
                 for i in range(len(poly)):
                     a, b = poly[i], poly[(i + 1) % len(poly)]
@@ -195,6 +237,23 @@ def ear_clip(ids, plane: PerturbedPlane, taken=None, new_vertex=None):
     if len(poly) == 3:
         out.append(tuple(poly))
     return out
+
+
+def _free_ear(poly, plane, taken):
+    """The first strictly convex corner of `poly` whose triangle holds no other corner, where a
+    corner at the same perturbed position as the triangle's apex does not count (a polygon
+    that touches itself there): first among those whose diagonal the registry `taken` does not
+    hold, then among all (-1 if none)."""
+    n = len(poly)
+    for free_only in (True, False):
+        for i in range(n):
+            a, b, c = poly[i - 1], poly[i], poly[(i + 1) % n]
+            if a == c or (free_only and ((a, c) if a < c else (c, a)) in taken) or plane.orient(a, b, c) <= 0:
+                continue
+            if not any(plane.orient(a, b, v) >= 0 and plane.orient(b, c, v) >= 0 and plane.orient(c, a, v) >= 0
+                       for v in poly if v not in (a, b, c) and not plane.same(v, b)):
+                return i
+    return -1
 
 
 def _segments_cross(plane, p1, p2, q1, q2):
@@ -374,9 +433,10 @@ def _clip_one(P, DE, DT, scale, poly, row_id, taken, out, m0):
 
 
 @leaf
-def _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz):
+def _place_mean(P, DE, DT, row_id, X, steiner, ring, r, vid, xyz):
     """Row r becomes vertex vid at the mean of the rows `ring` (position and motions, summed in
-    order as numpy's mean does), and xyz its 3-D position, the mean of theirs."""
+    order as numpy's mean does), and xyz its 3-D position, the mean of theirs (a Steiner
+    vertex's, id N + i, is steiner[i], for N = len(X))."""
     k = len(ring)
     for d in range(2):
         sp = 0.0
@@ -389,22 +449,21 @@ def _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz):
         P[r, d] = sp / k
         DE[r, d] = se / k
         DT[r, d] = st / k
+    n = X.shape[0]
     for d in range(3):
         sx = 0.0
         for t in range(k):
-            sx += X[row_id[ring[t]], d]
+            g = row_id[ring[t]]
+            sx += X[g, d] if g < n else steiner[g - n, d]
         xyz[d] = sx / k
     row_id[r] = vid
 
 
 @inner
-def _steiner_fan(P, DE, DT, scale, poly, row_id, taken, out, m, r, vid, X, xyz):
-    """The slow path of `ear_clip` when no ear is left: a fan from a new vertex (row r, id vid),
-    placed where the fan is valid in the perturbed plane: the mean of the corners, else of the
-    first convex corner's triangle for which it is, else the mean of the corners anyway.
-    Returns the number of triangles written from row m."""
+def _valid_fan(P, DE, DT, scale, poly, row_id, X, steiner, r, vid, xyz):
+    """Place row r (vertex vid) where a fan over `poly` is valid in the perturbed plane: the mean
+    of the corners, else of the first convex corner's triangle for which it is. False if none."""
     n = len(poly)
-    placed = False
     for c in range(-1, n):
         if c < 0:
             ring = poly
@@ -415,17 +474,21 @@ def _steiner_fan(P, DE, DT, scale, poly, row_id, taken, out, m, r, vid, X, xyz):
             ring[2] = poly[(c + 1) % n]
             if _orient_rows(P, DE, DT, scale, ring[0], ring[1], ring[2]) <= 0:
                 continue
-        _place_mean(P, DE, DT, row_id, X, ring, r, vid, xyz)
+        _place_mean(P, DE, DT, row_id, X, steiner, ring, r, vid, xyz)
         valid = True
         for i in range(n):
             if _orient_rows(P, DE, DT, scale, poly[i], poly[(i + 1) % n], r) < 0:
                 valid = False
                 break
         if valid:
-            placed = True
-            break
-    if not placed:
-        _place_mean(P, DE, DT, row_id, X, poly, r, vid, xyz)
+            return True
+    return False
+
+
+@inner
+def _write_fan(poly, r, vid, row_id, taken, out, m):
+    """The fan from row r (vertex vid) over `poly`, from row m of out; returns its size."""
+    n = len(poly)
     for i in range(n):
         out[m + i, 0] = poly[i]
         out[m + i, 1] = poly[(i + 1) % n]
@@ -434,17 +497,136 @@ def _steiner_fan(P, DE, DT, scale, poly, row_id, taken, out, m, r, vid, X, xyz):
     return n
 
 
+@leaf
+def _limit_valid_fan(P, scale, poly, r):
+    """Does no side of `poly` clearly face away from row r in the limit (`orient_limit`)?"""
+    n = len(poly)
+    for i in range(n):
+        a = poly[i]
+        b = poly[(i + 1) % n]
+        ux = P[b, 0] - P[a, 0]
+        uy = P[b, 1] - P[a, 1]
+        wx = P[r, 0] - P[a, 0]
+        wy = P[r, 1] - P[a, 1]
+        det = ux * wy - uy * wx
+        if det < 0.0 and -det > TIE_SLACK * scale * (abs(ux) + abs(uy) + abs(wx) + abs(wy)):
+            return False
+    return True
+
+
+@leaf
+def _same_rows(P, DE, DT, u, v):
+    return (P[u, 0] == P[v, 0] and P[u, 1] == P[v, 1] and DE[u, 0] == DE[v, 0] and DE[u, 1] == DE[v, 1]
+            and DT[u, 0] == DT[v, 0] and DT[u, 1] == DT[v, 1])
+
+
+@inner
+def _free_ear_rows(P, DE, DT, scale, poly, row_id, taken):
+    """`_free_ear` on plane rows."""
+    n = len(poly)
+    for free_only in range(2):
+        for i in range(n):
+            a = poly[(i - 1) % n]
+            b = poly[i]
+            c = poly[(i + 1) % n]
+            if a == c or (free_only == 0 and _edge_key(row_id[a], row_id[c]) in taken):
+                continue
+            if _orient_rows(P, DE, DT, scale, a, b, c) <= 0:
+                continue
+            ok = True
+            for j in range(n):
+                v = poly[j]
+                if v == a or v == b or v == c or _same_rows(P, DE, DT, v, b):
+                    continue
+                if (_orient_rows(P, DE, DT, scale, a, b, v) >= 0 and _orient_rows(P, DE, DT, scale, b, c, v) >= 0
+                        and _orient_rows(P, DE, DT, scale, c, a, v) >= 0):
+                    ok = False
+                    break
+            if ok:
+                return i
+    return -1
+
+
+@inner
+def _finish_piece(P, DE, DT, scale, poly, left, row_id, taken, out, m, n_rows, X, steiner, n_steiner):
+    """The slow path of `ear_clip` for a piece the registry left without an ear (poly[:left]
+    remains): a fan from a Steiner vertex where one is valid, or from the corners' mean when it
+    is valid in the limit; else an ear that only a corner at its apex's position blocked is
+    clipped, or split at a Steiner vertex inside it when the registry holds its diagonal, and
+    the clipping goes on; else the fan from the corners' mean all the same.
+    Returns (triangles written from row m, rows used, Steiner vertices made)."""
+    count = 0
+    rows_used = 0
+    splits = 0
+    limit = len(poly)  # the piece's corners: as many splits at most
+    while left > 0:
+        r = n_rows + rows_used
+        vid = X.shape[0] + n_steiner
+        if _valid_fan(P, DE, DT, scale, poly[:left], row_id, X, steiner, r, vid, steiner[n_steiner]):
+            count += _write_fan(poly[:left], r, vid, row_id, taken, out, m + count)
+            return count, rows_used + 1, n_steiner + 1
+        _place_mean(P, DE, DT, row_id, X, steiner, poly[:left], r, vid, steiner[n_steiner])
+        if _limit_valid_fan(P, scale, poly[:left], r):
+            count += _write_fan(poly[:left], r, vid, row_id, taken, out, m + count)
+            return count, rows_used + 1, n_steiner + 1
+        ear = _free_ear_rows(P, DE, DT, scale, poly[:left], row_id, taken)
+        if ear >= 0:
+            a = poly[(ear - 1) % left]
+            b = poly[ear]
+            c = poly[(ear + 1) % left]
+            key = _edge_key(row_id[a], row_id[c])
+            if key not in taken:
+                taken[key] = True
+                out[m + count, 0] = a
+                out[m + count, 1] = b
+                out[m + count, 2] = c
+                count += 1
+                for t in range(ear, left - 1):
+                    poly[t] = poly[t + 1]
+                left -= 1
+                more, left = _clip_one(P, DE, DT, scale, poly[:left], row_id, taken, out, m + count)
+                count += more
+                continue
+            if splits < limit:
+                ring = np.empty(3, dtype=np.int64)
+                ring[0] = a
+                ring[1] = b
+                ring[2] = c
+                _place_mean(P, DE, DT, row_id, X, steiner, ring, r, vid, steiner[n_steiner])
+                out[m + count, 0] = a
+                out[m + count, 1] = b
+                out[m + count, 2] = r
+                out[m + count + 1, 0] = b
+                out[m + count + 1, 1] = c
+                out[m + count + 1, 2] = r
+                count += 2
+                for v in (a, b, c):
+                    taken[_edge_key(row_id[v], vid)] = True
+                poly[ear] = r
+                rows_used += 1
+                n_steiner += 1
+                splits += 1
+                more, left = _clip_one(P, DE, DT, scale, poly[:left], row_id, taken, out, m + count)
+                count += more
+                continue
+        _place_mean(P, DE, DT, row_id, X, steiner, poly[:left], r, vid, steiner[n_steiner])
+        count += _write_fan(poly[:left], r, vid, row_id, taken, out, m + count)
+        return count, rows_used + 1, n_steiner + 1
+    return count, rows_used, n_steiner
+
+
 @njit
 def clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, n_rows, X, out, owner, steiner):
     """Ear-clip all pieces in order with one edge registry; a piece the registry leaves without
-    an ear is finished by a Steiner fan (`_steiner_fan`), as `ear_clip` does.
+    an ear is finished as `ear_clip` does (`_finish_piece`).
 
-    P, DE, DT : (r + pieces, 2) rows of all the pieces' planes (the first n_rows in use; one
-    spare row per piece for its Steiner vertex);  scales : (pieces,) each piece's plane scale;
+    P, DE, DT : (r + s, 2) rows of all the pieces' planes (the first n_rows in use; s spare
+    rows for Steiner vertices, at least one per piece and one per corner);  scales : (pieces,) each piece's plane scale;
     rows : the pieces' polygons as rows, piece k at rows[starts[k]:starts[k + 1]];
     row_id : (r + pieces,) global vertex id of each row;  taken : `new_edge_registry`, updated;
     X : (N, 3) global vertex positions (Steiner vertices get ids N, N + 1, ...);
-    out, owner : triangles (as rows) and their piece;  steiner : (pieces, 3) positions.
+    out, owner : triangles (as rows, room for three per corner) and their piece;
+    steiner : (s, 3) positions.
     Returns (triangles written, Steiner vertices made).
     """
     m = 0
@@ -453,10 +635,10 @@ def clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, n_rows, X, out, 
         poly = rows[starts[k]:starts[k + 1]].copy()
         count, left = _clip_one(P, DE, DT, scales[k], poly, row_id, taken, out, m)
         if left > 0:
-            count += _steiner_fan(P, DE, DT, scales[k], poly[:left], row_id, taken, out, m + count, n_rows,
-                                  X.shape[0] + n_steiner, X, steiner[n_steiner])
-            n_rows += 1
-            n_steiner += 1
+            more, used, n_steiner = _finish_piece(P, DE, DT, scales[k], poly, left, row_id, taken, out, m + count,
+                                                  n_rows, X, steiner, n_steiner)
+            count += more
+            n_rows += used
         for t in range(m, m + count):
             owner[t] = k
         m += count
