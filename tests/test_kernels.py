@@ -228,3 +228,16 @@ def test_crossing_geometry_matches_the_reference(case):
         assert np.array_equal(got, expected)
     for got, expected in zip((cr.d_eps, cr.d_tau), want[3:]):
         assert np.allclose(got, expected, rtol=1e-13, atol=1e-13 * np.abs(expected).max())
+
+
+def test_copy_into_is_slice_assignment():
+    """spatial.copy_into (the kernels' slice copy, a loop) against numpy's slice assignment."""
+    from millsim.geometry.spatial import copy_into
+
+    for src in (rng.integers(0, 99, 17), rng.integers(0, 99, (13, 2)), rng.normal(size=(9, 3))):
+        for start, n in ((0, len(src)), (3, 5), (2, 0)):
+            got = np.zeros((len(src) + 4,) + src.shape[1:], dtype=src.dtype)
+            want = got.copy()
+            copy_into(got, start, src, n)
+            want[start:start + n] = src[:n]
+            assert np.array_equal(got, want)

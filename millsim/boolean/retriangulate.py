@@ -17,6 +17,7 @@ from millsim import arrays
 from millsim.errors import BooleanError
 from millsim.jit import inner, leaf, njit
 from millsim.boolean.order import order_on_edge
+from millsim.geometry.spatial import copy_into
 from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast,
                                          new_edge_registry)
 
@@ -511,7 +512,7 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
                 b = seq_start[e + 1]
                 if nb + (b - a) > len(boundary):  # more edge crossings than segments: an error below
                     grown = np.empty(nb + (b - a) + len(boundary), dtype=np.int64)
-                    grown[:nb] = boundary[:nb]
+                    copy_into(grown, 0, boundary, nb)
                     boundary = grown
                 if lo == u:
                     for t in range(a, b):

@@ -26,6 +26,7 @@ import math
 import numpy as np
 
 from millsim.geometry.predicates import orient2d
+from millsim.geometry.spatial import copy_into
 from millsim.jit import inner, leaf, njit
 
 
@@ -432,9 +433,10 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
     n = V.shape[0]
     cap = 2 * m + 64
     T = np.empty((cap, 3), dtype=np.int64)
-    T[:m] = F
+    copy_into(T, 0, F, m)
     alive = np.zeros(cap, dtype=np.bool_)
-    alive[:m] = True
+    for f in range(m):
+        alive[f] = True
     moved = np.zeros(cap)
     head = np.full(n, -1, dtype=np.int64)
     nxt = np.full(3 * cap, -1, dtype=np.int64)
@@ -539,14 +541,18 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
             cap = max(cap, 2 * (len(keep) + count))
             T2 = np.empty((cap, 3), dtype=np.int64)
             moved2 = np.zeros(cap)
-            T2[:len(keep)] = T[keep]
-            moved2[:len(keep)] = moved[keep]
+            for i in range(len(keep)):
+                for c in range(3):
+                    T2[i, c] = T[keep[i], c]
+                moved2[i] = moved[keep[i]]
             T, moved = T2, moved2
             nf = len(keep)
             alive = np.zeros(cap, dtype=np.bool_)
-            alive[:nf] = True
+            for f in range(nf):
+                alive[f] = True
             nxt = np.full(3 * cap, -1, dtype=np.int64)
-            head[:] = -1
+            for v in range(n):
+                head[v] = -1
             for f in range(nf):
                 for c in range(3):
                     sl = 3 * f + c
@@ -558,7 +564,8 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
         for q in range(deg):
             alive[fan[q]] = False
         for r in range(count):
-            T[nf] = new[r]
+            for c in range(3):
+                T[nf, c] = new[r, c]
             alive[nf] = True
             moved[nf] = budget + 2.0 * dev
             for c in range(3):

@@ -19,6 +19,19 @@ import numpy as np
 from millsim.errors import InputError
 from millsim.jit import inner, leaf, njit
 
+
+@leaf
+def copy_into(dst, start, src, n):
+    """dst[start:start + n] = src[:n] for 1-D or (k, 2) int64 arrays, as a loop: numba's slice
+    assignment brings in its shape-error message code, seconds of the first run's compile."""
+    if src.ndim == 1:
+        for i in range(n):
+            dst[start + i] = src[i]
+    else:
+        for i in range(n):
+            for j in range(src.shape[1]):
+                dst[start + i, j] = src[i, j]
+
 LEAF_SIZE = 48
 MAX_DEPTH = 10
 
@@ -221,8 +234,8 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     f_hi = np.empty((frames, 3))
     f_info = np.empty((frames, 5), dtype=np.int64)  # depth, A start, A count, B start, B count
     pool = np.empty(max(1024, 2 * (len(a_ids) + len(b_ids))), dtype=np.int64)
-    pool[:len(a_ids)] = a_ids
-    pool[len(a_ids):len(a_ids) + len(b_ids)] = b_ids
+    copy_into(pool, 0, a_ids, len(a_ids))
+    copy_into(pool, len(a_ids), b_ids, len(b_ids))
     for k in range(3):
         f_lo[0, k] = root_lo[k]
         f_hi[0, k] = root_hi[k]
@@ -266,7 +279,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             if n_out + na * nb > cap:
                 cap = max(2 * cap, n_out + na * nb)
                 grown = np.empty((cap, 2), dtype=np.int64)
-                grown[:n_out] = out[:n_out]
+                copy_into(grown, 0, out, n_out)
                 out = grown
             n_out = _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, corner, out, n_out)
             continue
@@ -279,7 +292,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                 continue
             if used + na + nb > len(pool):
                 grown_pool = np.empty(2 * (used + na + nb), dtype=np.int64)
-                grown_pool[:used] = pool[:used]
+                copy_into(grown_pool, 0, pool, used)
                 pool = grown_pool
             ca = _select_bit(la, bits_a, child, pool, used)
             if ca == 0:
@@ -418,7 +431,7 @@ def _sweep_pairs(lo_a, hi_a, lo_b, hi_b, order_a, order_b):
         # (and reference counted) at every write, which costs ten times the scan
         if n_out + max(n_open_a, n_open_b) > out.shape[0]:
             grown = np.empty((2 * out.shape[0] + max(n_open_a, n_open_b), 2), dtype=np.int64)
-            grown[:n_out] = out[:n_out]
+            copy_into(grown, 0, out, n_out)
             out = grown
         # a box of A goes first on equal lower x: the box of B after it still sees it open
         if j >= nb or (i < na and lo_a[order_a[i], 0] <= lo_b[order_b[j], 0]):
