@@ -233,11 +233,16 @@ def test_crossing_geometry_matches_the_reference(case):
 def test_copy_into_is_slice_assignment():
     """spatial.copy_into (the kernels' slice copy, a loop) against numpy's slice assignment."""
     from millsim.geometry.spatial import copy_into
+    from millsim.jit import njit
+
+    @njit(cache=False)
+    def call(dst, start, src, n):  # a helper without a Python wrapper: called from a kernel
+        copy_into(dst, start, src, n)
 
     for src in (rng.integers(0, 99, 17), rng.integers(0, 99, (13, 2)), rng.normal(size=(9, 3))):
         for start, n in ((0, len(src)), (3, 5), (2, 0)):
             got = np.zeros((len(src) + 4,) + src.shape[1:], dtype=src.dtype)
             want = got.copy()
-            copy_into(got, start, src, n)
+            call(got, start, src, n)
             want[start:start + n] = src[:n]
             assert np.array_equal(got, want)
