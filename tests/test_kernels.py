@@ -246,3 +246,37 @@ def test_copy_into_is_slice_assignment():
             call(got, start, src, n)
             want[start:start + n] = src[:n]
             assert np.array_equal(got, want)
+
+
+def test_endpoint_labels_match_the_numpy_reference():
+    """engine._endpoint_labels (one label per crossed edge's end, clashes found) against its
+    numpy version, on random ends with consistent and with contradicting labels."""
+    from millsim.boolean.engine import _endpoint_labels, _endpoint_labels_reference
+
+    for t in range(300):
+        n = int(rng.integers(1, 30))
+        ends = rng.integers(0, n, int(rng.integers(1, 40))).astype(np.int64)
+        inside = rng.integers(0, 2, len(ends)).astype(np.int8)
+        if t % 2:
+            inside[:] = inside[0]  # consistent: every row of a vertex alike
+        got = _endpoint_labels(ends, inside, np.int64(n))
+        want = _endpoint_labels_reference(ends, inside)
+        assert np.array_equal(got[0], want[0]) and got[2] == want[2]
+        if want[2] < 0:
+            assert np.array_equal(got[1], want[1])
+
+
+def test_uncrossed_edges_match_the_numpy_reference():
+    """engine._uncrossed_edges (compiled) gives its numpy reference's edges in the same order."""
+    from millsim.boolean.engine import _uncrossed_edges, _uncrossed_edges_reference
+    from millsim.boolean.topology import EdgeKeys
+
+    m = sphere(2)
+    keys = EdgeKeys(m.faces, len(m.vertices))
+    for base in (0, 17):
+        hit = np.sort(rng.choice(len(m.faces), 60, replace=False))
+        every = np.unique(np.concatenate([keys.face_edge(hit, i) for i in range(3)]))
+        crossed = np.sort(rng.choice(every, len(every) // 2, replace=False))
+        got = _uncrossed_edges(m.faces, hit, keys, crossed, base)
+        assert np.array_equal(got, _uncrossed_edges_reference(m.faces, hit, keys, crossed, base))
+    assert len(_uncrossed_edges(m.faces, np.zeros(0, dtype=np.int64), keys, crossed, 0)) == 0

@@ -174,8 +174,10 @@ def test_compiled_subdivide_is_the_python_reference(monkeypatch):
 
 
 def test_piece_labels_kernel_matches_the_reference(monkeypatch):
-    """label_parts (pieces labelled in the kernel _label_pieces) gives label_parts_reference's
-    labels, face for face and piece for piece, on the demo's cuts and on general Booleans."""
+    """label_parts (parts and pieces labelled in the kernels _parts_kernel and _label_pieces)
+    gives label_parts_reference's labels (numpy), face for face and piece for piece, on the
+    demo's cuts and on general Booleans (a part no label reaches, classified by a ray query,
+    included: the sphere inside the large box)."""
     import dataclasses
     import os
 
@@ -199,7 +201,8 @@ def test_piece_labels_kernel_matches_the_reference(monkeypatch):
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
     Simulation(dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=39))).run()
     a = Mesh.from_trimesh(trimesh.creation.icosphere(3, 1.0))
-    for b in (a.transformed(translation=(0.3, 0.2, 0.1)), Mesh.box((0, 0, 0), (2, 2, 2))):
+    for b in (a.transformed(translation=(0.3, 0.2, 0.1)), Mesh.box((0, 0, 0), (2, 2, 2)),
+              Mesh.box((-3, -3, -3), (3, 3, 3))):
         for op in (mb.union, mb.intersection, mb.difference):
             op(a, b)
     assert seen["calls"] >= 60 and seen["pieces"] > 1000, seen

@@ -14,6 +14,7 @@ import numpy as np
 from millsim import arrays
 
 from millsim.boolean.topology import vertex_components
+from millsim.geometry.check import _find
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import orient3d_sos
 from millsim.jit import njit
@@ -65,6 +66,77 @@ def point_in_solid(p, p_in_b, vo, fo, centre, s) -> bool:
 
 def _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query):
     """label_parts' first half: the parts the unchanged faces and uncrossed edges join the own
+    vertices into, each labelled from its seeds or else by a ray query (in ascending order of
+    the parts' roots). Returns (face_label (m,) int8, -1 on hit faces; root (n_own,) each own
+    vertex's part; lut (n_own,) int8 the label of each part that has one, by root). Compiled
+    (`_parts_kernel`) but for the ray queries; `_parts_reference` is the numpy version."""
+    seed_gid, seed_label = seeds
+    status, at, root, lut, face_label, pending = _parts_kernel(
+        faces, np.int64(own_lo), np.int64(n_own), np.ascontiguousarray(hit, dtype=np.int64),
+        np.ascontiguousarray(uncrossed, dtype=np.int64).reshape(-1, 2), np.ascontiguousarray(seed_gid, dtype=np.int64),
+        np.ascontiguousarray(seed_label, dtype=np.int8), np.ascontiguousarray(gid, dtype=np.int64))
+    if status:
+        raise BooleanError(f"labels contradict in the part of vertex {int(seed_gid[at])}")
+    if len(pending):
+        for r in pending.tolist():
+            lut[r] = 1 if ray_query(r + own_lo) else 0
+        waiting = np.flatnonzero(face_label == -2)
+        face_label[waiting] = lut[root[faces[waiting, 0] - own_lo]]
+    return face_label, root, lut
+
+
+@njit
+def _parts_kernel(faces, own_lo, n_own, hit, uncrossed, seed_gid, seed_label, gid):
+    """_parts up to the ray queries: (status 0, or 1 with `at` the first seed whose part has
+    another label first; root; lut; face_label, -2 on kept faces whose part waits for a ray
+    query; the roots of the parts that wait, ascending). Unions in _parts_reference's order."""
+    m = faces.shape[0]
+    keep = np.ones(m, dtype=np.bool_)
+    for i in range(len(hit)):
+        keep[hit[i]] = False
+    parent = np.arange(n_own)
+    for f in range(m):
+        if not keep[f]:
+            continue
+        a = _find(parent, faces[f, 0] - own_lo)
+        for k in (1, 2):
+            b = _find(parent, faces[f, k] - own_lo)
+            if a != b:
+                parent[b] = a
+    for e in range(uncrossed.shape[0]):
+        a = _find(parent, uncrossed[e, 0] - own_lo)
+        b = _find(parent, uncrossed[e, 1] - own_lo)
+        if a != b:
+            parent[b] = a
+    for v in range(n_own):
+        parent[v] = _find(parent, v)
+    root = parent
+    lut = np.full(n_own, -1, dtype=np.int8)
+    face_label = np.full(m, -1, dtype=np.int8)
+    pending = np.zeros(0, dtype=np.int64)
+    for i in range(len(seed_gid) - 1, -1, -1):  # the first seed of each part wins
+        lut[root[seed_gid[i] - own_lo]] = seed_label[i]
+    for i in range(len(seed_gid)):
+        if lut[root[seed_gid[i] - own_lo]] != seed_label[i]:
+            return 1, i, root, lut, face_label, pending
+    need = np.zeros(n_own, dtype=np.bool_)
+    for f in range(m):
+        if keep[f]:
+            r = root[faces[f, 0] - own_lo]
+            if lut[r] < 0:
+                need[r] = True
+                face_label[f] = -2
+            else:
+                face_label[f] = lut[r]
+    for i in range(len(gid)):
+        g = gid[i]
+        if own_lo <= g < own_lo + n_own and lut[root[g - own_lo]] < 0:
+            need[root[g - own_lo]] = True
+    return 0, 0, root, lut, face_label, np.flatnonzero(need)
+
+
+def _parts_reference(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query):
+    """`_parts` in numpy, its reference (the same result). label_parts' first half: the parts the unchanged faces and uncrossed edges join the own
     vertices into, each labelled from its seeds or else by a ray query. Returns (face_label
     (m,) int8, -1 on hit faces; root (n_own,) each own vertex's part; lut (n_own,) int8 the
     label of each part that has one, by root)."""
@@ -133,7 +205,7 @@ def label_parts_reference(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, r
     """label_parts with the pieces' labels grouped by numpy sorts (the reference of the kernel
     _label_pieces); the same arguments and result."""
     gid = pieces.row_gid[pieces.rows]
-    face_label, root, lut = _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query)
+    face_label, root, lut = _parts_reference(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query)
     sizes = np.diff(pieces.start)
     piece_of = np.repeat(np.arange(len(pieces)), sizes)
     own = (gid >= own_lo) & (gid < own_lo + n_own)

@@ -64,20 +64,56 @@ def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, sequence
     # the perturbed points: B's face (3) or B's vertex (1)
     inside = _behind(np.ascontiguousarray(vertices_other), tri, np.ascontiguousarray(vertices), ends,
                      1 if side == 1 else 3, centre, int(s))  # an int, as everywhere: one specialization
-    gid = ends + vbase
-    order = np.argsort(gid, kind="stable")
-    gid, inside = gid[order], inside[order]
-    cut = np.concatenate([[True], gid[1:] != gid[:-1]])
+    ids, labels, clash = _endpoint_labels(ends, inside, np.int64(len(vertices)))
+    if clash >= 0:
+        raise BooleanError(f"vertex {clash} of {'AB'[side]} is labelled both inside and outside")
+    return ids + vbase, labels
+
+
+def _endpoint_labels_reference(ends, inside):
+    """_endpoint_labels with numpy sorts (its reference): (the distinct ends ascending, their
+    labels, the lowest end labelled both ways or -1)."""
+    order = np.argsort(ends, kind="stable")
+    ends, inside = ends[order], inside[order]
+    cut = np.concatenate([[True], ends[1:] != ends[:-1]])
     group = np.cumsum(cut) - 1
     lo_lab = np.full(int(cut.sum()), 2, dtype=np.int8)
     np.minimum.at(lo_lab, group, inside)
     hi_lab = np.full(len(lo_lab), -1, dtype=np.int8)
     np.maximum.at(hi_lab, group, inside)
     both = np.flatnonzero(lo_lab != hi_lab)
-    if len(both):
-        v = int(gid[cut][both[0]]) - vbase
-        raise BooleanError(f"vertex {v} of {'AB'[side]} is labelled both inside and outside")
-    return gid[cut], lo_lab
+    return ends[cut], lo_lab, (int(ends[cut][both[0]]) if len(both) else -1)
+
+
+@njit
+def _endpoint_labels(ends, inside, n):
+    """The label of each distinct vertex among `ends` (ids below n), which all its rows must
+    give alike: (the distinct ends ascending, their labels (int8), the lowest vertex given
+    both labels or -1)."""
+    label = np.full(n, -1, dtype=np.int8)
+    mixed = np.zeros(n, dtype=np.bool_)
+    for i in range(len(ends)):
+        v = ends[i]
+        if label[v] < 0:
+            label[v] = inside[i]
+        elif label[v] != inside[i]:
+            mixed[v] = True
+    count = 0
+    clash = -1
+    for v in range(n):
+        if label[v] >= 0:
+            count += 1
+            if mixed[v] and clash < 0:
+                clash = v
+    ids = np.empty(count, dtype=np.int64)
+    labels = np.empty(count, dtype=np.int8)
+    count = 0
+    for v in range(n):
+        if label[v] >= 0:
+            ids[count] = v
+            labels[count] = label[v]
+            count += 1
+    return ids, labels, clash
 
 
 @njit
@@ -93,7 +129,32 @@ def _behind(VO, tri, V, points, nb, centre, s):
 
 def _uncrossed_edges(faces, hit, keys, crossed, base):
     """(k, 2) global ids of the edges of the hit faces that no curve crosses (crossed: the
-    sorted keys of the crossed ones)."""
+    sorted keys of the crossed ones): by corner, then by face. Compiled (`_uncrossed_kernel`);
+    `_uncrossed_edges_reference` is the numpy version."""
+    return _uncrossed_kernel(faces, np.ascontiguousarray(hit, dtype=np.int64), keys.n,
+                             np.ascontiguousarray(crossed, dtype=np.int64), np.int64(base))
+
+
+@njit
+def _uncrossed_kernel(faces, hit, n, crossed, base):
+    out = np.empty((3 * len(hit), 2), dtype=np.int64)
+    count = 0
+    for i in range(3):
+        for r in range(len(hit)):
+            a = faces[hit[r], i]
+            b = faces[hit[r], (i + 1) % 3]
+            key = min(a, b) * n + max(a, b)
+            j = np.searchsorted(crossed, key)
+            if j < len(crossed) and crossed[j] == key:
+                continue
+            out[count, 0] = a + base
+            out[count, 1] = b + base
+            count += 1
+    return out[:count]
+
+
+def _uncrossed_edges_reference(faces, hit, keys, crossed, base):
+    """_uncrossed_edges in numpy (the reference of its kernel)."""
     if len(hit) == 0:
         return np.zeros((0, 2), dtype=np.int64)
     out = []
