@@ -91,16 +91,37 @@ def octree_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size: int, max_depth: int) -> np.n
     """
     if len(lo_a) == 0 or len(lo_b) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    box_lo = np.maximum(lo_a.min(axis=0), lo_b.min(axis=0))
-    box_hi = np.minimum(hi_a.max(axis=0), hi_b.max(axis=0))
-    if np.any(box_lo > box_hi):
-        return np.zeros((0, 2), dtype=np.int64)
-    a_ids = np.flatnonzero(np.all(lo_a <= box_hi, axis=1) & np.all(hi_a >= box_lo, axis=1))
-    b_ids = np.flatnonzero(np.all(lo_b <= box_hi, axis=1) & np.all(hi_b >= box_lo, axis=1))
+    box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
     if len(a_ids) == 0 or len(b_ids) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo.astype(np.float64),
-                         box_hi.astype(np.float64), leaf_size, max_depth)
+    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth)
+
+
+@njit
+def _common_space(lo_a, hi_a, lo_b, hi_b):
+    """The common box of two non-empty box sets (the intersection of their bounding boxes) and
+    the ids of each set's boxes that meet it (none when it is empty)."""
+    box_lo = np.empty(3)
+    box_hi = np.empty(3)
+    for k in range(3):
+        box_lo[k] = max(lo_a[:, k].min(), lo_b[:, k].min())
+        box_hi[k] = min(hi_a[:, k].max(), hi_b[:, k].max())
+    if box_lo[0] > box_hi[0] or box_lo[1] > box_hi[1] or box_lo[2] > box_hi[2]:
+        return box_lo, box_hi, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return box_lo, box_hi, _meeting(lo_a, hi_a, box_lo, box_hi), _meeting(lo_b, hi_b, box_lo, box_hi)
+
+
+@njit
+def _meeting(lo, hi, box_lo, box_hi):
+    """Ids of the boxes [lo, hi] that meet the closed box [box_lo, box_hi], ascending."""
+    out = np.empty(len(lo), dtype=np.int64)
+    n = 0
+    for i in range(len(lo)):
+        if (lo[i, 0] <= box_hi[0] and lo[i, 1] <= box_hi[1] and lo[i, 2] <= box_hi[2]
+                and hi[i, 0] >= box_lo[0] and hi[i, 1] >= box_lo[1] and hi[i, 2] >= box_lo[2]):
+            out[n] = i
+            n += 1
+    return out[:n]
 
 
 def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
