@@ -57,9 +57,8 @@ class _Level:
                                        np.ascontiguousarray(ids, dtype=np.int64), a, b, self.dims)
 
     def query(self, lo, hi, alive, stamp, mark, exact, face_lo, face_hi):
-        a, b = self.cells(lo[None, :], hi[None, :])
-        found, self.free = _query(self.head, self.item, self.link, self.free, alive, a[0], b[0], self.dims,
-                                  stamp, mark, exact, face_lo, face_hi, lo, hi)
+        found, self.free = _query(self.head, self.item, self.link, self.free, alive, self.origin,
+                                  np.float64(self.cell), self.dims, stamp, mark, exact, face_lo, face_hi, lo, hi)
         return found
 
 
@@ -100,8 +99,8 @@ class FaceGrid:
             self.stamp = np.concatenate([self.stamp, np.zeros(max(top, 2 * len(self.stamp)) - len(self.stamp),
                                                                dtype=np.int64)])
         for level in self.levels:
-            a, b = level.cells(lo, hi)
-            longer = (b - a).max(axis=1) >= LARGE_FACE_CELLS
+            a, b, longer = _cells_and_length(lo, hi, level.origin, np.float64(level.cell), level.dims,
+                                             LARGE_FACE_CELLS)
             if not longer.all():
                 level.insert(ids[~longer], a[~longer], b[~longer])
             ids, lo, hi = ids[longer], lo[longer], hi[longer]
@@ -155,7 +154,34 @@ def _insert(head, item, link, used, free, ids, a, b, dims):
 
 
 @njit
-def _query(head, item, link, free, alive, a, b, dims, stamp, mark, exact, face_lo, face_hi, lo, hi):
+def _cells_and_length(lo, hi, origin, cell, dims, threshold):
+    """_Level.cells of every box (k, 3) each, and whether a box spans `threshold` cells or more
+    on some axis."""
+    k = lo.shape[0]
+    a = np.empty((k, 3), dtype=np.int64)
+    b = np.empty((k, 3), dtype=np.int64)
+    longer = np.zeros(k, dtype=np.bool_)
+    for i in range(k):
+        _cell_range(lo[i], hi[i], origin, cell, dims, a[i], b[i])
+        for d in range(3):
+            if b[i, d] - a[i, d] >= threshold:
+                longer[i] = True
+    return a, b, longer
+
+
+@njit
+def _cell_range(lo, hi, origin, cell, dims, a, b):
+    """_Level.cells for one box, into a and b (the same floating-point steps)."""
+    for k in range(3):
+        a[k] = min(max(np.floor((lo[k] - origin[k]) / cell), 0.0), dims[k] - 1)
+        b[k] = min(max(np.floor((hi[k] - origin[k]) / cell), 0.0), dims[k] - 1)
+
+
+@njit
+def _query(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact, face_lo, face_hi, lo, hi):
+    a = np.empty(3, dtype=np.int64)
+    b = np.empty(3, dtype=np.int64)
+    _cell_range(lo, hi, origin, cell, dims, a, b)
     n = 0
     # room for every face at once: growing an array inside the loop would make numba reload
     # (and reference count) it at every write; np.empty touches no memory it does not write

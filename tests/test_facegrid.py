@@ -55,3 +55,18 @@ def test_queries_match_brute_force_through_inserts_and_kills(seed, cell):
 def test_a_tiny_cell_over_a_large_stock_is_coarsened():
     grid = FaceGrid(np.zeros(3), np.array([5000.0, 5000.0, 1000.0]), 0.05)
     assert len(grid.head) <= MAX_CELLS and grid.cell > 0.05
+
+
+def test_compiled_cell_ranges_are_the_numpy_ones():
+    """facegrid._cells_and_length (the kernels' cell ranges) against _Level.cells, boxes inside,
+    across and outside the grid, on cell boundaries too."""
+    from millsim.facegrid import LARGE_FACE_CELLS, _cells_and_length, _Level
+
+    rng = np.random.default_rng(5)
+    level = _Level(np.array([-1.0, 0.0, 2.0]), np.array([10.0, 7.5, 3.0]), 0.5)
+    lo = np.concatenate([rng.uniform(-3, 12, (300, 3)), np.round(rng.uniform(-1, 9, (100, 3)) * 2) / 2])
+    hi = lo + rng.uniform(0, 4, lo.shape)
+    a, b, longer = _cells_and_length(lo, hi, level.origin, np.float64(level.cell), level.dims, LARGE_FACE_CELLS)
+    want_a, want_b = level.cells(lo, hi)
+    assert np.array_equal(a, want_a) and np.array_equal(b, want_b)
+    assert np.array_equal(longer, (want_b - want_a).max(axis=1) >= LARGE_FACE_CELLS)

@@ -253,3 +253,28 @@ def test_label_propagation_kernel_matches_a_breadth_first_search():
             assert problem == -1 and got.tolist() == want
         else:
             assert problem >= 0
+
+
+def test_edge_registry_is_a_set():
+    """triangulate's registry (an open-addressing hash set in an array) answers as a Python set
+    through inserts of new and repeated keys, up to the room it was made with."""
+    from millsim.boolean.triangulate import _register, _registered, new_edge_registry
+    from millsim.jit import njit
+
+    @njit(cache=False)
+    def run(table, adds, asks):
+        for k in adds:
+            _register(table, k)
+        out = np.zeros(len(asks), dtype=np.bool_)
+        for i in range(len(asks)):
+            out[i] = _registered(table, asks[i])
+        return out
+
+    rng = np.random.default_rng(2)
+    for size in (0, 5, 300):
+        start = rng.integers(0, 1 << 40, size)
+        adds = np.concatenate([rng.integers(0, 1 << 40, 2 * size + 3), start[: size // 2]])
+        table = new_edge_registry(start, np.int64(len(adds)))
+        asks = np.concatenate([start, adds, rng.integers(0, 1 << 40, 500)])
+        want = set(start.tolist()) | set(adds.tolist())
+        assert np.array_equal(run(table, adds, asks), np.array([k in want for k in asks.tolist()]))

@@ -681,7 +681,9 @@ def triangulate_pieces(piece_sets, points, motion):
     wrap = following == starts[piece_of + 1]
     following[wrap] = starts[piece_of[wrap]]
     a, b = row_id[rows], row_id[rows[following]]
-    taken = new_edge_registry(arrays.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)))
+    # room for what the pieces add: a diagonal per ear, three edges per split and a fan's, at
+    # most eight per corner
+    taken = new_edge_registry(arrays.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)), np.int64(8 * len(rows)))
     # a piece of n corners has at most n - 2 ears; the slow path adds at most n splits of two
     # triangles and one fan of at most n, each split and the fan a Steiner vertex (a spare row)
     out = np.empty((4 * int(sizes.sum()), 3), dtype=np.int64)

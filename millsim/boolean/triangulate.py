@@ -338,7 +338,7 @@ def ear_clip_fast(ids, plane: PerturbedPlane, taken, adjacency, new_vertex=None)
     # the registered edges among the polygon's vertices (its own sides included)
     registry = new_edge_registry(np.array(
         [min(v, w) * int(ID_SPAN) + max(v, w) for v in present for w in adjacency.get(v, ()) if w in present],
-        dtype=np.int64))
+        dtype=np.int64), np.int64(len(ids)))
     out = np.empty((max(len(ids) - 2, 1), 3), dtype=np.int64)
     count, left = _clip_one(plane.pos, plane.d_eps, plane.d_tau, plane.scale, rows, row_id, registry, out, 0)
     if left > 0:
@@ -367,13 +367,39 @@ def _edge_key(a, b):
 
 
 @njit
-def new_edge_registry(keys):
-    """A registry of undirected edges (see `clip_pieces`) holding the given keys."""
-    taken = dict()
-    taken[np.int64(-1)] = True  # fixes the key and value types
+def new_edge_registry(keys, room=0):
+    """A registry of undirected edges (see `clip_pieces`) holding the given keys (>= 0), with
+    room for `room` more: an open-addressing hash set in an int64 array (-1 empty) whose size
+    is a power of two at least twice what it will hold. numba's typed dict took a tenth of a
+    millisecond to fill with a cut's few hundred edges."""
+    size = 16
+    while size < 2 * (len(keys) + room):
+        size *= 2
+    table = np.full(size, -1, dtype=np.int64)
     for k in keys:
-        taken[k] = True
-    return taken
+        _register(table, k)
+    return table
+
+
+@leaf
+def _slot(table, key):
+    """The slot of `key` in the registry, or of the empty entry where it would go."""
+    mask = len(table) - 1
+    h = (key ^ (key >> 29)) * 0x5DEECE66D
+    i = (h ^ (h >> 32)) & mask
+    while table[i] != -1 and table[i] != key:
+        i = (i + 1) & mask
+    return i
+
+
+@leaf
+def _registered(table, key):
+    return table[_slot(table, key)] == key
+
+
+@leaf
+def _register(table, key):
+    table[_slot(table, key)] = key
 
 
 @njit
@@ -392,7 +418,7 @@ def _clip_one(P, DE, DT, scale, poly, row_id, taken, out, m0):
                 a = poly[(i - 1) % n]
                 b = poly[i]
                 c = poly[(i + 1) % n]
-                if a == c or _edge_key(row_id[a], row_id[c]) in taken:
+                if a == c or _registered(taken, _edge_key(row_id[a], row_id[c])):
                     continue
                 turn = _orient_rows(P, DE, DT, scale, a, b, c)
                 if turn < 0 or (strict == 0 and turn == 0):
@@ -418,7 +444,7 @@ def _clip_one(P, DE, DT, scale, poly, row_id, taken, out, m0):
         a = poly[(best - 1) % n]
         b = poly[best]
         c = poly[(best + 1) % n]
-        taken[_edge_key(row_id[a], row_id[c])] = True
+        _register(taken, _edge_key(row_id[a], row_id[c]))
         out[m, 0] = a
         out[m, 1] = b
         out[m, 2] = c
@@ -493,7 +519,7 @@ def _write_fan(poly, r, vid, row_id, taken, out, m):
         out[m + i, 0] = poly[i]
         out[m + i, 1] = poly[(i + 1) % n]
         out[m + i, 2] = r
-        taken[_edge_key(row_id[poly[i]], vid)] = True
+        _register(taken, _edge_key(row_id[poly[i]], vid))
     return n
 
 
@@ -529,7 +555,7 @@ def _free_ear_rows(P, DE, DT, scale, poly, row_id, taken):
             a = poly[(i - 1) % n]
             b = poly[i]
             c = poly[(i + 1) % n]
-            if a == c or (free_only == 0 and _edge_key(row_id[a], row_id[c]) in taken):
+            if a == c or (free_only == 0 and _registered(taken, _edge_key(row_id[a], row_id[c]))):
                 continue
             if _orient_rows(P, DE, DT, scale, a, b, c) <= 0:
                 continue
@@ -575,8 +601,8 @@ def _finish_piece(P, DE, DT, scale, poly, left, row_id, taken, out, m, n_rows, X
             b = poly[ear]
             c = poly[(ear + 1) % left]
             key = _edge_key(row_id[a], row_id[c])
-            if key not in taken:
-                taken[key] = True
+            if not _registered(taken, key):
+                _register(taken, key)
                 out[m + count, 0] = a
                 out[m + count, 1] = b
                 out[m + count, 2] = c
@@ -601,7 +627,7 @@ def _finish_piece(P, DE, DT, scale, poly, left, row_id, taken, out, m, n_rows, X
                 out[m + count + 1, 2] = r
                 count += 2
                 for v in (a, b, c):
-                    taken[_edge_key(row_id[v], vid)] = True
+                    _register(taken, _edge_key(row_id[v], vid))
                 poly[ear] = r
                 rows_used += 1
                 n_steiner += 1
