@@ -416,3 +416,32 @@ def test_tolerances_are_sane():
     t = tolerance.tol
     assert 0 < t.snap <= 2.0 ** -10 and np.log2(t.snap) == int(np.log2(t.snap))  # a power of two
     assert t.cleanup < t.chord
+
+
+def test_new_face_problems_are_checks_pairs_with_a_fresh_face():
+    """new_face_problems (the fresh faces against all, or against `others`, alike pairs left out)
+    finds exactly the improper pairs `check` finds among the pairs it is asked about."""
+    from millsim.geometry.check import new_face_problems
+
+    a = Mesh.from_trimesh(trimesh.creation.icosphere(2, 1.0))
+    b = a.transformed(translation=(0.4, 0.3, 0.2))
+    m = Mesh(np.concatenate([a.vertices, b.vertices]), np.concatenate([a.faces, b.faces + len(a.vertices)]))
+    every = {frozenset(map(int, p)) for p in check(m).intersecting_pairs}
+    assert every
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        fresh = np.sort(rng.choice(len(m.faces), 200, replace=False))
+        alike = np.zeros(len(m.faces), dtype=bool)
+        alike[rng.choice(fresh, 80, replace=False)] = True
+        others = np.setdiff1d(rng.choice(len(m.faces), 300, replace=False), fresh)
+        in_fresh = set(fresh.tolist())
+        cases = [
+            (dict(), {p for p in every if p & in_fresh}),
+            (dict(alike=alike), {p for p in every if p & in_fresh and not all(alike[list(p)])}),
+            (dict(others=others), {p for p in every if p & in_fresh and p & set(others.tolist())}),
+        ]
+        for kwargs, want in cases:
+            zero, bad = new_face_problems(m.vertices, m.faces, fresh, **kwargs)
+            assert zero == 0
+            got = [frozenset(map(int, p)) for p in bad]
+            assert len(got) == len(set(got)) and set(got) == want

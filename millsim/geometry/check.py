@@ -36,7 +36,7 @@ from numba import prange
 
 from millsim.errors import BooleanError, InputError
 from millsim.geometry.predicates import _orient3d_exact, _rows_equal, orient2d, orient3d_filter
-from millsim.geometry.spatial import near_boxes, sweep_pairs, triangle_boxes, triangle_pairs
+from millsim.geometry.spatial import _face_boxes, near_boxes, sweep_pairs, triangle_boxes, triangle_pairs
 from millsim.jit import leaf, njit
 
 
@@ -218,32 +218,74 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
     fresh = np.asarray(fresh, dtype=np.int64)
     if len(fresh) == 0:
         return 0, np.zeros((0, 2), dtype=np.int64)
-    axis = _projection_axes(vertices, faces)
-    lo, hi = triangle_boxes(vertices, faces)
+    axis, lo, hi = _axes_and_boxes(vertices, faces)
     if others is not None:
         others = np.asarray(others, dtype=np.int64)
-        pairs = sweep_pairs(lo[fresh], hi[fresh], lo[others], hi[others])
-        pairs[:, 0] = fresh[pairs[:, 0]]
-        pairs[:, 1] = others[pairs[:, 1]]
-        pairs = np.ascontiguousarray(pairs)
+        pairs = _pairs_of(sweep_pairs(lo[fresh], hi[fresh], lo[others], hi[others]), fresh, others)
     else:
         if len(faces) > NEAR_FILTER_FACES and len(faces) > 8 * len(fresh):
             # only faces near the fresh ones can meet them (a grid over the fresh faces' boxes)
             near = np.flatnonzero(near_boxes(lo, hi, lo[fresh], hi[fresh]))
-            pairs = sweep_pairs(lo[fresh], hi[fresh], lo[near], hi[near])
-            pairs[:, 1] = near[pairs[:, 1]]
+            pairs = _pairs_of(sweep_pairs(lo[fresh], hi[fresh], lo[near], hi[near]), fresh, near)
         else:
-            pairs = sweep_pairs(lo[fresh], hi[fresh], lo, hi)
-        pairs[:, 0] = fresh[pairs[:, 0]]
-        is_fresh = np.zeros(len(faces), dtype=np.bool_)
-        is_fresh[fresh] = True
-        # a pair of two fresh faces comes out both ways (and a face with itself): keep it once
-        keep = ~is_fresh[pairs[:, 1]] | (pairs[:, 0] < pairs[:, 1])
-        if alike is not None:
-            keep &= ~(alike[pairs[:, 0]] & alike[pairs[:, 1]])
-        pairs = np.ascontiguousarray(pairs[keep])
+            pairs = _pairs_of(sweep_pairs(lo[fresh], hi[fresh], lo, hi), fresh, np.arange(len(faces)))
+        # a pair of two fresh faces comes out both ways (and a face with itself): kept once; a
+        # pair of two alike faces is not tested
+        pairs = _kept_pairs(pairs, fresh, np.int64(len(faces)),
+                            np.zeros(0, dtype=np.bool_) if alike is None else np.ascontiguousarray(alike, dtype=np.bool_))
     bad = pairs[_improper_flags(vertices, faces, axis, pairs).view(np.bool_)]
-    return int(np.count_nonzero(axis[fresh] < 0)), bad
+    return _count_zero(axis, fresh), bad
+
+
+@njit
+def _axes_and_boxes(vertices, faces):
+    """_projection_axes and the faces' boxes (spatial.triangle_boxes), in one call."""
+    lo = np.empty((faces.shape[0], 3))
+    hi = np.empty((faces.shape[0], 3))
+    _face_boxes(vertices, faces, lo, hi)
+    return _projection_axes(vertices, faces), lo, hi
+
+
+@njit
+def _pairs_of(local, rows_a, rows_b):
+    """Pairs of positions in rows_a and rows_b, as the rows themselves ((k, 2) int64)."""
+    out = np.empty((local.shape[0], 2), dtype=np.int64)
+    for r in range(local.shape[0]):
+        out[r, 0] = rows_a[local[r, 0]]
+        out[r, 1] = rows_b[local[r, 1]]
+    return out
+
+
+@njit
+def _kept_pairs(pairs, fresh, m, alike):
+    """The pairs (fresh face, any face) to test: a pair of two fresh faces once (the lower id
+    first, no face with itself), none of two faces both `alike` (when alike is given)."""
+    is_fresh = np.zeros(m, dtype=np.bool_)
+    for f in fresh:
+        is_fresh[f] = True
+    use_alike = len(alike) > 0
+    out = np.empty((pairs.shape[0], 2), dtype=np.int64)
+    n = 0
+    for r in range(pairs.shape[0]):
+        f = pairs[r, 0]
+        g = pairs[r, 1]
+        if is_fresh[g] and not f < g:
+            continue
+        if use_alike and alike[f] and alike[g]:
+            continue
+        out[n, 0] = f
+        out[n, 1] = g
+        n += 1
+    return out[:n]
+
+
+@njit
+def _count_zero(axis, fresh):
+    n = 0
+    for f in fresh:
+        if axis[f] < 0:
+            n += 1
+    return n
 
 
 def improper_flags(mesh, pairs) -> np.ndarray:
