@@ -277,20 +277,17 @@ class Workpiece:
         faces = mesh.faces
         if len(fresh) == 0:
             return None
-        t = mesh.vertices[faces[fresh]]
-        t_lo, t_hi = t.min(axis=1), t.max(axis=1)
         # a face inside [lo, hi] can only touch faces whose boxes meet [lo, hi]: patch faces
-        escapes = np.any(t_lo < lo, axis=1) | np.any(t_hi > hi, axis=1)
-        if not escapes.any():
+        fresh, t_lo, t_hi, f_lo, f_hi = _escaping(mesh.vertices, faces, np.ascontiguousarray(fresh, dtype=np.int64),
+                                                  np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
+        if len(fresh) == 0:
             return None
-        fresh = fresh[escapes]
-        f_lo, f_hi = t_lo[escapes].min(axis=0), t_hi[escapes].max(axis=0)
         outside = arrays.difference(self.faces_near(f_lo, f_hi), patch_ids)
         if len(outside) == 0:
             return None
         # of those, the faces whose boxes meet an escaping fan's (the fans lie around the patch:
         # their common box holds many faces none of them is near)
-        near = sweep_pairs(t_lo[escapes], t_hi[escapes], self.lo.view[outside], self.hi.view[outside])
+        near = sweep_pairs(t_lo, t_hi, self.lo.view[outside], self.hi.view[outside])
         if len(near) == 0:
             return None
         outside = outside[arrays.unique(near[:, 1])]
@@ -437,6 +434,34 @@ def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:
     if len(mesh.faces) == 0 or len(fresh) == 0:
         return 0
     return int(_fins(mesh.vertices, mesh.faces, np.ascontiguousarray(fresh, dtype=np.int64), FIN_COSINE))
+
+
+@njit
+def _escaping(V, F, fresh, lo, hi):
+    """The faces `fresh` whose boxes reach outside the box [lo, hi]: (their ids, boxes' lower and
+    upper corners (k, 3), and the common box of those, lower and upper (3,))."""
+    ids = np.empty(len(fresh), dtype=np.int64)
+    t_lo = np.empty((len(fresh), 3))
+    t_hi = np.empty((len(fresh), 3))
+    f_lo = np.full(3, np.inf)
+    f_hi = np.full(3, -np.inf)
+    n = 0
+    for r in range(len(fresh)):
+        f = fresh[r]
+        out = False
+        for k in range(3):
+            a, b, c = V[F[f, 0], k], V[F[f, 1], k], V[F[f, 2], k]
+            t_lo[n, k] = min(a, b, c)
+            t_hi[n, k] = max(a, b, c)
+            if t_lo[n, k] < lo[k] or t_hi[n, k] > hi[k]:
+                out = True
+        if out:
+            ids[n] = f
+            for k in range(3):
+                f_lo[k] = min(f_lo[k], t_lo[n, k])
+                f_hi[k] = max(f_hi[k], t_hi[n, k])
+            n += 1
+    return ids[:n], t_lo[:n], t_hi[:n], f_lo, f_hi
 
 
 @njit
