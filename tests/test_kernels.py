@@ -295,3 +295,22 @@ def test_escaping_faces_match_numpy():
     assert np.array_equal(ids, fresh[out]) and 0 < len(ids) < len(fresh)
     assert np.array_equal(t_lo, t.min(axis=1)[out]) and np.array_equal(t_hi, t.max(axis=1)[out])
     assert np.array_equal(f_lo, t_lo.min(axis=0)) and np.array_equal(f_hi, t_hi.max(axis=0))
+
+
+@pytest.mark.parametrize("op", ["union", "intersection", "difference"])
+def test_assemble_matches_the_numpy_reference(op):
+    """engine._assemble (stage 6: labelled faces and pieces into the result) against numpy."""
+    from millsim.boolean.engine import _assemble, _assemble_reference
+
+    r = np.random.default_rng(len(op))
+    na = 40
+    fa, fb = r.integers(0, na, (30, 3)), r.integers(0, 25, (20, 3))
+    face_in_a, face_in_b = r.integers(-1, 2, 30).astype(np.int8), r.integers(-1, 2, 20).astype(np.int8)
+    piece_in_a, piece_in_b = r.integers(0, 2, 7).astype(np.int8), r.integers(0, 2, 5).astype(np.int8)
+    new_a, new_b = r.integers(0, 90, (12, 3)), r.integers(0, 90, (9, 3))
+    owner_a, owner_b = r.integers(0, 7, 12), r.integers(0, 5, 9)
+    keep_a, keep_b = (1 if op == "intersection" else 0), (0 if op == "union" else 1)
+    args = (fa, face_in_a, new_a, piece_in_a, owner_a, fb, face_in_b, new_b, piece_in_b, owner_b, np.int64(na),
+            np.int8(keep_a), np.int8(keep_b), op == "difference")
+    got, want = _assemble(*args), _assemble_reference(*args)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and len(got[0]) > 10

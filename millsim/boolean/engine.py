@@ -311,32 +311,89 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
     face_in_b, piece_in_b = classify_stage.label_parts(
         fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, pieces_b.sequences[0], na), lab_b, pieces_b,
         b_query)
-    whole_a = face_in_a >= 0
-    whole_b = face_in_b >= 0
-    tris_a = np.concatenate([fa[whole_a], new_a])
-    in_a = np.concatenate([face_in_a[whole_a], np.asarray(piece_in_a, dtype=np.int8)[owner_a]])
-    origin_a = np.where(np.arange(len(tris_a)) >= np.count_nonzero(whole_a), MADE, WHOLE_A).astype(np.int8)
-    tris_b = np.concatenate([fb[whole_b] + na, new_b])
-    in_b = np.concatenate([face_in_b[whole_b], np.asarray(piece_in_b, dtype=np.int8)[owner_b]])
-    origin_b = np.where(np.arange(len(tris_b)) >= np.count_nonzero(whole_b), MADE, WHOLE_B).astype(np.int8)
-    keep_a = in_a == (1 if op == "intersection" else 0)
-    keep_b = in_b == (0 if op == "union" else 1)
-    b_part = tris_b[keep_b] if op != "difference" else tris_b[keep_b][:, ::-1]
-    faces = np.concatenate([tris_a[keep_a], b_part]).astype(np.int64)
-    origin = np.concatenate([origin_a[keep_a], origin_b[keep_b]])
+    keep_a = 1 if op == "intersection" else 0
+    keep_b = 0 if op == "union" else 1
+    c = np.ascontiguousarray
+    faces, origin = _assemble(c(fa, dtype=np.int64), face_in_a, c(new_a, dtype=np.int64), c(piece_in_a, dtype=np.int8),
+                              c(owner_a, dtype=np.int64), c(fb, dtype=np.int64), face_in_b, c(new_b, dtype=np.int64),
+                              c(piece_in_b, dtype=np.int8), c(owner_b, dtype=np.int64),
+                              np.int64(na), np.int8(keep_a), np.int8(keep_b), op == "difference")
     if not whole_pairs:
         return points, faces, origin
     # the output row of each input face kept whole (-1: split or dropped); the whole faces
     # come first on each side, in input order
-    n_kept_a = int(np.count_nonzero(keep_a))
+    kept_a = face_in_a == keep_a
     row_a = np.full(len(fa), -1, dtype=np.int64)
-    kept = keep_a[:np.count_nonzero(whole_a)]
-    row_a[np.flatnonzero(whole_a)[kept]] = np.arange(np.count_nonzero(kept))
+    row_a[kept_a] = np.arange(np.count_nonzero(kept_a))
+    n_kept_a = int(np.count_nonzero(kept_a)) + int(np.count_nonzero(np.asarray(piece_in_a, dtype=np.int8)[owner_a] == keep_a))
+    kept_b = face_in_b == keep_b
     row_b = np.full(len(fb), -1, dtype=np.int64)
-    kept = keep_b[:np.count_nonzero(whole_b)]
-    row_b[np.flatnonzero(whole_b)[kept]] = n_kept_a + np.arange(np.count_nonzero(kept))
+    row_b[kept_b] = n_kept_a + np.arange(np.count_nonzero(kept_b))
     rows = np.stack([row_a[pairs[:, 0]], row_b[pairs[:, 1]]], axis=1) if len(pairs) else np.zeros((0, 2), np.int64)
     return points, faces, origin, rows[(rows[:, 0] >= 0) & (rows[:, 1] >= 0)]
+
+
+def _assemble_reference(fa, face_in_a, new_a, piece_in_a, owner_a, fb, face_in_b, new_b, piece_in_b, owner_b,
+                        na, keep_a, keep_b, reverse_b):
+    """_assemble in numpy (its reference)."""
+    whole_a = face_in_a >= 0
+    whole_b = face_in_b >= 0
+    tris_a = np.concatenate([fa[whole_a], new_a])
+    in_a = np.concatenate([face_in_a[whole_a], piece_in_a[owner_a]])
+    origin_a = np.where(np.arange(len(tris_a)) >= np.count_nonzero(whole_a), MADE, WHOLE_A).astype(np.int8)
+    tris_b = np.concatenate([fb[whole_b] + na, new_b])
+    in_b = np.concatenate([face_in_b[whole_b], piece_in_b[owner_b]])
+    origin_b = np.where(np.arange(len(tris_b)) >= np.count_nonzero(whole_b), MADE, WHOLE_B).astype(np.int8)
+    b_part = tris_b[in_b == keep_b] if not reverse_b else tris_b[in_b == keep_b][:, ::-1]
+    faces = np.concatenate([tris_a[in_a == keep_a], b_part]).astype(np.int64)
+    return faces, np.concatenate([origin_a[in_a == keep_a], origin_b[in_b == keep_b]])
+
+
+@njit
+def _assemble(fa, face_in_a, new_a, piece_in_a, owner_a, fb, face_in_b, new_b, piece_in_b, owner_b,
+              na, keep_a, keep_b, reverse_b):
+    """Stage 6: the faces of the result in global ids, with their origin: A's faces labelled
+    keep_a kept whole (in order), then A's new triangles whose piece is labelled keep_a, then
+    the same for B with keep_b (B's ids offset by na; reversed for a difference)."""
+    n = 0
+    for f in range(len(face_in_a)):
+        n += face_in_a[f] == keep_a
+    for t in range(len(owner_a)):
+        n += piece_in_a[owner_a[t]] == keep_a
+    for f in range(len(face_in_b)):
+        n += face_in_b[f] == keep_b
+    for t in range(len(owner_b)):
+        n += piece_in_b[owner_b[t]] == keep_b
+    faces = np.empty((n, 3), dtype=np.int64)
+    origin = np.empty(n, dtype=np.int8)
+    r = 0
+    for f in range(len(face_in_a)):
+        if face_in_a[f] == keep_a:
+            faces[r, 0], faces[r, 1], faces[r, 2] = fa[f, 0], fa[f, 1], fa[f, 2]
+            origin[r] = WHOLE_A
+            r += 1
+    for t in range(len(owner_a)):
+        if piece_in_a[owner_a[t]] == keep_a:
+            faces[r, 0], faces[r, 1], faces[r, 2] = new_a[t, 0], new_a[t, 1], new_a[t, 2]
+            origin[r] = MADE
+            r += 1
+    for f in range(len(face_in_b)):
+        if face_in_b[f] == keep_b:
+            a, b, c = fb[f, 0] + na, fb[f, 1] + na, fb[f, 2] + na
+            if reverse_b:
+                a, c = c, a
+            faces[r, 0], faces[r, 1], faces[r, 2] = a, b, c
+            origin[r] = WHOLE_B
+            r += 1
+    for t in range(len(owner_b)):
+        if piece_in_b[owner_b[t]] == keep_b:
+            a, b, c = new_b[t, 0], new_b[t, 1], new_b[t, 2]
+            if reverse_b:
+                a, c = c, a
+            faces[r, 0], faces[r, 1], faces[r, 2] = a, b, c
+            origin[r] = MADE
+            r += 1
+    return faces, origin
 
 
 def _with_empty(a, b, op):
