@@ -314,3 +314,26 @@ def test_assemble_matches_the_numpy_reference(op):
             np.int8(keep_a), np.int8(keep_b), op == "difference")
     got, want = _assemble(*args), _assemble_reference(*args)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and len(got[0]) > 10
+
+
+@pytest.mark.parametrize("shift", [(0.3, 0.2, 0.1), (1.0, 0.5, 0.0)])
+def test_segment_keys_match_the_numpy_reference(shift):
+    """crossings' segment-end keys and their distinct rows (_end_keys, one sort, _distinct_keys)
+    against segment_keys_reference (numpy's lexsort); the lexsort path of the kernels too."""
+    from millsim.boolean.crossings import _distinct_keys, _segment_end_keys, segment_keys_reference
+    from millsim.boolean.engine import perturbation_centre
+    from millsim.boolean.topology import EdgeKeys
+
+    a, b = sphere(2), sphere(2, shift)
+    lo_a, hi_a = candidates.face_boxes(a.vertices, a.faces)
+    lo_b, hi_b = candidates.face_boxes(b.vertices, b.faces)
+    pairs = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
+    out, _, _ = _pair_crossings(a.vertices, a.faces, b.vertices, b.faces, pairs, perturbation_centre(b.vertices), 1)
+    ea, eb = EdgeKeys(a.faces, len(a.vertices)), EdgeKeys(b.faces, len(b.vertices))
+    hit, flat, combined = _segment_end_keys(out, pairs, a.faces, b.faces, ea.n, eb.n)
+    got = (hit,) + _distinct_keys(flat, np.argsort(combined, kind="stable"))
+    lex = (hit,) + _distinct_keys(flat, np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0])))
+    want = segment_keys_reference(out, pairs, ea, eb)
+    assert len(want[0]) > 50
+    for g, l, w in zip(got, lex, want):
+        assert np.array_equal(g, w) and np.array_equal(l, w)

@@ -278,16 +278,89 @@ class Crossings:
     t_err: np.ndarray = None
 
 
-def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
-    """Stage 3 for candidate pairs (k, 2) of (face of A, face of B)."""
-    out, _, _ = _pair_crossings(va, fa, vb, fb, pairs, centre, s)
-    if np.any(out[:, 0] < 0):
-        bad = pairs[np.flatnonzero(out[:, 0] < 0)[0]]
-        raise BooleanError(f"inconsistent crossings for face pair A{bad[0]} / B{bad[1]}")
+def _segment_end_keys(out, pairs, fa, fb, na, nb):
+    """The crossing keys (kind, edge key, face) of both ends of each face pair's segment, for
+    the pairs that cross (out[:, 0] == 2): (those pairs' rows, keys (2k, 3) int64, and one int64
+    key per row ordering them alike, or None when they do not fit in one)."""
+    hit, flat, fits, face_bits = _end_keys(out, pairs, fa, fb, na, nb)
+    if not fits:
+        return hit, flat, None
+    return hit, flat, (flat[:, 0] << np.int64(62)) | (flat[:, 1] << np.int64(face_bits)) | flat[:, 2]
+
+
+@njit
+def _end_keys(out, pairs, fa, fb, na, nb):
+    n_hit = 0
+    for r in range(out.shape[0]):
+        if out[r, 0] == 2:
+            n_hit += 1
+    hit = np.empty(n_hit, dtype=np.int64)
+    flat = np.empty((2 * n_hit, 3), dtype=np.int64)
+    i = 0
+    top_edge = 0
+    top_face = 0
+    for r in range(out.shape[0]):
+        if out[r, 0] != 2:
+            continue
+        hit[i] = r
+        for end in range(2):
+            kind = out[r, 1 + 2 * end]
+            local = out[r, 2 + 2 * end]
+            if kind == 0:
+                a, b = fa[pairs[r, 0], local], fa[pairs[r, 0], (local + 1) % 3]
+                edge = min(a, b) * na + max(a, b)
+                face = pairs[r, 1]
+            else:
+                a, b = fb[pairs[r, 1], local], fb[pairs[r, 1], (local + 1) % 3]
+                edge = min(a, b) * nb + max(a, b)
+                face = pairs[r, 0]
+            flat[2 * i + end, 0] = kind
+            flat[2 * i + end, 1] = edge
+            flat[2 * i + end, 2] = face
+            top_edge = max(top_edge, edge)
+            top_face = max(top_face, face)
+        i += 1
+    face_bits = 1
+    while (np.int64(1) << face_bits) <= top_face:
+        face_bits += 1
+    edge_bits = 1
+    while (np.int64(1) << edge_bits) <= top_edge:
+        edge_bits += 1
+    return hit, flat, face_bits + edge_bits <= 62, face_bits
+
+
+@njit
+def _distinct_keys(flat, order):
+    """The distinct rows of flat taken in `order` (sorted), as (kind int8, edge, face), and
+    each segment end's index among them, (k, 2)."""
+    n = flat.shape[0]
+    inverse = np.empty(n, dtype=np.int64)
+    count = 0
+    for j in range(n):
+        r = order[j]
+        if j > 0:
+            p = order[j - 1]
+            if flat[r, 0] != flat[p, 0] or flat[r, 1] != flat[p, 1] or flat[r, 2] != flat[p, 2]:
+                count += 1
+        inverse[r] = count
+    m = count + 1 if n else 0
+    kind = np.empty(m, dtype=np.int8)
+    edge = np.empty(m, dtype=np.int64)
+    face = np.empty(m, dtype=np.int64)
+    for r in range(n):
+        u = inverse[r]
+        kind[u] = flat[r, 0]
+        edge[u] = flat[r, 1]
+        face[u] = flat[r, 2]
+    return kind, edge, face, inverse.reshape(-1, 2)
+
+
+def segment_keys_reference(out, pairs, ea, eb):
+    """The distinct crossings of the segments in numpy, the reference of _end_keys and
+    _distinct_keys: (the crossing pairs' rows, kind, edge, face, seg)."""
     hit = np.flatnonzero(out[:, 0] == 2)
     pairs_hit = pairs[hit]
     rec = out[hit]
-    # crossing keys (kind, edge id, face id) for both ends of each segment
     keys = np.empty((len(hit), 2, 3), dtype=np.int64)
     for end in range(2):
         kind = rec[:, 1 + 2 * end]
@@ -298,18 +371,31 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
         keys[:, end, 1] = np.where(kind == 0, edge_a, edge_b)
         keys[:, end, 2] = np.where(kind == 0, pairs_hit[:, 1], pairs_hit[:, 0])
     flat = keys.reshape(-1, 3)
-    # the distinct keys in lexicographic order (as np.unique(axis=0) gives them, without its
-    # structured-dtype sort) and each segment end's index among them
     order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
     ordered = flat[order]
     first = np.concatenate([[True], np.any(ordered[1:] != ordered[:-1], axis=1)]) if len(flat) else np.zeros(0, bool)
     uniq = ordered[first]
     inverse = np.empty(len(flat), dtype=np.int64)
     inverse[order] = np.cumsum(first) - 1
-    seg = inverse.reshape(-1, 2)
-    kind = uniq[:, 0].astype(np.int8)
-    edge = uniq[:, 1]
-    face = uniq[:, 2]
+    return hit, uniq[:, 0].astype(np.int8), uniq[:, 1], uniq[:, 2], inverse.reshape(-1, 2)
+
+
+def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
+    """Stage 3 for candidate pairs (k, 2) of (face of A, face of B)."""
+    out, _, _ = _pair_crossings(va, fa, vb, fb, pairs, centre, s)
+    if np.any(out[:, 0] < 0):
+        bad = pairs[np.flatnonzero(out[:, 0] < 0)[0]]
+        raise BooleanError(f"inconsistent crossings for face pair A{bad[0]} / B{bad[1]}")
+    hit, flat, combined = _segment_end_keys(out, pairs, np.ascontiguousarray(fa), np.ascontiguousarray(fb), ea.n, eb.n)
+    pairs_hit = pairs[hit]
+    # the distinct keys in lexicographic order (as np.unique(axis=0) gives them, without its
+    # structured-dtype sort) and each segment end's index among them; one int64 key sorts
+    # alike when (kind, edge, face) fit in it
+    if combined is not None and len(flat):
+        order = np.argsort(combined, kind="stable")
+    else:
+        order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
+    kind, edge, face, seg = _distinct_keys(flat, order)
     point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, np.ascontiguousarray(fa), vb,
                                                        np.ascontiguousarray(fb), ea.n, eb.n, centre,
                                                        np.float64(s))
