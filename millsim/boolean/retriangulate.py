@@ -15,11 +15,10 @@ import numpy as np
 from millsim import arrays
 
 from millsim.errors import BooleanError
-from millsim.jit import inner, leaf, njit
+from millsim.jit import leaf, njit
 from millsim.boolean.order import order_on_edge
 from millsim.geometry.spatial import copy_into
-from millsim.boolean.triangulate import (ID_SPAN, PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast,
-                                         new_edge_registry)
+from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast, side_registry
 
 
 class Sequences:
@@ -675,15 +674,9 @@ def triangulate_pieces(piece_sets, points, motion):
     sizes = np.concatenate([np.diff(x.start) for x in piece_sets])
     starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     scales = np.concatenate([x.scale[x.face_of] for x in piece_sets])
-    # the registry starts with every piece's sides
-    piece_of = np.repeat(np.arange(n_total), sizes)
-    following = np.arange(len(rows)) + 1
-    wrap = following == starts[piece_of + 1]
-    following[wrap] = starts[piece_of[wrap]]
-    a, b = row_id[rows], row_id[rows[following]]
-    # room for what the pieces add: a diagonal per ear, three edges per split and a fan's, at
-    # most eight per corner
-    taken = new_edge_registry(arrays.unique(np.minimum(a, b) * ID_SPAN + np.maximum(a, b)), np.int64(8 * len(rows)))
+    # the registry starts with every piece's sides, with room for what the pieces add: a
+    # diagonal per ear, three edges per split and a fan's, at most eight per corner
+    taken = side_registry(rows, starts, row_id, np.int64(8 * len(rows)))
     # a piece of n corners has at most n - 2 ears; the slow path adds at most n splits of two
     # triangles and one fan of at most n, each split and the fan a Steiner vertex (a spare row)
     out = np.empty((4 * int(sizes.sum()), 3), dtype=np.int64)

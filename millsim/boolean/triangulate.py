@@ -381,6 +381,20 @@ def new_edge_registry(keys, room=0):
     return table
 
 
+@njit
+def side_registry(rows, starts, row_id, room):
+    """new_edge_registry holding every side of the pieces (piece k's polygon is
+    rows[starts[k]:starts[k + 1]], as rows whose vertex ids row_id gives), with room for
+    `room` more keys."""
+    table = new_edge_registry(np.zeros(0, dtype=np.int64), len(rows) + room)
+    for k in range(len(starts) - 1):
+        lo, hi = starts[k], starts[k + 1]
+        for i in range(lo, hi):
+            j = i + 1 if i + 1 < hi else lo
+            _register(table, _edge_key(row_id[rows[i]], row_id[rows[j]]))
+    return table
+
+
 @leaf
 def _slot(table, key):
     """The slot of `key` in the registry, or of the empty entry where it would go."""

@@ -36,7 +36,7 @@ from numba import prange
 
 from millsim.errors import BooleanError, InputError
 from millsim.geometry.predicates import _orient3d_exact, _rows_equal, orient2d, orient3d_filter
-from millsim.geometry.spatial import _face_boxes, near_boxes, sweep_pairs, triangle_boxes, triangle_pairs
+from millsim.geometry.spatial import _face_boxes, near_boxes, sweep_pairs, triangle_pairs
 from millsim.jit import leaf, njit
 
 
