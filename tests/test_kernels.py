@@ -337,3 +337,21 @@ def test_segment_keys_match_the_numpy_reference(shift):
     assert len(want[0]) > 50
     for g, l, w in zip(got, lex, want):
         assert np.array_equal(g, w) and np.array_equal(l, w)
+
+
+def test_edge_groups_match_the_numpy_reference():
+    """retriangulate._edge_groups (crossings ordered along their edges, unsettled groups found)
+    against edge_groups_reference (numpy's lexsort), with ties, close and unbounded parameters."""
+    from millsim.boolean.retriangulate import _edge_groups, edge_groups_reference
+
+    r = np.random.default_rng(9)
+    for _ in range(100):
+        n = int(r.integers(1, 60))
+        edge = r.integers(0, 8, n).astype(np.int64)
+        t = np.round(r.uniform(0, 1, n), 1)  # ties
+        t_err = np.where(r.uniform(size=n) < 0.1, np.inf, r.uniform(0, 0.04, n))
+        mine = np.sort(r.choice(n, int(r.integers(1, n + 1)), replace=False))
+        got = _edge_groups(mine[np.argsort(edge[mine], kind="stable")], edge, t, t_err)
+        want = edge_groups_reference(mine, edge, t, t_err)
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w)

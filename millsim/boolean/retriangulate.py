@@ -45,21 +45,13 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
     mine = np.flatnonzero(cr.kind == side)
     if len(mine) == 0:
         return Sequences(np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
-    order = mine[np.lexsort((cr.t[mine], cr.edge[mine]))].astype(np.int64)
+    # by edge (a stable sort), then by parameter within each edge (`_edge_groups`): the order of
+    # numpy's lexsort((t, edge)), `edge_groups_reference`
+    order, starts, bounds, unsettled = _edge_groups(mine[np.argsort(cr.edge[mine], kind="stable")], cr.edge,
+                                                    cr.t, cr.t_err)
     edges = cr.edge[order]
-    starts = np.concatenate([[0], np.flatnonzero(np.diff(edges)) + 1]).astype(np.int64)
-    bounds = np.concatenate([starts, [len(order)]]).astype(np.int64)
-    # a group is settled by its float parameters when consecutive error intervals are apart
-    # and every parameter has a finite error bound
-    t = cr.t[order]
-    err = cr.t_err[order]
-    finite = np.isfinite(err)
-    ok = np.concatenate([(t[1:] - err[1:]) > (t[:-1] + err[:-1]), [True]]) & finite
-    last = bounds[1:] - 1
-    ok[last] = finite[last]
-    settled = np.logical_and.reduceat(ok, starts) | (np.diff(bounds) == 1)
     items = order.copy()
-    for g in np.flatnonzero(~settled).tolist():
+    for g in unsettled.tolist():
         a, b = int(bounds[g]), int(bounds[g + 1])
         ids = order[a:b].tolist()
         e = int(edges[a])
@@ -71,6 +63,65 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
         except ValueError as exc:
             raise BooleanError(f"cannot order crossings on edge {e}: {exc}") from exc
     return Sequences(edges[starts].astype(np.int64), bounds, items)
+
+
+@njit
+def _edge_groups(order, edge, t, t_err):
+    """The crossings `order` (sorted by edge, stably) sorted by parameter within each edge (an
+    insertion sort, stable), the groups' starts and bounds, and the groups whose float
+    parameters do not settle their order (consecutive error intervals apart, every error bound
+    finite; a group of one is settled)."""
+    n = len(order)
+    order = order.copy()
+    starts = np.empty(n, dtype=np.int64)
+    n_groups = 0
+    for i in range(n):
+        if i == 0 or edge[order[i]] != edge[order[i - 1]]:
+            starts[n_groups] = i
+            n_groups += 1
+    bounds = np.empty(n_groups + 1, dtype=np.int64)
+    for g in range(n_groups):
+        bounds[g] = starts[g]
+    bounds[n_groups] = n
+    unsettled = np.empty(n_groups, dtype=np.int64)
+    n_unsettled = 0
+    for g in range(n_groups):
+        a, b = bounds[g], bounds[g + 1]
+        for i in range(a + 1, b):  # stable: only a strictly smaller parameter moves left
+            c = order[i]
+            j = i - 1
+            while j >= a and t[c] < t[order[j]]:
+                order[j + 1] = order[j]
+                j -= 1
+            order[j + 1] = c
+        if b - a == 1:
+            continue
+        ok = True
+        for i in range(a, b):
+            if not np.isfinite(t_err[order[i]]):
+                ok = False
+            elif i + 1 < b and not (t[order[i + 1]] - t_err[order[i + 1]] > t[order[i]] + t_err[order[i]]):
+                ok = False
+        if not ok:
+            unsettled[n_unsettled] = g
+            n_unsettled += 1
+    return order, starts[:n_groups].copy(), bounds, unsettled[:n_unsettled].copy()
+
+
+def edge_groups_reference(mine, edge, t, t_err):
+    """_edge_groups' result from numpy sorts (its reference), given the crossings `mine`."""
+    order = mine[np.lexsort((t[mine], edge[mine]))].astype(np.int64)
+    edges = edge[order]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(edges)) + 1]).astype(np.int64)
+    bounds = np.concatenate([starts, [len(order)]]).astype(np.int64)
+    tt = t[order]
+    err = t_err[order]
+    finite = np.isfinite(err)
+    ok = np.concatenate([(tt[1:] - err[1:]) > (tt[:-1] + err[:-1]), [True]]) & finite
+    last = bounds[1:] - 1
+    ok[last] = finite[last]
+    settled = np.logical_and.reduceat(ok, starts) | (np.diff(bounds) == 1)
+    return order, starts, bounds, np.flatnonzero(~settled)
 
 
 def _projections(point_xyz, faces, hit, vbase):
