@@ -355,3 +355,17 @@ def test_edge_groups_match_the_numpy_reference():
         want = edge_groups_reference(mine, edge, t, t_err)
         for g, w in zip(got, want):
             assert np.array_equal(g, w)
+
+
+def test_face_segments_match_the_numpy_reference():
+    """retriangulate._face_segments (segments grouped by face, faces by first segment) against
+    face_segments_reference (numpy sorts)."""
+    from millsim.boolean.retriangulate import _face_segments, face_segments_reference
+
+    r = np.random.default_rng(10)
+    for n in (0, 1, 7, 200):
+        seg_face = r.integers(0, 30, n).astype(np.int64)
+        got = _face_segments(seg_face, np.int64(40))
+        want = face_segments_reference(seg_face)
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w)

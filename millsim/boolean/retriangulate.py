@@ -420,21 +420,8 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
 
     seqs : the crossed edges' crossing ids in order (edge_sequences). Returns a Pieces.
     """
-    seg_face = np.asarray(cr.seg_fa if side == 0 else cr.seg_fb, dtype=np.int64)
-    hit = arrays.unique(seg_face)
-    # faces in the order of their first segment, each face's segments in increasing order
-    by_face = np.argsort(seg_face, kind="stable")
-    grouped = seg_face[by_face]
-    first_seg = by_face[np.concatenate([[0], np.flatnonzero(np.diff(grouped)) + 1])] if len(grouped) else by_face
-    order = np.argsort(first_seg, kind="stable")
-    face_list = seg_face[first_seg[order]] if len(first_seg) else np.zeros(0, dtype=np.int64)
-    counts = np.bincount(np.searchsorted(hit, seg_face), minlength=len(hit))  # per sorted face
-    rank = np.searchsorted(hit, face_list)
-    seg_start = np.concatenate([[0], np.cumsum(counts[rank])]).astype(np.int64)
-    # segments grouped by their face's place in face_list, ascending within a face
-    place = np.empty(len(hit), dtype=np.int64)
-    place[rank] = np.arange(len(rank))
-    seg_items = np.argsort(place[np.searchsorted(hit, seg_face)], kind="stable").astype(np.int64)
+    seg_face = np.ascontiguousarray(cr.seg_fa if side == 0 else cr.seg_fb, dtype=np.int64)
+    hit, face_list, seg_start, seg_items = _face_segments(seg_face, np.int64(len(faces)))
     keys, seq_start, seq_items = sequences = flat_sequences(seqs)
     n_cross = len(cr.point)
     status, info, row_gid, plane_start, rows, piece_start, piece_face = _trace_faces(
@@ -459,6 +446,57 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
         pieces = _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase, cr, cross_base, seqs,
                                   point_xyz, motion, axes, flips, scales)
     return pieces
+
+
+@njit
+def _face_segments(seg_face, m):
+    """The faces the segments lie on (seg_face: each segment's face, ids below m): (those faces
+    ascending; the same in the order of their first segment; and, in that order, each face's
+    segments ascending, as starts (faces + 1,) and items)."""
+    first = np.full(m, -1, dtype=np.int64)
+    count = np.zeros(m, dtype=np.int64)
+    n_faces = 0
+    for i in range(len(seg_face)):
+        f = seg_face[i]
+        if first[f] < 0:
+            first[f] = n_faces
+            n_faces += 1
+        count[f] += 1
+    face_list = np.empty(n_faces, dtype=np.int64)
+    hit = np.empty(n_faces, dtype=np.int64)
+    k = 0
+    for f in range(m):
+        if first[f] >= 0:
+            face_list[first[f]] = f
+            hit[k] = f
+            k += 1
+    seg_start = np.zeros(n_faces + 1, dtype=np.int64)
+    for p in range(n_faces):
+        seg_start[p + 1] = seg_start[p] + count[face_list[p]]
+    fill = seg_start[:-1].copy()
+    seg_items = np.empty(len(seg_face), dtype=np.int64)
+    for i in range(len(seg_face)):
+        p = first[seg_face[i]]
+        seg_items[fill[p]] = i
+        fill[p] += 1
+    return hit, face_list, seg_start, seg_items
+
+
+def face_segments_reference(seg_face):
+    """_face_segments by numpy sorts (its reference)."""
+    hit = arrays.unique(seg_face)
+    by_face = np.argsort(seg_face, kind="stable")
+    grouped = seg_face[by_face]
+    first_seg = by_face[np.concatenate([[0], np.flatnonzero(np.diff(grouped)) + 1])] if len(grouped) else by_face
+    order = np.argsort(first_seg, kind="stable")
+    face_list = seg_face[first_seg[order]] if len(first_seg) else np.zeros(0, dtype=np.int64)
+    counts = np.bincount(np.searchsorted(hit, seg_face), minlength=len(hit))  # per sorted face
+    rank = np.searchsorted(hit, face_list)
+    seg_start = np.concatenate([[0], np.cumsum(counts[rank])]).astype(np.int64)
+    place = np.empty(len(hit), dtype=np.int64)
+    place[rank] = np.arange(len(rank))
+    seg_items = np.argsort(place[np.searchsorted(hit, seg_face)], kind="stable").astype(np.int64)
+    return hit, face_list, seg_start, seg_items
 
 
 _TRACE_ERRORS = {
