@@ -167,9 +167,8 @@ class Workpiece:
         used, local = np.unique(patch, return_inverse=True)
         fa = local.reshape(-1, 3).astype(np.int64)
         va = self.V.view[used]
-        boundary = _open_half_edges(fa, len(va))
-        # the vertices on the patch's open boundary: no edit of the cleanup may move them
-        frozen = arrays.unique(np.concatenate([boundary // len(va), boundary % len(va)]))
+        # the patch's open boundary, and its vertices: no edit of the cleanup may move them
+        boundary, frozen = _patch_boundary(fa, np.int64(len(va)))
         failures = []
         result = None
         finned = None  # a valid patch that leaves a zero-thickness fin: taken only if nothing better
@@ -389,6 +388,40 @@ def _attempt_text(how) -> str:
     if how[0] == "shrink":
         return f" and shrunk by up to {how[1]} grid steps"
     return f" and moved by {how} grid steps"
+
+
+@njit
+def _patch_boundary(faces, n):
+    """The keys u * n + v of the directed edges u -> v of a patch whose twin is not in the
+    patch, ascending, and the vertices on them, ascending (`_open_half_edges` and its ends in
+    numpy are the reference)."""
+    start, slot = outgoing_half_edges(faces, n)
+    keys = np.empty(len(slot), dtype=np.int64)
+    on = np.zeros(n, dtype=np.bool_)
+    count = 0
+    for u in range(n):
+        first = count
+        for j in range(start[u], start[u + 1]):
+            f, k = slot[j] // 3, slot[j] % 3
+            v = faces[f, (k + 1) % 3]
+            twin = False
+            for i in range(start[v], start[v + 1]):
+                g, kk = slot[i] // 3, slot[i] % 3
+                if faces[g, (kk + 1) % 3] == u:
+                    twin = True
+                    break
+            if twin:
+                continue
+            key = u * n + v
+            i = count  # insertion among u's keys, kept ascending
+            while i > first and keys[i - 1] > key:
+                keys[i] = keys[i - 1]
+                i -= 1
+            keys[i] = key
+            count += 1
+            on[u] = True
+            on[v] = True
+    return keys[:count].copy(), np.flatnonzero(on)
 
 
 def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:

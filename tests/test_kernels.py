@@ -369,3 +369,19 @@ def test_face_segments_match_the_numpy_reference():
         want = face_segments_reference(seg_face)
         for g, w in zip(got, want):
             assert np.array_equal(g, w)
+
+
+def test_patch_boundary_matches_numpy():
+    """workpiece._patch_boundary (open directed edges of a patch and their vertices) against
+    _open_half_edges and numpy, on patches cut from a sphere."""
+    from millsim.workpiece import _open_half_edges, _patch_boundary
+
+    m = sphere(2)
+    for x in (-0.5, 0.0, 0.6, 2.0):
+        ids = np.flatnonzero(m.vertices[m.faces].mean(axis=1)[:, 0] < x)
+        used, local = np.unique(m.faces[ids], return_inverse=True)
+        fa = local.reshape(-1, 3).astype(np.int64)
+        keys, frozen = _patch_boundary(fa, np.int64(len(used)))
+        want = _open_half_edges(fa, len(used))
+        assert np.array_equal(keys, want)
+        assert np.array_equal(frozen, np.unique(np.concatenate([want // len(used), want % len(used)])))
