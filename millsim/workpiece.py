@@ -441,16 +441,10 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.nda
     faces = mesh.faces
     if len(faces) == 0:
         return None if len(boundary) == 0 else "the cut left the patch boundary open"
-    n = max(int(faces.max()) + 1, n_patch)
-    start = faces.reshape(-1)
-    end = np.roll(faces, -1, axis=1).reshape(-1)
-    key = start * np.int64(n) + end
-    if len(arrays.unique(key)) != len(key):
+    status = _patch_edges(faces, np.int64(max(int(faces.max()) + 1, n_patch)), boundary, np.int64(max(n_patch, 1)))
+    if status == 1:
         return "a directed edge repeats"
-    twin = end * np.int64(n) + start
-    open_now = np.sort(key[~arrays.member(twin, key)])
-    old = (boundary // max(n_patch, 1)) * np.int64(n) + boundary % max(n_patch, 1)
-    if not np.array_equal(open_now, np.sort(old)):
+    if status == 2:
         return "the patch boundary changed"
     zero, bad = new_face_problems(mesh.vertices, faces, fresh, alike=alike)
     if zero == 0 and len(bad) == 0:
@@ -458,6 +452,57 @@ def _patch_problem(mesh: Mesh, boundary: np.ndarray, n_patch: int, fresh: np.nda
     shown = ", ".join(f"{a}-{b}" for a, b in bad[:3]) + (", ..." if len(bad) > 3 else "")
     return (f"{zero} zero-area faces and {len(bad)} self-intersecting face pairs among the "
             f"{len(fresh)} faces the cut made" + (f" ({shown})" if len(bad) else ""))
+
+
+@njit
+def _patch_edges(faces, n, boundary, n_patch):
+    """0 when no directed edge of the cut patch repeats and its open directed edges are the
+    patch's `boundary` (keys u * n_patch + v, ascending) exactly; 1 when an edge repeats; 2 when
+    the boundary changed. `_patch_edges_reference` is the numpy version."""
+    start, slot = outgoing_half_edges(faces, n)
+    open_keys = np.empty(len(slot), dtype=np.int64)
+    count = 0
+    for u in range(n):
+        first = count
+        for j in range(start[u], start[u + 1]):
+            f, k = slot[j] // 3, slot[j] % 3
+            v = faces[f, (k + 1) % 3]
+            for i in range(start[u], j):  # the same directed edge earlier
+                if faces[slot[i] // 3, (slot[i] % 3 + 1) % 3] == v:
+                    return 1
+            twin = False
+            for i in range(start[v], start[v + 1]):
+                if faces[slot[i] // 3, (slot[i] % 3 + 1) % 3] == u:
+                    twin = True
+                    break
+            if twin:
+                continue
+            key = u * n + v
+            i = count
+            while i > first and open_keys[i - 1] > key:
+                open_keys[i] = open_keys[i - 1]
+                i -= 1
+            open_keys[i] = key
+            count += 1
+    if count != len(boundary):
+        return 2
+    for i in range(count):
+        if open_keys[i] != (boundary[i] // n_patch) * n + boundary[i] % n_patch:
+            return 2
+    return 0
+
+
+def _patch_edges_reference(faces, n, boundary, n_patch):
+    """_patch_edges in numpy."""
+    start = faces.reshape(-1)
+    end = np.roll(faces, -1, axis=1).reshape(-1)
+    key = start * np.int64(n) + end
+    if len(arrays.unique(key)) != len(key):
+        return 1
+    twin = end * np.int64(n) + start
+    open_now = np.sort(key[~arrays.member(twin, key)])
+    old = (boundary // n_patch) * np.int64(n) + boundary % n_patch
+    return 0 if np.array_equal(open_now, np.sort(old)) else 2
 
 
 def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:

@@ -385,3 +385,22 @@ def test_patch_boundary_matches_numpy():
         want = _open_half_edges(fa, len(used))
         assert np.array_equal(keys, want)
         assert np.array_equal(frozen, np.unique(np.concatenate([want // len(used), want % len(used)])))
+
+
+def test_patch_edges_match_numpy():
+    """workpiece._patch_edges (a cut patch keeps its boundary, repeats no directed edge) against
+    its numpy reference, on patches kept, with a repeated edge, with a changed boundary."""
+    from millsim.workpiece import _patch_boundary, _patch_edges, _patch_edges_reference
+
+    m = sphere(2)
+    ids = np.flatnonzero(m.vertices[m.faces].mean(axis=1)[:, 0] < 0.2)
+    used, local = np.unique(m.faces[ids], return_inverse=True)
+    fa = local.reshape(-1, 3).astype(np.int64)
+    n = np.int64(len(used))
+    boundary, _ = _patch_boundary(fa, n)
+    repeated = np.concatenate([fa, fa[:1]])
+    dropped = fa[1:]
+    grown = np.concatenate([fa, [[0, int(n), int(n) + 1]]])  # new vertices: a bigger id range
+    for faces, want in ((fa, 0), (repeated, 1), (dropped, 2), (grown, 2)):
+        top = np.int64(max(int(faces.max()) + 1, int(n)))
+        assert _patch_edges(faces, top, boundary, n) == _patch_edges_reference(faces, top, boundary, n) == want
