@@ -460,33 +460,16 @@ def _patch_edges(faces, n, boundary, n_patch):
     patch's `boundary` (keys u * n_patch + v, ascending) exactly; 1 when an edge repeats; 2 when
     the boundary changed. `_patch_edges_reference` is the numpy version."""
     start, slot = outgoing_half_edges(faces, n)
-    open_keys = np.empty(len(slot), dtype=np.int64)
-    count = 0
     for u in range(n):
-        first = count
         for j in range(start[u], start[u + 1]):
-            f, k = slot[j] // 3, slot[j] % 3
-            v = faces[f, (k + 1) % 3]
+            v = faces[slot[j] // 3, (slot[j] % 3 + 1) % 3]
             for i in range(start[u], j):  # the same directed edge earlier
                 if faces[slot[i] // 3, (slot[i] % 3 + 1) % 3] == v:
                     return 1
-            twin = False
-            for i in range(start[v], start[v + 1]):
-                if faces[slot[i] // 3, (slot[i] % 3 + 1) % 3] == u:
-                    twin = True
-                    break
-            if twin:
-                continue
-            key = u * n + v
-            i = count
-            while i > first and open_keys[i - 1] > key:
-                open_keys[i] = open_keys[i - 1]
-                i -= 1
-            open_keys[i] = key
-            count += 1
-    if count != len(boundary):
+    open_keys, _ = _patch_boundary(faces, n)
+    if len(open_keys) != len(boundary):
         return 2
-    for i in range(count):
+    for i in range(len(open_keys)):
         if open_keys[i] != (boundary[i] // n_patch) * n + boundary[i] % n_patch:
             return 2
     return 0

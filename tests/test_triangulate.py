@@ -66,18 +66,12 @@ def test_registered_diagonal_is_never_repeated():
     assert not any(ids[0] in t and ids[2] in t for t in tris)
 
 
-def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
-    """triangulate_pieces (one compiled pass over all pieces, slow path for pieces left without
-    an ear) gives the per-piece reference's triangles, owners and Steiner vertices exactly, on
-    the pieces of real cuts: the demo job's, which include Steiner fallbacks and the
-    coincidences of collinear raster pieces."""
+def compare_triangulations(monkeypatch):
+    """Make the engine triangulate every Boolean both ways, the batched kernel and the per-piece
+    reference, and assert that they agree triangle for triangle; returns the counts seen."""
     import copy
-    import dataclasses
-    import os
 
     from millsim.boolean import engine, retriangulate
-    from millsim.config import load_job
-    from millsim.sim import Simulation
 
     seen = {"calls": 0, "steiner": 0}
     batched = retriangulate.triangulate_pieces
@@ -94,6 +88,21 @@ def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
         return got
 
     monkeypatch.setattr(engine, "triangulate_pieces", both)
+    return seen
+
+
+def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
+    """triangulate_pieces (one compiled pass over all pieces, slow path for pieces left without
+    an ear) gives the per-piece reference's triangles, owners and Steiner vertices exactly, on
+    the pieces of real cuts: the demo job's, which include Steiner fallbacks and the
+    coincidences of collinear raster pieces."""
+    import dataclasses
+    import os
+
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    seen = compare_triangulations(monkeypatch)
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
     Simulation(dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=39))).run()
     assert seen["calls"] >= 30 and seen["steiner"] > 0, seen
@@ -104,26 +113,10 @@ def test_slow_path_without_a_valid_fan_is_the_reference(monkeypatch):
     touching it, A's corner on B's diagonal: the polygon touches itself there) is finished by
     clipping the ear only that corner blocked; the compiled slow path (`_finish_piece`) gives the
     reference's triangles and Steiner vertices, and the union is valid."""
-    from millsim.boolean import engine, retriangulate
     import millsim.boolean as mb
     from millsim.geometry.check import check
 
-    batched = retriangulate.triangulate_pieces
-    seen = {"calls": 0}
-
-    def both(piece_sets, points, motion):
-        import copy
-
-        want = retriangulate.triangulate_pieces_reference(copy.deepcopy([x.as_list() for x in piece_sets]), points,
-                                                          motion)
-        got = batched(piece_sets, points, motion)
-        for (wt, wo), (gt, go) in zip(want[:-1], got[:-1]):
-            assert np.array_equal(wt, gt) and np.array_equal(wo, go)
-        assert np.array_equal(want[-1], got[-1])
-        seen["calls"] += 1
-        return got
-
-    monkeypatch.setattr(engine, "triangulate_pieces", both)
+    seen = compare_triangulations(monkeypatch)
     a, b = Mesh.box([2.0, 1, 1], [3.0, 2, 2]), Mesh.box([0.0, 0, 0], [2.0, 2, 2])
     assert check(mb.union(a, b)).is_valid
     assert seen["calls"] >= 1

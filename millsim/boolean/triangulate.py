@@ -46,14 +46,13 @@ class PerturbedPlane:
 
     def orient(self, i, j, k):
         """Sign of the perturbed orientation of vertices i, j, k (global ids)."""
+        clear = self.orient_limit(i, j, k)
+        if clear:
+            return clear
         a, b, c = self.index[i], self.index[j], self.index[k]
-        P = self.pos
-        u = P[b] - P[a]
-        w = P[c] - P[a]
-        det = u[0] * w[1] - u[1] * w[0]
+        u = self.pos[b] - self.pos[a]
+        w = self.pos[c] - self.pos[a]
         size = abs(u[0]) + abs(u[1]) + abs(w[0]) + abs(w[1])
-        if abs(det) > TIE_SLACK * self.scale * size:
-            return 1 if det > 0 else -1
         for D in (self.d_eps, self.d_tau):
             du = D[b] - D[a]
             dw = D[c] - D[a]
