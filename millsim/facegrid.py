@@ -62,6 +62,12 @@ class _Level:
         return found
 
 
+def _level_query_many(level, los, his, alive, stamp, mark, face_lo, face_hi):
+    found, level.free = _query_many(level.head, level.item, level.link, level.free, alive, level.origin,
+                                    np.float64(level.cell), level.dims, stamp, mark, face_lo, face_hi, los, his)
+    return found
+
+
 class FaceGrid:
     """origin, top : the stock box's corners;  cell : the wanted cell edge (mm).
 
@@ -107,6 +113,27 @@ class FaceGrid:
             if len(ids) == 0:
                 return
         self.large.update(ids.tolist())
+
+    def query_many(self, los, his, alive: np.ndarray, face_lo, face_hi, exclude) -> np.ndarray:
+        """The live faces not in `exclude` whose closed boxes (face_lo, face_hi by id) meet at
+        least one of the boxes [los[i], his[i]] ((k, 3) each), each once, ascending."""
+        self.query_count += 1
+        mark = self.query_count
+        self.stamp[np.asarray(exclude, dtype=np.int64)] = mark  # taken already: never listed
+        los = np.ascontiguousarray(los, dtype=np.float64)
+        his = np.ascontiguousarray(his, dtype=np.float64)
+        found = [_level_query_many(level, los, his, alive, self.stamp, mark, face_lo, face_hi)
+                 for level in self.levels]
+        if self.large:
+            large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
+            large = large[self.stamp[large] != mark]
+            meets = np.zeros(len(large), dtype=np.bool_)
+            for lo, hi in zip(los, his):
+                meets |= np.all(face_lo[large] <= hi, axis=1) & np.all(face_hi[large] >= lo, axis=1)
+            found.append(large[meets])
+        out = np.concatenate(found)
+        out.sort()
+        return out
 
     def remove(self, ids: np.ndarray) -> None:
         """Forget faces `ids`; the caller has cleared their alive flags (grid entries go lazily)."""
@@ -213,4 +240,44 @@ def _query(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact
                                 n += 1
                         prev = e
                     e = following
+    return out[:n].copy(), free
+
+
+@njit
+def _query_many(head, item, link, free, alive, origin, cell, dims, stamp, mark, face_lo, face_hi, los, his):
+    """_query's walk for several boxes at once: a live face is listed once, when its box meets
+    one of them (exactly); faces stamped `mark` beforehand are left out."""
+    n = 0
+    out = np.empty(len(stamp), dtype=np.int64)
+    a = np.empty(3, dtype=np.int64)
+    b = np.empty(3, dtype=np.int64)
+    for q in range(los.shape[0]):
+        lo = los[q]
+        hi = his[q]
+        _cell_range(lo, hi, origin, cell, dims, a, b)
+        for i in range(a[0], b[0] + 1):
+            for j in range(a[1], b[1] + 1):
+                for k in range(a[2], b[2] + 1):
+                    c = (i * dims[1] + j) * dims[2] + k
+                    prev = -1
+                    e = head[c]
+                    while e >= 0:
+                        following = link[e]
+                        f = item[e]
+                        if not alive[f]:
+                            if prev < 0:
+                                head[c] = following
+                            else:
+                                link[prev] = following
+                            link[e] = free
+                            free = e
+                        else:
+                            if (stamp[f] != mark and face_lo[f, 0] <= hi[0] and face_lo[f, 1] <= hi[1]
+                                    and face_lo[f, 2] <= hi[2] and face_hi[f, 0] >= lo[0]
+                                    and face_hi[f, 1] >= lo[1] and face_hi[f, 2] >= lo[2]):
+                                stamp[f] = mark
+                                out[n] = f
+                                n += 1
+                            prev = e
+                        e = following
     return out[:n].copy(), free

@@ -24,7 +24,6 @@ from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import _signed_volumes, new_face_problems
 from millsim.geometry.mesh import Mesh
-from millsim.geometry.spatial import sweep_pairs
 from millsim.jit import leaf, njit
 
 
@@ -281,15 +280,11 @@ class Workpiece:
                                                   np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
         if len(fresh) == 0:
             return None
-        outside = arrays.difference(self.faces_near(f_lo, f_hi), patch_ids)
+        # the faces outside the patch whose boxes meet an escaping fan's (one grid walk for all
+        # the fans: their common box would hold many faces none of them is near)
+        outside = self.grid.query_many(t_lo, t_hi, self.alive.data, self.lo.data, self.hi.data, patch_ids)
         if len(outside) == 0:
             return None
-        # of those, the faces whose boxes meet an escaping fan's (the fans lie around the patch:
-        # their common box holds many faces none of them is near)
-        near = sweep_pairs(t_lo, t_hi, self.lo.view[outside], self.hi.view[outside])
-        if len(near) == 0:
-            return None
-        outside = outside[arrays.unique(near[:, 1])]
         # the outside faces' corners are appended as vertices of their own: the exact test
         # takes corners at one position as shared, so contact along the patch boundary is fine.
         # The new faces were tested against the patch and each other already: here only

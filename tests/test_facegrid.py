@@ -46,6 +46,14 @@ def test_queries_match_brute_force_through_inserts_and_kills(seed, cell):
             assert np.array_equal(np.sort(got), brute(lo, hi, alive, c - r, c + r))
             exact = grid.query(c - r, c + r, alive, lo, hi)
             assert np.array_equal(np.sort(exact), brute(lo, hi, alive, c - r, c + r))
+        # several boxes at once, some faces left out
+        centres = rng.uniform(origin - 5, top + 5, (4, 3))
+        radii = rng.uniform(0, 6, (4, 3))
+        exclude = rng.choice(len(lo), size=min(len(lo), 30), replace=False)
+        want = np.unique(np.concatenate([brute(lo, hi, alive, c - r, c + r) for c, r in zip(centres, radii)]))
+        want = np.setdiff1d(want, exclude)
+        got = grid.query_many(centres - radii, centres + radii, alive, lo, hi, exclude)
+        assert np.array_equal(got, want)
     assert grid.levels[1].used > 0 and (cell > 1 or grid.large)
     # the recycled entries keep the lists near the live faces' size
     assert grid.used < 3 * sum(int(np.prod(np.floor((hi[f] - origin) / grid.cell) - np.floor((lo[f] - origin) / grid.cell) + 1))
