@@ -56,16 +56,11 @@ class _Level:
         self.used, self.free = _insert(self.head, self.item, self.link, self.used, self.free,
                                        np.ascontiguousarray(ids, dtype=np.int64), a, b, self.dims)
 
-    def query(self, lo, hi, alive, stamp, mark, exact, face_lo, face_hi):
-        found, self.free = _query(self.head, self.item, self.link, self.free, alive, self.origin,
-                                  np.float64(self.cell), self.dims, stamp, mark, exact, face_lo, face_hi, lo, hi)
+    def query(self, los, his, alive, stamp, mark, exact, face_lo, face_hi):
+        """The live faces in the cells the boxes [los[i], his[i]] ((k, 3) each) meet (`_walk`)."""
+        found, self.free = _walk(self.head, self.item, self.link, self.free, alive, self.origin, np.float64(self.cell),
+                                 self.dims, stamp, mark, exact, face_lo, face_hi, los, his)
         return found
-
-
-def _level_query_many(level, los, his, alive, stamp, mark, face_lo, face_hi):
-    found, level.free = _query_many(level.head, level.item, level.link, level.free, alive, level.origin,
-                                    np.float64(level.cell), level.dims, stamp, mark, face_lo, face_hi, los, his)
-    return found
 
 
 class FaceGrid:
@@ -122,8 +117,7 @@ class FaceGrid:
         self.stamp[np.asarray(exclude, dtype=np.int64)] = mark  # taken already: never listed
         los = np.ascontiguousarray(los, dtype=np.float64)
         his = np.ascontiguousarray(his, dtype=np.float64)
-        found = [_level_query_many(level, los, his, alive, self.stamp, mark, face_lo, face_hi)
-                 for level in self.levels]
+        found = [level.query(los, his, alive, self.stamp, mark, True, face_lo, face_hi) for level in self.levels]
         if self.large:
             large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
             large = large[self.stamp[large] != mark]
@@ -150,7 +144,7 @@ class FaceGrid:
         exact = face_lo is not None
         if not exact:
             face_lo = face_hi = np.zeros((0, 3))
-        found = [level.query(lo, hi, alive, self.stamp, self.query_count, exact, face_lo, face_hi)
+        found = [level.query(lo[None, :], hi[None, :], alive, self.stamp, self.query_count, exact, face_lo, face_hi)
                  for level in self.levels]
         if self.large:
             large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
@@ -205,49 +199,14 @@ def _cell_range(lo, hi, origin, cell, dims, a, b):
 
 
 @njit
-def _query(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact, face_lo, face_hi, lo, hi):
-    a = np.empty(3, dtype=np.int64)
-    b = np.empty(3, dtype=np.int64)
-    _cell_range(lo, hi, origin, cell, dims, a, b)
+def _walk(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact, face_lo, face_hi, los, his):
+    """The live faces in the cells of the boxes [los[q], his[q]], each once (stamped `mark`;
+    faces stamped beforehand are left out), unsorted; with `exact`, only those whose box
+    (face_lo, face_hi by id) meets one of the boxes. Dead faces' entries met on the way are
+    unlinked and put on the free list. Returns (the faces, the new free list head)."""
     n = 0
     # room for every face at once: growing an array inside the loop would make numba reload
     # (and reference count) it at every write; np.empty touches no memory it does not write
-    out = np.empty(len(stamp), dtype=np.int64)
-    for i in range(a[0], b[0] + 1):
-        for j in range(a[1], b[1] + 1):
-            for k in range(a[2], b[2] + 1):
-                c = (i * dims[1] + j) * dims[2] + k
-                prev = -1
-                e = head[c]
-                while e >= 0:
-                    following = link[e]
-                    f = item[e]
-                    if not alive[f]:
-                        # a dead face's entry: unlink it and recycle it
-                        if prev < 0:
-                            head[c] = following
-                        else:
-                            link[prev] = following
-                        link[e] = free
-                        free = e
-                    else:
-                        if stamp[f] != mark:
-                            stamp[f] = mark
-                            if not exact or (face_lo[f, 0] <= hi[0] and face_lo[f, 1] <= hi[1]
-                                             and face_lo[f, 2] <= hi[2] and face_hi[f, 0] >= lo[0]
-                                             and face_hi[f, 1] >= lo[1] and face_hi[f, 2] >= lo[2]):
-                                out[n] = f
-                                n += 1
-                        prev = e
-                    e = following
-    return out[:n].copy(), free
-
-
-@njit
-def _query_many(head, item, link, free, alive, origin, cell, dims, stamp, mark, face_lo, face_hi, los, his):
-    """_query's walk for several boxes at once: a live face is listed once, when its box meets
-    one of them (exactly); faces stamped `mark` beforehand are left out."""
-    n = 0
     out = np.empty(len(stamp), dtype=np.int64)
     a = np.empty(3, dtype=np.int64)
     b = np.empty(3, dtype=np.int64)
@@ -265,6 +224,7 @@ def _query_many(head, item, link, free, alive, origin, cell, dims, stamp, mark, 
                         following = link[e]
                         f = item[e]
                         if not alive[f]:
+                            # a dead face's entry: unlink it and recycle it
                             if prev < 0:
                                 head[c] = following
                             else:
@@ -272,9 +232,12 @@ def _query_many(head, item, link, free, alive, origin, cell, dims, stamp, mark, 
                             link[e] = free
                             free = e
                         else:
-                            if (stamp[f] != mark and face_lo[f, 0] <= hi[0] and face_lo[f, 1] <= hi[1]
-                                    and face_lo[f, 2] <= hi[2] and face_hi[f, 0] >= lo[0]
-                                    and face_hi[f, 1] >= lo[1] and face_hi[f, 2] >= lo[2]):
+                            # stamped once taken: with several boxes, a face one box misses
+                            # stays open for the others
+                            if stamp[f] != mark and (not exact or (
+                                    face_lo[f, 0] <= hi[0] and face_lo[f, 1] <= hi[1] and face_lo[f, 2] <= hi[2]
+                                    and face_hi[f, 0] >= lo[0] and face_hi[f, 1] >= lo[1]
+                                    and face_hi[f, 2] >= lo[2])):
                                 stamp[f] = mark
                                 out[n] = f
                                 n += 1

@@ -276,7 +276,7 @@ class Workpiece:
         if len(fresh) == 0:
             return None
         # a face inside [lo, hi] can only touch faces whose boxes meet [lo, hi]: patch faces
-        fresh, t_lo, t_hi, f_lo, f_hi = _escaping(mesh.vertices, faces, np.ascontiguousarray(fresh, dtype=np.int64),
+        fresh, t_lo, t_hi = _escaping(mesh.vertices, faces, np.ascontiguousarray(fresh, dtype=np.int64),
                                                   np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
         if len(fresh) == 0:
             return None
@@ -494,13 +494,11 @@ def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:
 
 @njit
 def _escaping(V, F, fresh, lo, hi):
-    """The faces `fresh` whose boxes reach outside the box [lo, hi]: (their ids, boxes' lower and
-    upper corners (k, 3), and the common box of those, lower and upper (3,))."""
+    """The faces `fresh` whose boxes reach outside the box [lo, hi]: (their ids, their boxes'
+    lower and upper corners (k, 3))."""
     ids = np.empty(len(fresh), dtype=np.int64)
     t_lo = np.empty((len(fresh), 3))
     t_hi = np.empty((len(fresh), 3))
-    f_lo = np.full(3, np.inf)
-    f_hi = np.full(3, -np.inf)
     n = 0
     for r in range(len(fresh)):
         f = fresh[r]
@@ -513,11 +511,8 @@ def _escaping(V, F, fresh, lo, hi):
                 out = True
         if out:
             ids[n] = f
-            for k in range(3):
-                f_lo[k] = min(f_lo[k], t_lo[n, k])
-                f_hi[k] = max(f_hi[k], t_hi[n, k])
             n += 1
-    return ids[:n], t_lo[:n], t_hi[:n], f_lo, f_hi
+    return ids[:n], t_lo[:n], t_hi[:n]
 
 
 @njit

@@ -289,12 +289,11 @@ def test_escaping_faces_match_numpy():
     m = sphere(2)
     fresh = np.sort(rng.choice(len(m.faces), 150, replace=False))
     lo, hi = np.array([-0.6, -0.5, -2.0]), np.array([0.7, 0.4, 0.9])
-    ids, t_lo, t_hi, f_lo, f_hi = _escaping(m.vertices, m.faces, fresh, lo, hi)
+    ids, t_lo, t_hi = _escaping(m.vertices, m.faces, fresh, lo, hi)
     t = m.vertices[m.faces[fresh]]
     out = np.any(t.min(axis=1) < lo, axis=1) | np.any(t.max(axis=1) > hi, axis=1)
     assert np.array_equal(ids, fresh[out]) and 0 < len(ids) < len(fresh)
     assert np.array_equal(t_lo, t.min(axis=1)[out]) and np.array_equal(t_hi, t.max(axis=1)[out])
-    assert np.array_equal(f_lo, t_lo.min(axis=0)) and np.array_equal(f_hi, t_hi.max(axis=0))
 
 
 @pytest.mark.parametrize("op", ["union", "intersection", "difference"])
