@@ -2,7 +2,14 @@
 
 fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of every operation.
 """
+import itertools
+
 import numba
+
+try:  # POSIX file locks; elsewhere the cache is written as numba writes it, and no warm-up runs
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
 
 NUMBA_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False, _nrt=True)
 
@@ -11,8 +18,9 @@ def njit(*args, **kwargs):
     """`numba.njit` with millsim's options; keyword arguments override them."""
     options = {**NUMBA_OPTIONS, **kwargs}
     if args and callable(args[0]):
-        return numba.njit(**options)(args[0])
-    return numba.njit(*args, **options)
+        return _locked_saves(numba.njit(**options)(args[0]))
+    decorate = numba.njit(*args, **options)
+    return lambda function: _locked_saves(decorate(function))
 
 
 def inner(function):
@@ -28,3 +36,40 @@ def leaf(function):
     pruning cannot remove once the helper is inlined into a loop: in the predicate-heavy loops
     (the exact checks, the crossings) that was ten times the arithmetic."""
     return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False)
+
+
+def _locked_saves(dispatcher):
+    """Make the dispatcher's cache writes safe when two processes compile at once.
+
+    numba saves an overload by reading the function's index file, adding the signature with the
+    first free data-file number and writing both back, with no lock: two processes saving two
+    signatures of one function can lose one entry or, worse, write each other's code under one
+    data-file number; and it writes the index before the data, so a reader can briefly find an
+    entry whose data file is another's, left from an older version of the source. millsim's warm-up (millsim.warmup) compiles in a second process on a cold
+    cache, so every save here holds an exclusive lock on the function's index.
+    """
+    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+    if fcntl is not None and type(cache_file) is numba.core.caching.IndexDataCacheFile:
+        cache_file.__class__ = _LockedIndexDataCacheFile
+    return dispatcher
+
+
+class _LockedIndexDataCacheFile(numba.core.caching.IndexDataCacheFile):
+    """numba's index and data files, saved under a lock, data first: a process that reads the
+    new index entry always finds its data (numba writes the index first)."""
+
+    def save(self, key, data):
+        with open(self._index_path + ".lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                overloads = self._load_index()
+                data_name = overloads.get(key)
+                if data_name is None:
+                    taken = set(overloads.values())
+                    data_name = next(name for name in map(self._data_name, itertools.count(1))
+                                     if name not in taken)
+                self._save_data(data_name, data)
+                overloads[key] = data_name
+                self._save_index(overloads)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)

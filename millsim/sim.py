@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from millsim import warmup
 from millsim.config import check_program
 from millsim.cutter import snap_to_grid
 from millsim.errors import BooleanError, LimitError, MillsimError
@@ -87,6 +88,7 @@ class Simulation:
         self.job = job
         self.program = parse_program(job.toolpath, **job.program_options())
         check_program(job, self.program)
+        warmup.start("simulate")  # on a cold numba cache, a second process compiles the later kernels
         stock = job.stock.build()
         radius = max(t.diameter for t in job.tools.values()) / 2
         self.workpiece = Workpiece(stock, cell_size=max(radius, 0.5),

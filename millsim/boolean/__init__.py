@@ -68,12 +68,14 @@ def validate(mesh: Mesh, name="mesh") -> None:
 
 
 def _run(a, b, op):
+    from millsim import warmup
     from millsim.boolean.engine import boolean
 
     ma = as_mesh(a, "a")
     mb = as_mesh(b, "b")
     validate(ma, "a")
     validate(mb, "b")
+    warmup.start("boolean")  # on a cold numba cache, a second process compiles the later stages
     try:
         result = boolean(ma, mb, op)
     except (BooleanError, InputError):

@@ -1,0 +1,318 @@
+"""Cold-start warm-up: on an empty numba cache, a second process compiles half of the kernels.
+
+A fresh install has to compile every kernel the first Boolean (or the first milling job) calls,
+about a minute on one core. The kernels are independent units of numba's cache, so a second
+process can compile some of them while the first compiles the others, and each loads from the
+cache what the other has saved. `compile_plan.json` lists, per entry point, the kernels the
+entry point calls from Python in the order it first calls them, with their signatures, and an
+order for the warm-up process, chosen so that the caller finds in the cache what it needs late
+(recorded by `python -m millsim.warmup --record` from cold runs: it measures each kernel's own
+compile time and what it links in, and searches the order on a simulation of the two
+processes). On a cold cache `start(name)` launches `python -m millsim.warmup name`, which
+compiles the plan in that order, skipping what is cached already. The calling process does
+nothing different; it just finds kernels in the cache. Cache writes are made safe for two
+processes by millsim.jit.
+
+MILLSIM_WARMUP=0 turns it off. Nothing here changes a result: at worst a kernel is compiled twice.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PLAN_FILE = Path(__file__).with_name("compile_plan.json")
+CHILD_ENV = "MILLSIM_WARMUP_CHILD"
+SWITCH_ENV = "MILLSIM_WARMUP"
+
+_started: set[str] = set()
+
+
+# ----------------------------------------------------------------------------- signatures as JSON
+
+def encode_type(t) -> object:
+    """A numba argument type as JSON: "float64", ["array", "int64", 2, "C", readonly], ..."""
+    from numba.core import types
+
+    if isinstance(t, types.Array):
+        return ["array", str(np.dtype(str(t.dtype))), t.ndim, t.layout, not t.mutable]
+    if isinstance(t, types.UniTuple):
+        return ["unituple", encode_type(t.dtype), t.count]
+    if isinstance(t, types.Tuple):
+        return ["tuple", [encode_type(x) for x in t.types]]
+    if isinstance(t, (types.Integer, types.Float, types.Boolean)) and not isinstance(t, types.Literal):
+        return str(np.dtype(str(t)))
+    raise TypeError(f"no JSON form for numba type {t!r}")
+
+
+def decode_type(x):
+    """The inverse of encode_type."""
+    import numba
+    from numba.core import types
+
+    if isinstance(x, str):
+        return numba.from_dtype(np.dtype(x))
+    kind = x[0]
+    if kind == "array":
+        return types.Array(numba.from_dtype(np.dtype(x[1])), x[2], x[3], readonly=x[4])
+    if kind == "unituple":
+        return types.UniTuple(decode_type(x[1]), x[2])
+    if kind == "tuple":
+        return types.Tuple([decode_type(y) for y in x[1]])
+    raise ValueError(f"unknown type kind {kind!r} in {PLAN_FILE.name}")
+
+
+def load_plan(name: str) -> tuple[list[tuple[object, tuple]], list[int]]:
+    """(dispatcher, signature) for each kernel of the plan `name`, in the entry point's order,
+    and the order the warm-up process compiles them in (indices into the first)."""
+    with open(PLAN_FILE) as f:
+        plan = json.load(f)["plans"][name]
+    out = []
+    for entry in plan["kernels"]:
+        module, _, qualname = entry["function"].partition(":")
+        dispatcher = getattr(importlib.import_module(module), qualname)
+        out.append((dispatcher, tuple(decode_type(x) for x in entry["signature"])))
+    return out, plan["warmup_order"]
+
+
+def is_cached(dispatcher, signature) -> bool:
+    """Whether numba's cache holds this overload for this machine (without loading it)."""
+    cache = dispatcher._cache
+    key = cache._index_key(signature, dispatcher.targetctx.codegen())
+    return key in cache._cache_file._load_index()
+
+
+# ----------------------------------------------------------------------------- the two sides
+
+def start(name: str) -> subprocess.Popen | None:
+    """Launch the warm-up process for the entry point `name` if the cache is cold; else nothing.
+
+    Called by the entry points (millsim.boolean's operations, Simulation) after their input is
+    validated, once per process and name. Never raises: warm-up is an optimisation only.
+    """
+    if name in _started or os.environ.get(CHILD_ENV) or os.environ.get(SWITCH_ENV, "1") == "0":
+        return None
+    _started.add(name)
+    try:
+        import numba
+        from millsim import jit
+
+        if jit.fcntl is None or numba.config.DISABLE_JIT:
+            return None
+        kernels, order = load_plan(name)
+        first = [kernels[k] for k in order[:len(order) // 2]]
+        if sum(not is_cached(d, s) for d, s in first) * 2 <= len(first):
+            return None  # warm, or mostly: the caller's own compiles are few
+        package_parent = str(Path(__file__).resolve().parent.parent)
+        env = {**os.environ, CHILD_ENV: "1",
+               "PYTHONPATH": os.pathsep.join(filter(None, [package_parent, os.environ.get("PYTHONPATH")]))}
+        return subprocess.Popen([sys.executable, "-m", "millsim.warmup", name], env=env,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
+    except Exception:  # a missing or stale plan, a numba without these internals: no warm-up
+        return None
+
+
+def compile_warmup(name: str, log=None) -> int:
+    """The warm-up process's work: compile the plan's kernels in its warm-up order, skipping
+    those already cached (the caller got there first). Returns the number compiled."""
+    compiled = 0
+    t0 = time.perf_counter()
+    kernels, order = load_plan(name)
+    for k in order:
+        dispatcher, signature = kernels[k]
+        if is_cached(dispatcher, signature):
+            continue
+        t = time.perf_counter()
+        dispatcher.compile(signature)
+        compiled += 1
+        if log is not None:
+            print(f"{time.perf_counter() - t0:7.2f} {time.perf_counter() - t:6.2f} "
+                  f"{dispatcher.py_func.__module__}.{dispatcher.py_func.__qualname__}", file=log, flush=True)
+    return compiled
+
+
+# ----------------------------------------------------------------------------- recording the plans
+
+def _workload_boolean():
+    from millsim.boolean import difference
+    from millsim.geometry.mesh import Mesh
+
+    difference(Mesh.box([0, 0, 0], [1, 1, 1]), Mesh.box([0.5, 0.5, 0.5], [1.5, 1.5, 1.5]))
+
+
+def _workload_simulate():
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    job = Path(__file__).resolve().parent.parent / "configs" / "demo.yaml"
+    if not job.exists():
+        raise SystemExit(f"{job}: the demo job is needed to record the simulate plan (run from a clone)")
+    Simulation(load_job(str(job))).run()
+
+
+WORKLOADS = {"boolean": _workload_boolean, "simulate": _workload_simulate}
+
+
+def _record_one(name: str) -> dict:
+    """Run one workload in this (cold) process; its kernels, their callees and compile times.
+
+    Returns {"entries": [...], "costs": [...]}: the kernels called from Python in the order first
+    called, each with the indices of the overloads it links in (its own first, then every callee,
+    transitively, in the order they were compiled), and each overload's own compile seconds
+    (callees excluded).
+    """
+    from numba.core import event
+
+    compiled = []  # (dispatcher, signature, own seconds, called from Python), as compiles end
+
+    class Listener(event.Listener):
+        def __init__(self):
+            self.stack = []
+
+        def on_start(self, ev):
+            self.stack.append([time.perf_counter(), 0.0])
+
+        def on_end(self, ev):
+            started, callees = self.stack.pop()
+            seconds = time.perf_counter() - started
+            if self.stack:
+                self.stack[-1][1] += seconds
+            compiled.append((ev.data["dispatcher"], tuple(ev.data["args"]), seconds - callees,
+                             not self.stack))
+
+    event.register("numba:compile", Listener())
+    WORKLOADS[name]()
+
+    index = {}  # id of an overload's code library -> its position in `compiled`
+    for i, (dispatcher, signature, _, _) in enumerate(compiled):
+        cres = dispatcher.overloads.get(signature)
+        if cres is not None:
+            index[id(cres.library)] = i
+
+    def linked(library, found):
+        for lib in library._linking_libraries:
+            i = index.get(id(lib))
+            if i is None:
+                linked(lib, found)
+            elif i not in found:
+                found.add(i)
+                linked(lib, found)
+        return found
+
+    entries = []
+    for i, (dispatcher, signature, _, top) in enumerate(compiled):
+        func = dispatcher.py_func
+        if not (top and func.__module__.startswith("millsim")):
+            continue
+        closure = linked(dispatcher.overloads[signature].library, set()) - {i}
+        entries.append({"function": f"{func.__module__}:{func.__qualname__}",
+                        "signature": [encode_type(t) for t in signature],
+                        "links": [i] + sorted(closure)})
+    return {"entries": entries, "costs": [round(c[2], 3) for c in compiled]}
+
+
+def simulate_two(entries, costs, child_order, load=0.01) -> tuple[float, float]:
+    """Estimated finish times (caller, warm-up) of a cold start with the warm-up order given.
+
+    The caller compiles `entries` in order, the warm-up process `child_order` (indices into
+    entries), each skipping an entry already cached; an overload costs its own seconds unless
+    the other process has saved it by then (then `load`); both pay when they compile it at once.
+    """
+    done = {}  # overload -> time it is in the cache
+    queues = [[e["links"] for e in entries], [entries[k]["links"] for k in child_order]]
+    clock = [0.0, 0.0]
+    position = [0, 0]
+    while position[0] < len(queues[0]):
+        side = 0 if clock[0] <= clock[1] or position[1] >= len(queues[1]) else 1
+        links = queues[side][position[side]]
+        position[side] += 1
+        if side == 1 and done.get(links[0], float("inf")) <= clock[1]:
+            continue  # the caller got there first
+        for node in links[1:] + links[:1]:  # callees first, in the order they were compiled
+            if done.get(node, float("inf")) <= clock[side]:
+                clock[side] += load
+            else:
+                clock[side] += costs[node]
+                done[node] = min(done.get(node, float("inf")), clock[side])
+    return clock[0], clock[1]
+
+
+def best_child_order(entries, costs, rounds=4000, seed=0) -> list[int]:
+    """A warm-up order that makes the caller finish early (local search on simulate_two)."""
+    import random
+
+    rng = random.Random(seed)
+    order = list(range(len(entries)))[::-1]
+    best = simulate_two(entries, costs, order)[0]
+    for _ in range(rounds):
+        trial = order[:]
+        i, j = rng.randrange(len(trial)), rng.randrange(len(trial))
+        trial.insert(j, trial.pop(i))
+        if rng.random() < 0.3 and len(trial) > 1:
+            trial.pop(rng.randrange(len(trial)))  # leave one to the caller
+        finish = simulate_two(entries, costs, trial)[0]
+        if finish <= best:
+            order, best = trial, finish
+    return order
+
+
+def record(names=tuple(WORKLOADS)) -> dict:
+    """Record every plan, each in a fresh process with an empty cache; writes PLAN_FILE."""
+    import tempfile
+
+    import numba
+
+    plans = {}
+    for name in names:
+        with tempfile.TemporaryDirectory() as tmp:
+            env = {**os.environ, "NUMBA_CACHE_DIR": tmp, SWITCH_ENV: "0"}
+            out = os.path.join(tmp, "plan.json")
+            subprocess.run([sys.executable, "-m", "millsim.warmup", "--record-one", name, out],
+                           env=env, check=True)
+            with open(out) as f:
+                recorded = json.load(f)
+        entries, costs = recorded["entries"], recorded["costs"]
+        order = best_child_order(entries, costs)
+        alone = simulate_two(entries, costs, [])[0]
+        two = simulate_two(entries, costs, order)
+        plans[name] = {"kernels": [{"function": e["function"], "signature": e["signature"]} for e in entries],
+                       "warmup_order": order,
+                       "estimate_seconds": {"one_process": round(alone, 1), "two_processes": round(two[0], 1)}}
+        print(f"{name}: {len(entries)} kernels, {alone:.1f} s compiling alone, "
+              f"{two[0]:.1f} s with the warm-up ({two[1]:.1f} s in the warm-up process)", file=sys.stderr)
+    document = {"numba": numba.__version__,
+                "recorded_by": "python -m millsim.warmup --record", "plans": plans}
+    tmp = PLAN_FILE.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(document, indent=1) + "\n")
+    os.replace(tmp, PLAN_FILE)
+    return document
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--record"]:
+        record(tuple(argv[1:]) or tuple(WORKLOADS))
+        return 0
+    if argv[:1] == ["--record-one"]:
+        entries = _record_one(argv[1])
+        with open(argv[2], "w") as f:
+            json.dump(entries, f)
+        return 0
+    if len(argv) == 1 and argv[0] in WORKLOADS:
+        log_path = os.environ.get("MILLSIM_WARMUP_LOG")
+        with open(log_path, "w") if log_path else open(os.devnull, "w") as log:
+            compile_warmup(argv[0], log)
+        return 0
+    print("usage: python -m millsim.warmup (boolean | simulate | --record [names])", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""The cold-start warm-up (millsim.warmup) and the locked cache saves it relies on (millsim.jit)."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from numba.core import types
+
+from millsim import jit, warmup
+
+pytestmark = pytest.mark.skipif(jit.fcntl is None, reason="no POSIX file locks: no warm-up")
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _env(**extra):
+    path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+    return {**os.environ, "PYTHONPATH": path, **extra}
+
+
+def test_type_codec_round_trip():
+    samples = [types.int64, types.float64, types.boolean, types.uint64,
+               types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "A", readonly=True),
+               types.Array(types.boolean, 1, "C"), types.Array(types.int32, 3, "F"),
+               types.UniTuple(types.int64, 3), types.Tuple([types.int64, types.float64])]
+    for t in samples:
+        assert warmup.decode_type(json.loads(json.dumps(warmup.encode_type(t)))) == t
+    with pytest.raises(TypeError):
+        warmup.encode_type(types.IntegerLiteral(3))
+
+
+@pytest.mark.parametrize("name", sorted(warmup.WORKLOADS))
+def test_plan_is_current(name):
+    """Every kernel of the plan exists and the workload still compiles it with that signature
+    (a renamed kernel or a changed signature would make the warm-up compile the wrong thing):
+    re-record with `python -m millsim.warmup --record`."""
+    kernels, order = warmup.load_plan(name)
+    assert kernels
+    assert len(set(order)) == len(order) and all(0 <= k < len(kernels) for k in order)
+    warmup.WORKLOADS[name]()
+    stale = [f"{d.py_func.__module__}.{d.py_func.__qualname__}{s}" for d, s in kernels if s not in d.overloads]
+    assert not stale
+
+
+def test_simulation_of_two_processes():
+    # four independent kernels of 1 s: alone 4 s; the warm-up taking the last two halves it
+    entries = [{"links": [i]} for i in range(4)]
+    costs = [1.0] * 4
+    assert warmup.simulate_two(entries, costs, []) == (4.0, 0.0)
+    caller, other = warmup.simulate_two(entries, costs, [3, 2], load=0.0)
+    assert (caller, other) == (2.0, 2.0)
+    # a helper (node 0, 2 s) both kernels link in: both processes compile it at once, so the
+    # warm-up saves the caller only the second kernel's own second
+    entries = [{"links": [1, 0]}, {"links": [2, 0]}]
+    costs = [2.0, 1.0, 1.0]
+    assert warmup.simulate_two(entries, costs, [], load=0.0)[0] == 4.0
+    assert warmup.simulate_two(entries, costs, [1], load=0.0)[0] == 3.0
+    order = warmup.best_child_order([{"links": [i]} for i in range(10)], [1.0] * 10, rounds=2000)
+    assert warmup.simulate_two([{"links": [i]} for i in range(10)], [1.0] * 10, order)[0] <= 5.2
+
+
+def test_cache_saves_wait_for_the_lock(tmp_path):
+    """A save holds the function's index lock: while another process holds it, a compile in a
+    fresh process cannot finish; once released, both signatures are in the index and load."""
+    (tmp_path / "locked_kernel.py").write_text(textwrap.dedent("""
+        import sys
+        from millsim.jit import njit
+
+        @njit
+        def twice(x):
+            return 2 * x
+
+        if __name__ == "__main__":
+            print(twice._cache._cache_file._index_path, flush=True)
+            print(twice(float(sys.argv[1])) if "." in sys.argv[1] else twice(int(sys.argv[1])), flush=True)
+            print(len(twice.stats.cache_misses), flush=True)
+    """))
+    env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"), MILLSIM_WARMUP="0")
+    env["PYTHONPATH"] = str(tmp_path) + os.pathsep + env["PYTHONPATH"]
+    run = [sys.executable, str(tmp_path / "locked_kernel.py")]
+    first = subprocess.run(run + ["3"], env=env, capture_output=True, text=True, check=True).stdout.split()
+    index, value = first[0], first[1]
+    assert value == "6"
+    with open(index + ".lock", "a") as lock:
+        jit.fcntl.flock(lock, jit.fcntl.LOCK_EX)
+        blocked = subprocess.Popen(run + ["1.5"], env=env, stdout=subprocess.PIPE, text=True)
+        assert blocked.stdout.readline().strip() == index  # imported and running
+        time.sleep(3.0)  # a scalar kernel compiles in well under a second
+        assert blocked.poll() is None, "the save did not wait for the lock"
+        jit.fcntl.flock(lock, jit.fcntl.LOCK_UN)
+    out, _ = blocked.communicate(timeout=60)
+    assert out.split()[0] == "3.0"
+    for arg, expected in (("3", "6"), ("1.5", "3.0")):  # both overloads load, none compiles
+        _, value, misses = subprocess.run(run + [arg], env=env, capture_output=True, text=True,
+                                          check=True).stdout.split()
+        assert (value, misses) == (expected, "0")
+
+
+def test_cold_start_with_warmup(tmp_path):
+    """From an empty cache the first Boolean (with the warm-up process beside it) gives the same
+    mesh as always, and the next process loads every kernel from the cache."""
+    script = textwrap.dedent("""
+        import sys
+        from numba.core import event
+        compiled = []
+        class Listener(event.Listener):
+            def on_start(self, ev): pass
+            def on_end(self, ev):
+                if ev.data["dispatcher"].py_func.__module__.startswith("millsim"):
+                    compiled.append(ev.data["dispatcher"].py_func.__qualname__)
+        event.register("numba:compile", Listener())
+        from millsim import warmup
+        from millsim.boolean import difference
+        from millsim.geometry.mesh import Mesh
+        import millsim
+        r = difference(Mesh.box([0, 0, 0], [1, 1, 1]), Mesh.box([0.5, 0.5, 0.5], [1.5, 1.5, 1.5]))
+        child = warmup.start("boolean")  # already started by the difference: None
+        print(len(r.faces), repr(r.volume), millsim.check(r).is_valid, len(compiled), child)
+    """)
+    env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    cold = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                          check=True, timeout=600).stdout.split()
+    assert cold[:3] == ["24", "0.875", "True"] and int(cold[3]) > 0 and cold[4] == "None"
+    # the warm-up process may still be compiling the kernels the caller did not need
+    deadline = time.time() + 300
+    while time.time() < deadline and subprocess.run(["pgrep", "-f", "millsim.warmup boolean"],
+                                                    capture_output=True).returncode == 0:
+        time.sleep(0.5)
+    warm = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                          check=True, timeout=600).stdout.split()
+    assert warm[:3] == cold[:3]
+    assert warm[3] == "0", "a kernel was compiled again in a warm process"
