@@ -5,6 +5,7 @@ fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of
 import itertools
 
 import numba
+from numba.core import types
 
 try:  # POSIX file locks; elsewhere the cache is written as numba writes it, and no warm-up runs
     import fcntl
@@ -14,28 +15,58 @@ except ImportError:  # pragma: no cover - Windows
 NUMBA_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False, _nrt=True)
 
 
-def njit(*args, **kwargs):
-    """`numba.njit` with millsim's options; keyword arguments override them."""
+def njit(*args, literal=False, **kwargs):
+    """`numba.njit` with millsim's options; keyword arguments override them.
+
+    literal : compile a separate overload for each constant a calling kernel passes (numba's own
+              behaviour), for the few hot helpers whose branches fold on such a constant.
+    """
     options = {**NUMBA_OPTIONS, **kwargs}
     if args and callable(args[0]):
-        return _locked_saves(numba.njit(**options)(args[0]))
+        return _prepared(numba.njit(**options)(args[0]), literal)
     decorate = numba.njit(*args, **options)
-    return lambda function: _locked_saves(decorate(function))
+    return lambda function: _prepared(decorate(function), literal)
 
 
-def inner(function):
+def inner(function=None, *, literal=False):
     """`njit` for helpers that only other kernels call: numba then builds no wrapper that would
     let Python call them, about a third of their compile time."""
-    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+    if function is None:
+        return lambda f: inner(f, literal=literal)
+    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, literal=literal)
 
 
-def leaf(function):
+def leaf(function=None, *, literal=False):
     """`inner` with numba's reference counting off, for helpers that take arrays but neither
     allocate nor return one (they may call kernels that do). Every array argument of a call
     otherwise costs an atomic increment and decrement of its reference count, which numba's
     pruning cannot remove once the helper is inlined into a loop: in the predicate-heavy loops
     (the exact checks, the crossings) that was ten times the arithmetic."""
-    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False)
+    if function is None:
+        return lambda f: leaf(f, literal=literal)
+    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False, literal=literal)
+
+
+def _prepared(dispatcher, literal):
+    return _locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher))
+
+
+def _no_literal_specialization(dispatcher):
+    """Compile one overload per argument types, not one per constant a caller passes.
+
+    numba types a constant argument in a kernel (`helper(a, 0, True)`) as a literal, and a helper
+    called with 0 in one place and 2 in another is compiled twice; the predicates' and the
+    simplifier's helpers were compiled up to five times, a fifth of the cold start. Calls from
+    other kernels now resolve against the argument types without their literal values.
+    """
+    resolve = dispatcher.get_call_template
+
+    def get_call_template(args, kws):
+        return resolve(tuple(types.unliteral(a) for a in args),
+                       {k: types.unliteral(v) for k, v in kws.items()})
+
+    dispatcher.get_call_template = get_call_template
+    return dispatcher
 
 
 def _locked_saves(dispatcher):

@@ -411,7 +411,7 @@ def _orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1):
     return _expansion_sign(h, k)
 
 
-@njit
+@njit(literal=True)  # nb is a constant at most calls: its branches fold
 def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
     """Sign of the perturbed orient3d when the LAST `nb` points belong to B (nb = 1, 2) or the
     FIRST three do (nb = 3). Never 0 for the questions the engine asks; 0 only when the question
@@ -441,7 +441,7 @@ def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
     return _lex_sign_of_cross(p1, p0, p2, p3)
 
 
-@leaf
+@leaf(literal=True)  # nb is a constant in the crossings' loops: its branches fold
 def orient3d_sos_rows(P, i, Q, j, R, k, S, m, nb, centre, s):
     """orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s), the same sign: the filter runs on the
     coordinates in place and only a tie builds the row views (each view costs a reference count
