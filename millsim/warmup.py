@@ -121,21 +121,37 @@ def start(name: str) -> subprocess.Popen | None:
 
 def compile_warmup(name: str, log=None) -> int:
     """The warm-up process's work: compile the plan's kernels in its warm-up order, skipping
-    those already cached (the caller got there first). Returns the number compiled."""
+    those already cached (the caller got there first). Returns the number compiled.
+
+    One warm-up per cache and plan at a time: when several processes start cold together (a
+    parallel test run), the warm-ups after the first return at once.
+    """
+    from millsim.jit import fcntl
+
     compiled = 0
     t0 = time.perf_counter()
     kernels, order = load_plan(name)
-    for k in order:
-        dispatcher, signature = kernels[k]
-        if is_cached(dispatcher, signature):
-            continue
-        t = time.perf_counter()
-        dispatcher.compile(signature)
-        compiled += 1
-        if log is not None:
-            print(f"{time.perf_counter() - t0:7.2f} {time.perf_counter() - t:6.2f} "
-                  f"{dispatcher.py_func.__module__}.{dispatcher.py_func.__qualname__}", file=log, flush=True)
+    cache_dir = kernels[0][0]._cache._cache_path
+    os.makedirs(cache_dir, exist_ok=True)
+    with open(os.path.join(cache_dir, f"millsim-warmup-{name}.lock"), "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return 0  # another warm-up of this plan is running
+        for k in order:
+            compiled += _compile_one(*kernels[k], log, t0)
     return compiled
+
+
+def _compile_one(dispatcher, signature, log, t0) -> int:
+    if is_cached(dispatcher, signature):
+        return 0
+    t = time.perf_counter()
+    dispatcher.compile(signature)
+    if log is not None:
+        print(f"{time.perf_counter() - t0:7.2f} {time.perf_counter() - t:6.2f} "
+              f"{dispatcher.py_func.__module__}.{dispatcher.py_func.__qualname__}", file=log, flush=True)
+    return 1
 
 
 # ----------------------------------------------------------------------------- recording the plans

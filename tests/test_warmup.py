@@ -134,3 +134,21 @@ def test_cold_start_with_warmup(tmp_path):
                           check=True, timeout=600).stdout.split()
     assert warm[:3] == cold[:3]
     assert warm[3] == "0", "a kernel was compiled again in a warm process"
+
+
+def test_one_warmup_per_cache_at_a_time(monkeypatch):
+    """While a warm-up of a plan holds its lock, another returns at once without compiling."""
+    kernels, _ = warmup.load_plan("boolean")
+    cache_dir = kernels[0][0]._cache._cache_path
+    os.makedirs(cache_dir, exist_ok=True)
+
+    def no_compile(*args):
+        raise AssertionError("a second warm-up went on")
+
+    monkeypatch.setattr(warmup, "is_cached", no_compile)
+    with open(os.path.join(cache_dir, "millsim-warmup-boolean.lock"), "a") as lock:
+        jit.fcntl.flock(lock, jit.fcntl.LOCK_EX)
+        assert warmup.compile_warmup("boolean") == 0
+        jit.fcntl.flock(lock, jit.fcntl.LOCK_UN)
+    with pytest.raises(AssertionError, match="went on"):  # free again: it would compile
+        warmup.compile_warmup("boolean")
