@@ -103,8 +103,8 @@ def start(name: str) -> subprocess.Popen | None:
         import numba
         from millsim import jit
 
-        if jit.fcntl is None or numba.config.DISABLE_JIT:
-            return None
+        if jit.fcntl is None or numba.config.DISABLE_JIT or _cores() < 2:
+            return None  # one core: a second compiling process would only take turns with this one
         kernels, order = load_plan(name)
         first = [kernels[k] for k in order[:len(order) // 2]]
         if sum(not is_cached(d, s) for d, s in first) * 2 <= len(first):
@@ -117,6 +117,14 @@ def start(name: str) -> subprocess.Popen | None:
                                 stderr=subprocess.DEVNULL, start_new_session=True)
     except Exception:  # a missing or stale plan, a numba without these internals: no warm-up
         return None
+
+
+def _cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def compile_warmup(name: str, log=None) -> int:
