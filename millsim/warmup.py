@@ -32,6 +32,7 @@ CHILD_ENV = "MILLSIM_WARMUP_CHILD"
 SWITCH_ENV = "MILLSIM_WARMUP"
 
 _started: set[str] = set()
+_processes: list = []  # the warm-up processes started, kept so that they are not collected while running
 
 
 # ----------------------------------------------------------------------------- signatures as JSON
@@ -112,9 +113,11 @@ def start(name: str) -> subprocess.Popen | None:
         package_parent = str(Path(__file__).resolve().parent.parent)
         env = {**os.environ, CHILD_ENV: "1",
                "PYTHONPATH": os.pathsep.join(filter(None, [package_parent, os.environ.get("PYTHONPATH")]))}
-        return subprocess.Popen([sys.executable, "-m", "millsim.warmup", name], env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
+        process = subprocess.Popen([sys.executable, "-m", "millsim.warmup", name], env=env,
+                                   stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL, start_new_session=True)
+        _processes.append(process)
+        return process
     except Exception:  # a missing or stale plan, a numba without these internals: no warm-up
         return None
 
