@@ -13,9 +13,10 @@ empty); otherwise it is listed with the seed, as a BooleanError or what went wro
   tessellated  a box with each face split into 32 triangles against a box or a grid hull
 """
 import argparse
+import os
+import sys
 import time
 
-import manifold3d
 import numpy as np
 import trimesh
 
@@ -24,16 +25,10 @@ from millsim.errors import BooleanError
 from millsim.geometry.check import check
 from millsim.geometry.mesh import Mesh
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+from booleans_oracle import grid_hull, integer_box, oracle_volume  # noqa: E402  (the tests' generators)
+
 OPS = ("union", "intersection", "difference")
-
-
-def hull(points):
-    return Mesh.from_trimesh(trimesh.convex.convex_hull(points))
-
-
-def integer_box(rng, low=0, high=3, size=3):
-    lo = rng.integers(low, high, 3)
-    return Mesh.box(lo.astype(float), (lo + rng.integers(1, size, 3)).astype(float))
 
 
 def tessellated(mesh, times=2):
@@ -46,21 +41,16 @@ def tessellated(mesh, times=2):
 def pair(kind, seed):
     rng = np.random.default_rng(seed)
     if kind == "grid":
-        return hull(rng.integers(0, 4, (12, 3)).astype(float)), hull(rng.integers(0, 4, (12, 3)).astype(float))
+        return grid_hull(rng, 4, 12), grid_hull(rng, 4, 12)
     if kind == "coarse":
-        return hull(rng.integers(0, 3, (8, 3)).astype(float)), hull(rng.integers(0, 3, (8, 3)).astype(float))
+        return grid_hull(rng, 3, 8), grid_hull(rng, 3, 8)
     if kind == "boxes":
         a = integer_box(rng)
-        return a, (hull(rng.integers(0, 4, (10, 3)).astype(float)) if seed % 2 else integer_box(rng))
+        return a, (grid_hull(rng, 4, 10) if seed % 2 else integer_box(rng))
     if kind == "tessellated":
         a = tessellated(integer_box(rng))
-        return a, (hull(rng.integers(0, 4, (10, 3)).astype(float)) if seed % 2 else integer_box(rng, 0, 3, 4))
+        return a, (grid_hull(rng, 4, 10) if seed % 2 else integer_box(rng, 0, 3, 4))
     raise SystemExit(f"unknown kind {kind!r}")
-
-
-def oracle(a, b, op):
-    ma, mb_ = (manifold3d.Manifold(manifold3d.Mesh64(m.vertices, m.faces.astype(np.uint64))) for m in (a, b))
-    return {"union": ma + mb_, "intersection": ma ^ mb_, "difference": ma - mb_}[op].volume()
 
 
 def main():
@@ -85,7 +75,7 @@ def main():
                     failures.append((kind, seed, op, str(exc)[:120]))
                     continue
                 report = check(r)
-                want = oracle(a, b, op)
+                want = oracle_volume(a, b, op)
                 if not report.is_valid:
                     counts["invalid"] += 1
                     failures.append((kind, seed, op, report.summary()))

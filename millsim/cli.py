@@ -48,10 +48,11 @@ import sys
 import threading
 import time
 import traceback
-from typing import Any, Callable, TextIO
+from typing import Any, TextIO
 
 from millsim.config import check_program
 from millsim.errors import BooleanError, InputError, LimitError, MillsimError
+from millsim.files import write_atomic
 
 __all__ = ["main", "STATS_COLUMNS", "EXIT_OK", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED"]
 
@@ -69,18 +70,6 @@ _PROGRESS_INTERVAL = 0.1  # s between progress redraws
 
 
 # ---------------------------------------------------------------------------------------- helpers
-def _write_atomic(path: str, write: Callable[[TextIO], None]) -> None:
-    """Write a text file through `write(handle)` into a temporary name, then rename it into place."""
-    tmp = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as handle:
-            write(handle)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def _float(x) -> str:
     """Shortest string that reads back to the same float64 (`repr`; numpy scalars made plain)."""
     return repr(float(x))
@@ -435,7 +424,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         handle.write(",".join(STATS_COLUMNS) + "\n")
         handle.writelines(rows)
 
-    _write_atomic(os.path.join(out_dir, "stats.csv"), write_stats)
+    write_atomic(os.path.join(out_dir, "stats.csv"), write_stats)
     write_seconds = time.perf_counter() - t_write
 
     if render:
@@ -467,7 +456,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
                   "write": write_seconds, "total": time.perf_counter() - wall_start},
         "warning_count": len(warnings),
     })
-    _write_atomic(os.path.join(out_dir, "summary.json"),
+    write_atomic(os.path.join(out_dir, "summary.json"),
                   lambda h: (json.dump(data, h, indent=2, default=_json_default), h.write("\n")))
     # every output is complete: the checkpoint would only resume a finished run
     from millsim.checkpoint import FILE_NAME

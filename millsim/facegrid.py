@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from millsim.geometry.spatial import _cell_range
 from millsim.jit import njit
 
 LARGE_FACE_CELLS = 4
@@ -112,20 +113,7 @@ class FaceGrid:
     def query_many(self, los, his, alive: np.ndarray, face_lo, face_hi, exclude) -> np.ndarray:
         """The live faces not in `exclude` whose closed boxes (face_lo, face_hi by id) meet at
         least one of the boxes [los[i], his[i]] ((k, 3) each), each once, ascending."""
-        self.query_count += 1
-        mark = self.query_count
-        self.stamp[np.asarray(exclude, dtype=np.int64)] = mark  # taken already: never listed
-        los = np.ascontiguousarray(los, dtype=np.float64)
-        his = np.ascontiguousarray(his, dtype=np.float64)
-        found = [level.query(los, his, alive, self.stamp, mark, True, face_lo, face_hi) for level in self.levels]
-        if self.large:
-            large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
-            large = large[self.stamp[large] != mark]
-            meets = np.zeros(len(large), dtype=np.bool_)
-            for lo, hi in zip(los, his):
-                meets |= np.all(face_lo[large] <= hi, axis=1) & np.all(face_hi[large] >= lo, axis=1)
-            found.append(large[meets])
-        out = np.concatenate(found)
+        out = self._query(los, his, alive, face_lo, face_hi, exclude)
         out.sort()
         return out
 
@@ -140,16 +128,29 @@ class FaceGrid:
         face_hi: (m, 3) by face id), exactly the faces whose closed boxes meet [lo, hi]."""
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
+        return self._query(lo[None, :], hi[None, :], alive, face_lo, face_hi, ())
+
+    def _query(self, los, his, alive, face_lo, face_hi, exclude) -> np.ndarray:
+        """The live faces not in `exclude` in the cells the boxes [los[i], his[i]] meet, and the
+        large faces, each once, unsorted; given the faces' boxes, only those that meet a box."""
         self.query_count += 1
+        mark = self.query_count
+        self.stamp[np.asarray(exclude, dtype=np.int64)] = mark  # taken already: never listed
         exact = face_lo is not None
         if not exact:
             face_lo = face_hi = np.zeros((0, 3))
-        found = [level.query(lo[None, :], hi[None, :], alive, self.stamp, self.query_count, exact, face_lo, face_hi)
-                 for level in self.levels]
+        los = np.ascontiguousarray(los, dtype=np.float64)
+        his = np.ascontiguousarray(his, dtype=np.float64)
+        found = [level.query(los, his, alive, self.stamp, mark, exact, face_lo, face_hi) for level in self.levels]
         if self.large:
             large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
+            large = large[self.stamp[large] != mark]
             if exact:
-                large = large[np.all(face_lo[large] <= hi, axis=1) & np.all(face_hi[large] >= lo, axis=1)]
+                large_lo, large_hi = face_lo[large], face_hi[large]
+                meets = np.zeros(len(large), dtype=np.bool_)
+                for lo, hi in zip(los, his):
+                    meets |= np.all(large_lo <= hi, axis=1) & np.all(large_hi >= lo, axis=1)
+                large = large[meets]
             found.append(large)
         return np.concatenate(found)
 
@@ -182,20 +183,15 @@ def _cells_and_length(lo, hi, origin, cell, dims, threshold):
     a = np.empty((k, 3), dtype=np.int64)
     b = np.empty((k, 3), dtype=np.int64)
     longer = np.zeros(k, dtype=np.bool_)
+    r = np.empty(6, dtype=np.int64)
     for i in range(k):
-        _cell_range(lo[i], hi[i], origin, cell, dims, a[i], b[i])
+        _cell_range(lo, hi, i, origin, cell, dims, r)  # the same floating-point steps as _Level.cells
         for d in range(3):
-            if b[i, d] - a[i, d] >= threshold:
+            a[i, d] = r[d]
+            b[i, d] = r[3 + d]
+            if r[3 + d] - r[d] >= threshold:
                 longer[i] = True
     return a, b, longer
-
-
-@njit
-def _cell_range(lo, hi, origin, cell, dims, a, b):
-    """_Level.cells for one box, into a and b (the same floating-point steps)."""
-    for k in range(3):
-        a[k] = min(max(np.floor((lo[k] - origin[k]) / cell), 0.0), dims[k] - 1)
-        b[k] = min(max(np.floor((hi[k] - origin[k]) / cell), 0.0), dims[k] - 1)
 
 
 @njit
@@ -208,15 +204,14 @@ def _walk(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact,
     # room for every face at once: growing an array inside the loop would make numba reload
     # (and reference count) it at every write; np.empty touches no memory it does not write
     out = np.empty(len(stamp), dtype=np.int64)
-    a = np.empty(3, dtype=np.int64)
-    b = np.empty(3, dtype=np.int64)
+    r = np.empty(6, dtype=np.int64)
     for q in range(los.shape[0]):
         lo = los[q]
         hi = his[q]
-        _cell_range(lo, hi, origin, cell, dims, a, b)
-        for i in range(a[0], b[0] + 1):
-            for j in range(a[1], b[1] + 1):
-                for k in range(a[2], b[2] + 1):
+        _cell_range(los, his, q, origin, cell, dims, r)
+        for i in range(r[0], r[3] + 1):
+            for j in range(r[1], r[4] + 1):
+                for k in range(r[2], r[5] + 1):
                     c = (i * dims[1] + j) * dims[2] + k
                     prev = -1
                     e = head[c]

@@ -28,12 +28,12 @@ def njit(*args, literal=False, **kwargs):
     return lambda function: _prepared(decorate(function), literal)
 
 
-def inner(function=None, *, literal=False):
+def inner(function=None, *, literal=False, **options):
     """`njit` for helpers that only other kernels call: numba then builds no wrapper that would
     let Python call them, about a third of their compile time."""
     if function is None:
-        return lambda f: inner(f, literal=literal)
-    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, literal=literal)
+        return lambda f: inner(f, literal=literal, **options)
+    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, literal=literal, **options)
 
 
 def leaf(function=None, *, literal=False):
@@ -42,9 +42,7 @@ def leaf(function=None, *, literal=False):
     otherwise costs an atomic increment and decrement of its reference count, which numba's
     pruning cannot remove once the helper is inlined into a loop: in the predicate-heavy loops
     (the exact checks, the crossings) that was ten times the arithmetic."""
-    if function is None:
-        return lambda f: leaf(f, literal=literal)
-    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False, literal=literal)
+    return inner(function, literal=literal, _nrt=False)
 
 
 def _prepared(dispatcher, literal):
@@ -76,8 +74,9 @@ def _locked_saves(dispatcher):
     first free data-file number and writing both back, with no lock: two processes saving two
     signatures of one function can lose one entry or, worse, write each other's code under one
     data-file number; and it writes the index before the data, so a reader can briefly find an
-    entry whose data file is another's, left from an older version of the source. millsim's warm-up (millsim.warmup) compiles in a second process on a cold
-    cache, so every save here holds an exclusive lock on the function's index.
+    entry whose data file is another's, left from an older version of the source. millsim's
+    warm-up (millsim.warmup) compiles in a second process on a cold cache, so every save here
+    holds an exclusive lock on the function's index and writes the data first.
     """
     cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
     if fcntl is not None and type(cache_file) is numba.core.caching.IndexDataCacheFile:

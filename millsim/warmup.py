@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from millsim.files import write_atomic
+
 PLAN_FILE = Path(__file__).with_name("compile_plan.json")
 CHILD_ENV = "MILLSIM_WARMUP_CHILD"
 SWITCH_ENV = "MILLSIM_WARMUP"
@@ -316,10 +318,26 @@ def record(names=tuple(WORKLOADS)) -> dict:
               f"{two[0]:.1f} s with the warm-up ({two[1]:.1f} s in the warm-up process)", file=sys.stderr)
     document = {"numba": numba.__version__,
                 "recorded_by": "python -m millsim.warmup --record", "plans": plans}
-    tmp = PLAN_FILE.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(document, indent=1) + "\n")
-    os.replace(tmp, PLAN_FILE)
+    write_atomic(str(PLAN_FILE), lambda f: f.write(plan_text(document)))
     return document
+
+
+def plan_text(document: dict) -> str:
+    """The plan file's text: JSON with one kernel a line, so that a re-recording diffs legibly."""
+    lines = ["{", f' "numba": {json.dumps(document["numba"])},',
+             f' "recorded_by": {json.dumps(document["recorded_by"])},', ' "plans": {']
+    names = list(document["plans"])
+    for n, name in enumerate(names):
+        plan = document["plans"][name]
+        lines.append(f'  {json.dumps(name)}: {{')
+        lines.append('   "kernels": [')
+        kernels = [json.dumps(k) for k in plan["kernels"]]
+        lines += [f"    {k}," for k in kernels[:-1]] + [f"    {k}" for k in kernels[-1:]]
+        lines.append('   ],')
+        lines.append(f'   "warmup_order": {json.dumps(plan["warmup_order"])},')
+        lines.append(f'   "estimate_seconds": {json.dumps(plan["estimate_seconds"])}')
+        lines.append('  }' + ("," if n + 1 < len(names) else ""))
+    return "\n".join(lines + [" }", "}"]) + "\n"
 
 
 def main(argv=None) -> int:
@@ -333,9 +351,12 @@ def main(argv=None) -> int:
             json.dump(entries, f)
         return 0
     if len(argv) == 1 and argv[0] in WORKLOADS:
-        log_path = os.environ.get("MILLSIM_WARMUP_LOG")
-        with open(log_path, "w") if log_path else open(os.devnull, "w") as log:
-            compile_warmup(argv[0], log)
+        log_path = os.environ.get("MILLSIM_WARMUP_LOG")  # for measuring the warm-up's timeline
+        if log_path:
+            with open(log_path, "w") as log:
+                compile_warmup(argv[0], log)
+        else:
+            compile_warmup(argv[0])
         return 0
     print("usage: python -m millsim.warmup (boolean | simulate | --record [names])", file=sys.stderr)
     return 2

@@ -24,7 +24,7 @@ from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import _signed_volumes, new_face_problems
 from millsim.geometry.mesh import Mesh
-from millsim.jit import leaf, njit
+from millsim.jit import inner, leaf, njit
 
 
 MILLING_GROWTH = -1
@@ -391,8 +391,15 @@ def _patch_boundary(faces, n):
     patch, ascending, and the vertices on them, ascending (`_open_half_edges` and its ends in
     numpy are the reference)."""
     start, slot = outgoing_half_edges(faces, n)
-    keys = np.empty(len(slot), dtype=np.int64)
     on = np.zeros(n, dtype=np.bool_)
+    return _open_keys(faces, n, start, slot, on), np.flatnonzero(on)
+
+
+@inner
+def _open_keys(faces, n, start, slot, on):
+    """The keys of the patch's directed edges without a twin, ascending, given its outgoing
+    half-edges (`outgoing_half_edges`); marks their ends in `on` ((n,) bool)."""
+    keys = np.empty(len(slot), dtype=np.int64)
     count = 0
     for u in range(n):
         first = count
@@ -416,7 +423,7 @@ def _patch_boundary(faces, n):
             count += 1
             on[u] = True
             on[v] = True
-    return keys[:count].copy(), np.flatnonzero(on)
+    return keys[:count].copy()
 
 
 def _open_half_edges(faces: np.ndarray, n: int) -> np.ndarray:
@@ -461,7 +468,7 @@ def _patch_edges(faces, n, boundary, n_patch):
             for i in range(start[u], j):  # the same directed edge earlier
                 if faces[slot[i] // 3, (slot[i] % 3 + 1) % 3] == v:
                     return 1
-    open_keys, _ = _patch_boundary(faces, n)
+    open_keys = _open_keys(faces, n, start, slot, np.zeros(n, dtype=np.bool_))
     if len(open_keys) != len(boundary):
         return 2
     for i in range(len(open_keys)):
@@ -474,13 +481,10 @@ def _patch_edges_reference(faces, n, boundary, n_patch):
     """_patch_edges in numpy."""
     start = faces.reshape(-1)
     end = np.roll(faces, -1, axis=1).reshape(-1)
-    key = start * np.int64(n) + end
-    if len(arrays.unique(key)) != len(key):
+    if len(arrays.unique(start * np.int64(n) + end)) != len(start):
         return 1
-    twin = end * np.int64(n) + start
-    open_now = np.sort(key[~arrays.member(twin, key)])
     old = (boundary // n_patch) * np.int64(n) + boundary % n_patch
-    return 0 if np.array_equal(open_now, np.sort(old)) else 2
+    return 0 if np.array_equal(_open_half_edges(faces, n), np.sort(old)) else 2
 
 
 def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:

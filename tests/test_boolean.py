@@ -10,7 +10,7 @@ from millsim.boolean.cleanup import zero_area_mask
 from millsim.errors import InputError
 from millsim.geometry.check import check
 from millsim.geometry.mesh import Mesh
-from booleans_oracle import oracle_volume
+from booleans_oracle import grid_hull, hull, integer_box, oracle_volume
 
 OPS = ("union", "intersection", "difference")
 
@@ -151,10 +151,6 @@ def test_flipped_face_is_rejected():
 
 # ------------------------------------------------------------------ random pairs
 
-def hull(points) -> Mesh:
-    return Mesh.from_trimesh(trimesh.convex.convex_hull(points))
-
-
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**31 - 1), st.sampled_from(OPS))
 def test_random_convex_polytopes(seed, op):
@@ -173,8 +169,8 @@ def test_random_convex_polytopes(seed, op):
 def test_random_grid_polytopes(seed, op):
     """Vertices on a coarse grid: exactly coplanar faces and coincident vertices."""
     rng = np.random.default_rng(seed)
-    a = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
-    b = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
+    a = grid_hull(rng, 4, 12)
+    b = grid_hull(rng, 4, 12)
     if abs(a.volume) < 1e-9 or abs(b.volume) < 1e-9:
         return
     r = getattr(mb, op)(a, b)
@@ -188,13 +184,8 @@ def test_random_grid_boxes(seed, op):
     """Boxes with integer corners against boxes and grid polytopes: faces coplanar, touching on
     whole faces, parts of faces, edges and corners (9,000 operations of this generator pass)."""
     rng = np.random.default_rng(seed)
-
-    def grid_box():
-        lo = rng.integers(0, 3, 3)
-        return box(lo.astype(float), (lo + rng.integers(1, 3, 3)).astype(float))
-
-    a = grid_box()
-    b = hull(rng.integers(0, 4, size=(10, 3)).astype(float)) if seed % 2 else grid_box()
+    a = integer_box(rng)
+    b = grid_hull(rng, 4, 10) if seed % 2 else integer_box(rng)
     if abs(b.volume) < 1e-9:
         return
     r = getattr(mb, op)(a, b)
@@ -207,8 +198,8 @@ def test_slit_through_a_face_is_split_into_two_lips():
     cuts a slit of zero width through the face, whose two lips end in one vertex at both ends.
     Each lip gets a midpoint copy of its own (cleanup._separate_paired_edges)."""
     rng = np.random.default_rng(3)
-    a = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
-    b = hull(rng.integers(0, 4, size=(12, 3)).astype(float))
+    a = grid_hull(rng, 4, 12)
+    b = grid_hull(rng, 4, 12)
     r = mb.difference(a, b)
     assert_valid(r)
     assert_volume(r, a, b, "difference")

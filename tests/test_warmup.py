@@ -172,3 +172,11 @@ def test_no_warmup_on_one_core(monkeypatch):
     started = []
     monkeypatch.setattr(warmup.subprocess, "Popen", lambda *a, **k: started.append(a) or "process")
     assert warmup.start("simulate") == "process" and started
+
+
+def test_plan_file_is_in_its_written_form():
+    """The plan file reads as JSON and is exactly what `--record` writes (one kernel a line)."""
+    text = warmup.PLAN_FILE.read_text()
+    document = json.loads(text)
+    assert warmup.plan_text(document) == text
+    assert json.loads(warmup.plan_text(document)) == document

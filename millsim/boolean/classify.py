@@ -13,7 +13,7 @@ import numpy as np
 
 from millsim import arrays
 
-from millsim.boolean.topology import vertex_components
+from millsim.boolean.topology import join_faces, vertex_components
 from millsim.geometry.check import _find
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import orient3d_sos
@@ -95,14 +95,7 @@ def _parts_kernel(faces, own_lo, n_own, hit, uncrossed, seed_gid, seed_label, gi
     for i in range(len(hit)):
         keep[hit[i]] = False
     parent = np.arange(n_own)
-    for f in range(m):
-        if not keep[f]:
-            continue
-        a = _find(parent, faces[f, 0] - own_lo)
-        for k in (1, 2):
-            b = _find(parent, faces[f, k] - own_lo)
-            if a != b:
-                parent[b] = a
+    join_faces(parent, faces, own_lo, keep)
     for e in range(uncrossed.shape[0]):
         a = _find(parent, uncrossed[e, 0] - own_lo)
         b = _find(parent, uncrossed[e, 1] - own_lo)

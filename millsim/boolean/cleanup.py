@@ -664,14 +664,20 @@ def _separate_paired_edges(V, G, H, around, partner, next_id):
             for k in range(3):
                 a, b = G[face, k], G[face, (k + 1) % 3]
                 if {int(a), int(b)} == {lo, hi}:
-                    p, q, r = t[k], t[(k + 1) % 3], t[(k + 2) % 3]
-                    rows.append(np.array([[p, m, r], [m, q, r]], dtype=np.int64))
+                    rows.append(np.array(_split_edge(t, k, m), dtype=np.int64))
                     break
             dropped.append(face)
     keep = np.ones(len(H), dtype=np.bool_)
     keep[dropped] = False
     rows[0] = H[keep]
     return np.concatenate(rows), points
+
+
+def _split_edge(t, k, m):
+    """Triangle t split at vertex m inside its edge t[k] -> t[k + 1]: the two triangles, same
+    orientation."""
+    p, q, r = t[k], t[(k + 1) % 3], t[(k + 2) % 3]
+    return [[p, m, r], [m, q, r]]
 
 
 def _copy_of(G, H, f, v):
@@ -725,8 +731,7 @@ def split_contacts(mesh: Mesh, pairs: np.ndarray, max_rounds: int = 8):
             rows, gone = [], [g, int(twin[0])]
             for h, (s, e) in ((g, (u, w)), (int(twin[0]), (w, u))):
                 k = next(k for k in range(3) if F[h, k] == s and F[h, (k + 1) % 3] == e)
-                x = F[h, (k + 2) % 3]
-                rows += [[s, m, x], [m, e, x]]
+                rows += _split_edge(F[h], k, m)
         alive[gone] = False
         first = len(F)
         F = np.concatenate([F, np.array(rows, dtype=np.int64)])

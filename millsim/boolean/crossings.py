@@ -386,7 +386,8 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     if np.any(out[:, 0] < 0):
         bad = pairs[np.flatnonzero(out[:, 0] < 0)[0]]
         raise BooleanError(f"inconsistent crossings for face pair A{bad[0]} / B{bad[1]}")
-    hit, flat, combined = _segment_end_keys(out, pairs, np.ascontiguousarray(fa), np.ascontiguousarray(fb), ea.n, eb.n)
+    fa, fb = np.ascontiguousarray(fa), np.ascontiguousarray(fb)
+    hit, flat, combined = _segment_end_keys(out, pairs, fa, fb, ea.n, eb.n)
     pairs_hit = pairs[hit]
     # the distinct keys in lexicographic order (as np.unique(axis=0) gives them, without its
     # structured-dtype sort) and each segment end's index among them; one int64 key sorts
@@ -396,8 +397,7 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     else:
         order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
     kind, edge, face, seg = _distinct_keys(flat, order)
-    point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, np.ascontiguousarray(fa), vb,
-                                                       np.ascontiguousarray(fb), ea.n, eb.n, centre,
+    point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, fa, vb, fb, ea.n, eb.n, centre,
                                                        np.float64(s))
     return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg,
                      d_eps, d_tau, t_err)

@@ -320,15 +320,12 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
                               np.int64(na), np.int8(keep_a), np.int8(keep_b), op == "difference")
     if not whole_pairs:
         return points, faces, origin
-    # the output row of each input face kept whole (-1: split or dropped); the whole faces
-    # come first on each side, in input order
-    kept_a = face_in_a == keep_a
+    # the output row of each input face kept whole (-1: split or dropped): the output's whole
+    # faces of each side, in input order
     row_a = np.full(len(fa), -1, dtype=np.int64)
-    row_a[kept_a] = np.arange(np.count_nonzero(kept_a))
-    n_kept_a = int(np.count_nonzero(kept_a)) + int(np.count_nonzero(np.asarray(piece_in_a, dtype=np.int8)[owner_a] == keep_a))
-    kept_b = face_in_b == keep_b
+    row_a[face_in_a == keep_a] = np.flatnonzero(origin == WHOLE_A)
     row_b = np.full(len(fb), -1, dtype=np.int64)
-    row_b[kept_b] = n_kept_a + np.arange(np.count_nonzero(kept_b))
+    row_b[face_in_b == keep_b] = np.flatnonzero(origin == WHOLE_B)
     rows = np.stack([row_a[pairs[:, 0]], row_b[pairs[:, 1]]], axis=1) if len(pairs) else np.zeros((0, 2), np.int64)
     return points, faces, origin, rows[(rows[:, 0] >= 0) & (rows[:, 1] >= 0)]
 

@@ -47,8 +47,8 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
         return Sequences(np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
     # by edge (a stable sort), then by parameter within each edge (`_edge_groups`): the order of
     # numpy's lexsort((t, edge)), `edge_groups_reference`
-    order, starts, bounds, unsettled = _edge_groups(mine[np.argsort(cr.edge[mine], kind="stable")], cr.edge,
-                                                    cr.t, cr.t_err)
+    order, bounds, unsettled = _edge_groups(mine[np.argsort(cr.edge[mine], kind="stable")], cr.edge,
+                                            cr.t, cr.t_err)
     edges = cr.edge[order]
     items = order.copy()
     for g in unsettled.tolist():
@@ -62,27 +62,24 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
                                        vertices[hi], tris, side == 1, centre, s)
         except ValueError as exc:
             raise BooleanError(f"cannot order crossings on edge {e}: {exc}") from exc
-    return Sequences(edges[starts].astype(np.int64), bounds, items)
+    return Sequences(edges[bounds[:-1]].astype(np.int64), bounds, items)
 
 
 @njit
 def _edge_groups(order, edge, t, t_err):
-    """The crossings `order` (sorted by edge, stably) sorted by parameter within each edge (an
-    insertion sort, stable), the groups' starts and bounds, and the groups whose float
-    parameters do not settle their order (consecutive error intervals apart, every error bound
-    finite; a group of one is settled)."""
+    """The crossings `order` (sorted by edge, stably) sorted in place by parameter within each
+    edge (an insertion sort, stable), the groups' bounds (group g is order[bounds[g]:bounds[g +
+    1]]), and the groups whose float parameters do not settle their order (consecutive error
+    intervals apart, every error bound finite; a group of one is settled)."""
     n = len(order)
-    order = order.copy()
-    starts = np.empty(n, dtype=np.int64)
+    bounds = np.empty(n + 1, dtype=np.int64)
     n_groups = 0
     for i in range(n):
         if i == 0 or edge[order[i]] != edge[order[i - 1]]:
-            starts[n_groups] = i
+            bounds[n_groups] = i
             n_groups += 1
-    bounds = np.empty(n_groups + 1, dtype=np.int64)
-    for g in range(n_groups):
-        bounds[g] = starts[g]
     bounds[n_groups] = n
+    bounds = bounds[:n_groups + 1]
     unsettled = np.empty(n_groups, dtype=np.int64)
     n_unsettled = 0
     for g in range(n_groups):
@@ -105,7 +102,7 @@ def _edge_groups(order, edge, t, t_err):
         if not ok:
             unsettled[n_unsettled] = g
             n_unsettled += 1
-    return order, starts[:n_groups].copy(), bounds, unsettled[:n_unsettled].copy()
+    return order, bounds, unsettled[:n_unsettled].copy()
 
 
 def edge_groups_reference(mine, edge, t, t_err):
@@ -121,7 +118,7 @@ def edge_groups_reference(mine, edge, t, t_err):
     last = bounds[1:] - 1
     ok[last] = finite[last]
     settled = np.logical_and.reduceat(ok, starts) | (np.diff(bounds) == 1)
-    return order, starts, bounds, np.flatnonzero(~settled)
+    return order, bounds, np.flatnonzero(~settled)
 
 
 def _projections(point_xyz, faces, hit, vbase):

@@ -7,7 +7,7 @@ whole mesh. The kernels are O(n) counting passes.
 import numpy as np
 
 from millsim.geometry.check import _find  # the one compiled union-find root finder
-from millsim.jit import njit
+from millsim.jit import leaf, njit
 
 
 class EdgeKeys:
@@ -109,14 +109,21 @@ def half_edge_status(faces, n_vertices):
 def vertex_components(faces, n_vertices, use_face):
     """Union-find of vertices joined by the faces with use_face[f]; returns root per vertex."""
     parent = np.arange(n_vertices)
-    for f in range(faces.shape[0]):
-        if not use_face[f]:
-            continue
-        a = _find(parent, faces[f, 0])
-        for k in (1, 2):
-            b = _find(parent, faces[f, k])
-            if a != b:
-                parent[b] = a
+    join_faces(parent, faces, 0, use_face)
     for v in range(n_vertices):
         parent[v] = _find(parent, v)
     return parent
+
+
+@leaf
+def join_faces(parent, faces, offset, use_face):
+    """Union-find `parent`: join the corners (vertex ids minus `offset`) of each face f with
+    use_face[f], the first corner's root becoming the others'."""
+    for f in range(faces.shape[0]):
+        if not use_face[f]:
+            continue
+        a = _find(parent, faces[f, 0] - offset)
+        for k in (1, 2):
+            b = _find(parent, faces[f, k] - offset)
+            if a != b:
+                parent[b] = a

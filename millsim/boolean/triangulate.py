@@ -46,13 +46,9 @@ class PerturbedPlane:
 
     def orient(self, i, j, k):
         """Sign of the perturbed orientation of vertices i, j, k (global ids)."""
-        clear = self.orient_limit(i, j, k)
+        a, b, c, u, w, clear, size = self._limit(i, j, k)
         if clear:
             return clear
-        a, b, c = self.index[i], self.index[j], self.index[k]
-        u = self.pos[b] - self.pos[a]
-        w = self.pos[c] - self.pos[a]
-        size = abs(u[0]) + abs(u[1]) + abs(w[0]) + abs(w[1])
         for D in (self.d_eps, self.d_tau):
             du = D[b] - D[a]
             dw = D[c] - D[a]
@@ -70,15 +66,19 @@ class PerturbedPlane:
     def orient_limit(self, i, j, k):
         """The sign of the orientation of vertices i, j, k in the limit: 0 when within the
         rounding ties (`orient` without the perturbation's terms)."""
+        return self._limit(i, j, k)[5]
+
+    def _limit(self, i, j, k):
+        """(rows a, b, c of i, j, k; u = b - a, w = c - a; the limit's sign, 0 within the
+        rounding ties; the size the tie is measured against)."""
         a, b, c = self.index[i], self.index[j], self.index[k]
         P = self.pos
         u = P[b] - P[a]
         w = P[c] - P[a]
         det = u[0] * w[1] - u[1] * w[0]
         size = abs(u[0]) + abs(u[1]) + abs(w[0]) + abs(w[1])
-        if abs(det) > TIE_SLACK * self.scale * size:
-            return 1 if det > 0 else -1
-        return 0
+        sign = (1 if det > 0 else -1) if abs(det) > TIE_SLACK * self.scale * size else 0
+        return a, b, c, u, w, sign, size
 
     def same(self, i, j):
         a, b = self.index[i], self.index[j]
@@ -648,7 +648,7 @@ def _finish_piece(P, DE, DT, scale, poly, left, row_id, taken, out, m, n_rows, X
                 more, left = _clip_one(P, DE, DT, scale, poly[:left], row_id, taken, out, m + count)
                 count += more
                 continue
-        _place_mean(P, DE, DT, row_id, X, steiner, poly[:left], r, vid, steiner[n_steiner])
+        # row r still holds the corners' mean placed above
         count += _write_fan(poly[:left], r, vid, row_id, taken, out, m + count)
         return count, rows_used + 1, n_steiner + 1
     return count, rows_used, n_steiner
