@@ -9,6 +9,7 @@ the faces near it, not on the size of the workpiece.
 """
 from __future__ import annotations
 
+import dataclasses
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from millsim.boolean.topology import outgoing_half_edges
 from millsim.cutter import GRID, snap_to_grid
 from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
-from millsim.geometry.check import _signed_volumes, new_face_problems
+from millsim.geometry.check import _signed_volumes, new_face_counts, new_face_problems
 from millsim.geometry.mesh import Mesh
 from millsim.jit import inner, leaf, njit
 
@@ -140,34 +141,9 @@ class Workpiece:
 
     def subtract(self, tool: Mesh) -> float:
         """Remove the closed convex solid `tool` from the workpiece; returns the volume removed."""
-        vb, fb = tool.vertices, tool.faces
-        blo, bhi = vb.min(axis=0), vb.max(axis=0)
-        # the patch reaches a margin beyond the tool's box, so that the cleanup of what the cut
-        # leaves near the box's edge has the neighbouring faces in view (its open boundary is frozen)
-        margin = PATCH_MARGIN * self.cell
-        ids = self.faces_near(blo - margin, bhi + margin)
-        # Shrink the tool (the general difference grows B): in milling the common coincidence is
-        # a sweep touching surfaces an earlier sweep cut (repeated passes, collinear pieces,
-        # shared wall planes, opposite normals), and a shrunk tool leaves those untouched.
-        s = MILLING_GROWTH
-        centre = perturbation_centre(vb)
-        if len(ids) == 0:
-            if self.n_faces and np.all(blo >= self.box_lo) and np.all(bhi <= self.box_hi) \
-                    and self.contains(vb[0], centre, s):
-                # the tool lies wholly inside material: it leaves a cavity
-                new = self.V.extend(vb)
-                self.refs.extend(np.zeros(len(vb), dtype=np.int64))
-                self._add_faces(new[fb[:, ::-1]])
-                removed = tool.volume
-                self.volume -= removed
-                return removed
-            return 0.0
-        patch = self.F.view[ids]
-        used, local = np.unique(patch, return_inverse=True)
-        fa = local.reshape(-1, 3).astype(np.int64)
-        va = self.V.view[used]
-        # the patch's open boundary, and its vertices: no edit of the cleanup may move them
-        boundary, frozen = _patch_boundary(fa, np.int64(len(va)))
+        patch = self._gather(tool)
+        if patch is None:
+            return self._subtract_unpatched(tool)
         failures = []
         result = None
         finned = None  # a valid patch that leaves a zero-thickness fin: taken only if nothing better
@@ -181,45 +157,21 @@ class Workpiece:
             # (a flank exactly on a stock face) leaves an infinitesimal skin there, a fin of two
             # nearly coincident faces back to back; the grown tool cuts it away. A finned result
             # is taken only when no sign and no nudge gives a clean one.
-            vt = vb if shift is None else _moved(vb, shift)
-            for growth in (s, -s):
+            for growth in (MILLING_GROWTH, -MILLING_GROWTH):
                 try:
-                    points, faces, origin = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
-                                                          b_inside_a=lambda p: self.contains(p, centre, growth))
-                    cleaned, source = cleanup_stage.cleanup_sources(Mesh(points, faces), frozen=frozen,
-                                                                    first_new_vertex=len(va) + len(vt))
+                    options = self._options(patch, shift, growth)
                 except BooleanError as exc:
                     failures.append((shift, growth, str(exc)))
                     continue
-                # new to the workpiece: all but the patch's faces kept whole; the sweep's faces
-                # kept whole are valid among themselves (`tool_faces`; a moved sweep is re-tested)
-                if source is not None:
-                    came = np.where(source < 0, MADE, origin[np.maximum(source, 0)])
-                    made, tool_faces = np.flatnonzero(came != WHOLE_A), (came == WHOLE_B) if shift is None else None
-                else:
-                    made, tool_faces = _new_faces(cleaned.faces, fa, len(cleaned.vertices)), None
-                options = [(cleaned, made, tool_faces, None)]
-                if self.simplify_tolerance > 0:
-                    simple = self._simplified(cleaned, made, frozen)
-                    if simple is not None:  # its faces are the cleaned ones that survived, then new ones
-                        kept = cleanup_stage.surviving_rows(cleaned.faces, simple.faces)
-                        is_made = np.zeros(len(cleaned.faces), dtype=np.bool_)
-                        is_made[made] = True
-                        # (the fans growth control made, the only faces that can reach past the patch)
-                        options.insert(0, (simple, np.flatnonzero((kept < 0) | is_made[np.maximum(kept, 0)]),
-                                           None if tool_faces is None else (kept >= 0) & tool_faces[np.maximum(kept, 0)],
-                                           np.flatnonzero(kept < 0)))
                 problem = None
-                for option, fresh, alike, fans in options:
-                    problem = _patch_problem(option, boundary, len(va), fresh, alike)
-                    if problem is None and fans is not None:
-                        problem = self._outside_problem(option, fans, ids, blo - margin, bhi + margin)
+                for option in options:
+                    problem, fins = self._verdict(patch, option, self._outside_faces(patch, option))
                     if problem is not None:
                         continue
-                    if _fin_count(option, fresh) == 0:
-                        result = (option, shift)
+                    if fins == 0:
+                        result = option
                     elif finned is None:
-                        finned = (option, shift)
+                        finned = option
                     break
                 if result is not None:
                     break
@@ -232,28 +184,165 @@ class Workpiece:
             raise BooleanError("; ".join(
                 f"with the tool {'shrunk' if g < 0 else 'grown'}{_attempt_text(d)}: {m}"
                 for d, g, m in failures[:2]) + f" (and {len(failures) - 2} more attempts)")
-        result, shift = result
-        if shift is not None:
+        if result.shift is not None:
             self.nudged += 1
-        points = result.vertices  # the cleanup may append vertex copies (pinches)
-        cleaned = result.faces
+        removed, _ = self._commit(patch, result.mesh)
+        self._compact_if_mostly_dead()
+        return removed
+
+    def _gather(self, tool: Mesh):
+        """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
+        vb = tool.vertices
+        blo, bhi = vb.min(axis=0), vb.max(axis=0)
+        # the patch reaches a margin beyond the tool's box, so that the cleanup of what the cut
+        # leaves near the box's edge has the neighbouring faces in view (its open boundary is frozen)
+        margin = PATCH_MARGIN * self.cell
+        lo, hi = blo - margin, bhi + margin
+        ids = self.faces_near(lo, hi)
+        if len(ids) == 0:
+            return None
+        faces = self.F.view[ids]
+        used, local = np.unique(faces, return_inverse=True)
+        fa = local.reshape(-1, 3).astype(np.int64)
+        # the patch's open boundary, and its vertices: no edit of the cleanup may move them
+        boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
+        return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, lo, hi,
+                      perturbation_centre(vb))
+
+    def _subtract_unpatched(self, tool: Mesh) -> float:
+        """A cut whose tool's box meets no face: in air, or wholly inside material."""
+        vb, fb = tool.vertices, tool.faces
+        blo, bhi = vb.min(axis=0), vb.max(axis=0)
+        if self.n_faces and np.all(blo >= self.box_lo) and np.all(bhi <= self.box_hi) \
+                and self.contains(vb[0], perturbation_centre(vb), MILLING_GROWTH):
+            # the tool lies wholly inside material: it leaves a cavity
+            new = self.V.extend(vb)
+            self.refs.extend(np.zeros(len(vb), dtype=np.int64))
+            self._add_faces(new[fb[:, ::-1]])
+            removed = tool.volume
+            self.volume -= removed
+            return removed
+        return 0.0
+
+    def _options(self, patch: "_Patch", shift, growth) -> list:
+        """The cut patches one attempt (a sweep `shift`, a perturbation sign `growth`) offers,
+        in the order they are tried (`_Option`): growth control's first, then the cleaned
+        result. Raises BooleanError when the attempt fails outright."""
+        va, fa = patch.va, patch.fa
+        vb, fb = patch.tool.vertices, patch.tool.faces
+        vt = vb if shift is None else _moved(vb, shift)
+        # Shrink the tool (the general difference grows B): in milling the common coincidence is
+        # a sweep touching surfaces an earlier sweep cut (repeated passes, collinear pieces,
+        # shared wall planes, opposite normals), and a shrunk tool leaves those untouched.
+        centre = patch.centre
+        points, faces, origin = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
+                                              b_inside_a=lambda p: self.contains(p, centre, growth))
+        cleaned, source = cleanup_stage.cleanup_sources(Mesh(points, faces), frozen=patch.frozen,
+                                                        first_new_vertex=len(va) + len(vt))
+        # new to the workpiece: all but the patch's faces kept whole; the sweep's faces kept
+        # whole are valid among themselves (`tool_faces`; a moved sweep is re-tested)
+        if source is not None:
+            came = np.where(source < 0, MADE, origin[np.maximum(source, 0)])
+            made, tool_faces = np.flatnonzero(came != WHOLE_A), (came == WHOLE_B) if shift is None else None
+        else:
+            made, tool_faces = _new_faces(cleaned.faces, fa, len(cleaned.vertices)), None
+        options = [_Option(cleaned, made, tool_faces, None, shift)]
+        if self.simplify_tolerance > 0:
+            simple = self._simplified(cleaned, made, patch.frozen)
+            if simple is not None:  # its faces are the cleaned ones that survived, then new ones
+                kept = cleanup_stage.surviving_rows(cleaned.faces, simple.faces)
+                is_made = np.zeros(len(cleaned.faces), dtype=np.bool_)
+                is_made[made] = True
+                # (the fans growth control made, the only faces that can reach past the patch)
+                options.insert(0, _Option(simple, np.flatnonzero((kept < 0) | is_made[np.maximum(kept, 0)]),
+                                          None if tool_faces is None else (kept >= 0) & tool_faces[np.maximum(kept, 0)],
+                                          np.flatnonzero(kept < 0), shift))
+        return options
+
+    @staticmethod
+    def _verdict(patch: "_Patch", option: "_Option", outside):
+        """(why `option` is not a valid replacement of the patch or None, its fin count). Reads
+        nothing of the workpiece: `outside` holds the faces outside the patch that growth
+        control's fans may meet (`_outside_faces`), so a second thread can run it while the
+        next cut starts (millsim/pipeline.py). One kernel decides (it holds no GIL); only a
+        failure is explained, by `_verdict_reference`."""
+        mesh = option.mesh
+        if len(mesh.faces) == 0:
+            return _verdict_reference(patch, option, outside)
+        ov, of, k = outside if outside is not None else (_NO_POINTS, _NO_FACES, 0)
+        alike = _NO_FLAGS if option.alike is None else np.ascontiguousarray(option.alike, dtype=np.bool_)
+        c = np.ascontiguousarray
+        status, fins = _verdict_kernel(c(mesh.vertices, dtype=np.float64), c(mesh.faces, dtype=np.int64), patch.boundary, np.int64(max(len(patch.va), 1)),
+                                       np.int64(len(patch.va)), np.ascontiguousarray(option.fresh, dtype=np.int64),
+                                       alike, ov, of, np.int64(k), FIN_COSINE)
+        if status != 0:
+            return _verdict_reference(patch, option, outside)
+        return None, int(fins)
+
+    def _commit(self, patch: "_Patch", mesh: Mesh):
+        """Replace the patch's faces by the cut patch `mesh`; returns (the volume removed, what
+        `_undo` needs to take the cut back)."""
+        points = mesh.vertices  # the cleanup may append vertex copies (pinches)
+        cleaned = mesh.faces
         # map back: patch vertices keep their ids, the others are appended
-        na = len(va)
+        na = len(patch.va)
         ref = arrays.unique(cleaned)
         fresh = ref[ref >= na]
         global_id = np.empty(len(points), dtype=np.int64)
-        global_id[:na] = used
+        global_id[:na] = patch.used
         if len(fresh):
             global_id[fresh] = self.V.extend(points[fresh])
             self.refs.extend(np.zeros(len(fresh), dtype=np.int64))
         new_faces = global_id[cleaned]
-        before = self._signed_volume(patch)
-        self._kill_faces(ids)
+        before = self._signed_volume(patch.faces)
+        volume = self.volume
+        self._kill_faces(patch.ids)
+        first = self.F.n
         self._add_faces(new_faces)
         removed = before - self._signed_volume(new_faces)
         self.volume -= removed
-        self._compact_if_mostly_dead()
-        return removed
+        return removed, (patch.ids, np.arange(first, self.F.n), volume)
+
+    def _undo(self, journal) -> None:
+        """Take back a cut `_commit` made (and nothing after it): its faces die, the patch's
+        faces live again. Rows stay (dead ones are dropped by the next compaction), so the
+        live faces keep their order and a cut made again sees the same patch."""
+        killed, made, volume = journal
+        self._kill_faces(made)
+        self.n_live_vertices += _count_references(self.refs.data, self.F.view[killed].reshape(-1), 1)
+        self.alive.view[killed] = True
+        self.n_faces += len(killed)
+        self._insert(killed)  # entries a query unlinked meanwhile come back (a duplicate is taken once)
+        self.volume = volume
+
+    def _outside_faces(self, patch: "_Patch", option: "_Option"):
+        """The faces outside the patch that growth control's fans (`option.fans`) may cross,
+        with the fans, as `_outside_problem`'s arguments (a copy: later cuts may change the
+        workpiece), or None when no fan reaches past the box the patch was gathered with.
+
+        A removal re-triangulates a fan within the tolerance, and a fan may reach beyond that
+        box (a big face), where faces not in the patch may lie within the tolerance of it."""
+        mesh, fresh = option.mesh, option.fans
+        if fresh is None or len(fresh) == 0:
+            return None
+        faces = mesh.faces
+        # a face inside [lo, hi] can only touch faces whose boxes meet [lo, hi]: patch faces
+        fresh, t_lo, t_hi = _escaping(mesh.vertices, faces, np.ascontiguousarray(fresh, dtype=np.int64),
+                                      np.asarray(patch.lo, dtype=np.float64), np.asarray(patch.hi, dtype=np.float64))
+        if len(fresh) == 0:
+            return None
+        # the faces outside the patch whose boxes meet an escaping fan's (one grid walk for all
+        # the fans: their common box would hold many faces none of them is near)
+        outside = self.grid.query_many(t_lo, t_hi, self.alive.data, self.lo.data, self.hi.data, patch.ids)
+        if len(outside) == 0:
+            return None
+        # the outside faces' corners are appended as vertices of their own: the exact test
+        # takes corners at one position as shared, so contact along the patch boundary is fine
+        extra = self.F.view[outside]
+        used, local = np.unique(extra, return_inverse=True)
+        V = np.concatenate([mesh.vertices, self.V.view[used]])
+        F = np.concatenate([faces[fresh], local.reshape(-1, 3).astype(np.int64) + len(mesh.vertices)])
+        return V, F, len(fresh)
 
     def _simplified(self, mesh: Mesh, fresh: np.ndarray, frozen: np.ndarray):
         """The cut patch with growth control applied to the vertices of the faces the cut made
@@ -266,37 +355,6 @@ class Workpiece:
         mask[frozen] = True
         simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
-
-    def _outside_problem(self, mesh: Mesh, fresh: np.ndarray, patch_ids: np.ndarray, lo, hi):
-        """Do the faces growth control made (`fresh`) cross a workpiece face outside the patch? A removal
-        re-triangulates a fan within the tolerance, and a fan may reach beyond the box [lo, hi]
-        the patch was gathered with (a big face), where faces not in the patch may lie within the
-        tolerance of it. Those faces are gathered by the new faces' box and checked exactly."""
-        faces = mesh.faces
-        if len(fresh) == 0:
-            return None
-        # a face inside [lo, hi] can only touch faces whose boxes meet [lo, hi]: patch faces
-        fresh, t_lo, t_hi = _escaping(mesh.vertices, faces, np.ascontiguousarray(fresh, dtype=np.int64),
-                                                  np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64))
-        if len(fresh) == 0:
-            return None
-        # the faces outside the patch whose boxes meet an escaping fan's (one grid walk for all
-        # the fans: their common box would hold many faces none of them is near)
-        outside = self.grid.query_many(t_lo, t_hi, self.alive.data, self.lo.data, self.hi.data, patch_ids)
-        if len(outside) == 0:
-            return None
-        # the outside faces' corners are appended as vertices of their own: the exact test
-        # takes corners at one position as shared, so contact along the patch boundary is fine.
-        # The new faces were tested against the patch and each other already: here only
-        # against the outside.
-        extra = self.F.view[outside]
-        used, local = np.unique(extra, return_inverse=True)
-        V = np.concatenate([mesh.vertices, self.V.view[used]])
-        F = np.concatenate([faces[fresh], local.reshape(-1, 3).astype(np.int64) + len(mesh.vertices)])
-        zero, bad = new_face_problems(V, F, np.arange(len(fresh)), others=np.arange(len(fresh), len(F)))
-        if len(bad) == 0:
-            return None
-        return f"growth control crosses {len(bad)} faces outside the patch"
 
     def _kill_faces(self, ids):
         self.n_live_vertices -= _count_references(self.refs.data, self.F.view[ids].reshape(-1), -1)
@@ -347,6 +405,82 @@ class Workpiece:
 
     def mesh(self) -> Mesh:
         return Mesh(self.V.view.copy(), self.F.view[self.alive.view].copy()).compact()
+
+
+@dataclasses.dataclass(frozen=True)
+class _Patch:
+    """The part of the workpiece a cut works on: the live faces `ids` whose boxes meet [lo, hi]
+    (the tool's box and a margin), as rows `faces` of workpiece vertex ids `used`, and locally
+    (`va` the vertices, `fa` the faces); `boundary` and `frozen` its open edges and their
+    vertices (`_patch_boundary`); `centre` the tool's perturbation centre."""
+
+    tool: Mesh
+    ids: np.ndarray
+    faces: np.ndarray
+    used: np.ndarray
+    va: np.ndarray
+    fa: np.ndarray
+    boundary: np.ndarray
+    frozen: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    centre: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class _Option:
+    """A cut patch on offer: `mesh` in the patch's local ids, `fresh` the faces new to the
+    workpiece, `alike` those valid among themselves (the sweep's faces kept whole) or None,
+    `fans` the faces growth control made or None, `shift` the sweep's move (NUDGES)."""
+
+    mesh: Mesh
+    fresh: np.ndarray
+    alike: np.ndarray | None
+    fans: np.ndarray | None
+    shift: object
+
+
+_NO_POINTS = np.zeros((0, 3))
+_NO_FACES = np.zeros((0, 3), dtype=np.int64)
+_NO_FLAGS = np.zeros(0, dtype=np.bool_)
+_NO_IDS = np.zeros(0, dtype=np.int64)
+
+
+def _verdict_reference(patch: _Patch, option: _Option, outside):
+    """`Workpiece._verdict` as the Python steps it fuses, with the reasons spelled out."""
+    problem = _patch_problem(option.mesh, patch.boundary, len(patch.va), option.fresh, option.alike)
+    if problem is None and outside is not None:
+        problem = _outside_problem(*outside)
+    if problem is not None:
+        return problem, 0
+    return None, _fin_count(option.mesh, option.fresh)
+
+
+@njit
+def _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, fin_cosine):
+    """`_verdict_reference` as one kernel on a non-empty cut patch (V, F): (0 when the patch
+    passes every check, else 1, its fin count)."""
+    n = max(n_local, np.int64(F.max()) + 1)
+    if _patch_edges(F, n, boundary, n_patch) != 0:
+        return 1, 0
+    zero, bad = new_face_counts(V, F, fresh, _NO_IDS, alike)
+    if zero != 0 or bad != 0:
+        return 1, 0
+    if k > 0:
+        zero, bad = new_face_counts(OV, OF, np.arange(k), np.arange(k, OF.shape[0]), _NO_FLAGS)
+        if bad != 0:
+            return 1, 0
+    return 0, _fins(V, F, fresh, fin_cosine) if len(fresh) else 0
+
+
+def _outside_problem(V, F, k):
+    """Do the first k faces of (V, F), growth control's fans, cross any of the others, the
+    workpiece's faces outside the patch (`Workpiece._outside_faces`)? The fans were tested
+    against the patch and each other already: here only against the outside."""
+    zero, bad = new_face_problems(V, F, np.arange(k), others=np.arange(k, len(F)))
+    if len(bad) == 0:
+        return None
+    return f"growth control crosses {len(bad)} faces outside the patch"
 
 
 def _moved(vertices: np.ndarray, how) -> np.ndarray:

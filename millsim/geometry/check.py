@@ -36,7 +36,7 @@ from numba import prange
 
 from millsim.errors import BooleanError, InputError
 from millsim.geometry.predicates import _orient3d_exact, _rows_equal, orient2d, orient3d_filter
-from millsim.geometry.spatial import _face_boxes, near_boxes, sweep_pairs, triangle_pairs
+from millsim.geometry.spatial import _face_boxes, near_boxes, sweep_pairs, sweep_pairs_sorting, triangle_pairs
 from millsim.jit import leaf, njit
 
 
@@ -235,6 +235,37 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
                             np.zeros(0, dtype=np.bool_) if alike is None else np.ascontiguousarray(alike, dtype=np.bool_))
     bad = pairs[_improper_flags(vertices, faces, axis, pairs).view(np.bool_)]
     return _count_zero(axis, fresh), bad
+
+
+@njit
+def new_face_counts(vertices, faces, fresh, others, alike):
+    """`new_face_problems` counted in one kernel, for a caller that must not hold the GIL
+    between steps (millsim/pipeline.py): (zero-area faces among fresh, improper pairs). others:
+    (j,) int64 face ids, or an empty array for every face; alike: (m,) bool or empty. Always the
+    serial test and no grid filter (for patch-sized meshes)."""
+    if len(fresh) == 0:
+        return 0, 0
+    axis, lo, hi = _axes_and_boxes(vertices, faces)
+    rows = others if len(others) > 0 else np.arange(faces.shape[0])
+    pairs = _pairs_of(sweep_pairs_sorting(_rows_of(lo, fresh), _rows_of(hi, fresh), _rows_of(lo, rows),
+                                          _rows_of(hi, rows)), fresh, rows)
+    if len(others) == 0:
+        pairs = _kept_pairs(pairs, fresh, np.int64(faces.shape[0]), alike)
+    bad = 0
+    for r in range(pairs.shape[0]):
+        if _improper(vertices, faces, axis, pairs[r, 0], pairs[r, 1]):
+            bad += 1
+    return _count_zero(axis, fresh), bad
+
+
+@njit
+def _rows_of(a, rows):
+    """a[rows] for a (m, 3) float64 array."""
+    out = np.empty((len(rows), 3))
+    for r in range(len(rows)):
+        for k in range(3):
+            out[r, k] = a[rows[r], k]
+    return out
 
 
 @njit

@@ -141,6 +141,49 @@ def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
                         np.argsort(lo_b[:, 0], kind="stable"))
 
 
+@njit
+def stable_order(keys):
+    """np.argsort(keys, kind="stable") for (n,) float64 keys without NaN, as a bottom-up merge
+    sort (numba's own argsort costs seconds of compile time). For kernels that sort boxes
+    themselves (`sweep_pairs_sorting`)."""
+    n = len(keys)
+    order = np.arange(n)
+    spare = np.empty(n, dtype=np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i, j, k = lo, mid, lo
+            while i < mid and j < hi:
+                if keys[order[j]] < keys[order[i]]:  # the left run first on ties: stable
+                    spare[k] = order[j]
+                    j += 1
+                else:
+                    spare[k] = order[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                spare[k] = order[i]
+                i += 1
+                k += 1
+            while j < hi:
+                spare[k] = order[j]
+                j += 1
+                k += 1
+        order, spare = spare, order
+        width *= 2
+    return order
+
+
+@njit
+def sweep_pairs_sorting(lo_a, hi_a, lo_b, hi_b):
+    """`sweep_pairs` for kernels: the same pairs in the same order, sorting inside."""
+    if lo_a.shape[0] == 0 or lo_b.shape[0] == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    return _sweep_pairs(lo_a, hi_a, lo_b, hi_b, stable_order(lo_a[:, 0].copy()), stable_order(lo_b[:, 0].copy()))
+
+
 #: Cells at most in the grid of `near_boxes` (a byte each).
 NEAR_CELLS = 1 << 22
 
