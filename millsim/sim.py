@@ -11,7 +11,6 @@ most 2**-21 mm.
 """
 from __future__ import annotations
 
-import contextlib
 import itertools
 import time
 from dataclasses import dataclass, field
@@ -24,7 +23,6 @@ from millsim.cutter import snap_to_grid
 from millsim.errors import BooleanError, LimitError, MillsimError
 from millsim.geometry.mesh import Mesh
 from millsim.limits import Limits
-from millsim.pipeline import CutPipeline, available as pipelined
 from millsim.sweep import prepare
 from millsim.tolerance import is_strict
 from millsim.toolpath import linearize, parse_program
@@ -81,35 +79,6 @@ class CutError(BooleanError):
         super().__init__(f"cut {cut} (line {line}): {message}")
         self.cut = cut
         self.line = line
-
-
-@dataclass
-class _Cut:
-    """A linear cut on its way to its record: `solid` None for a move in air (zero length, or
-    a sweep wholly outside the stock), `ms` the time spent on it so far."""
-
-    index: int
-    line: int
-    kind: str
-    p0: np.ndarray
-    p1: np.ndarray
-    tool: int
-    solid: Mesh | None = None
-    removed: float = 0.0
-    ms: float = 0.0
-
-
-@contextlib.contextmanager
-def _cut_errors(cut: _Cut):
-    """Engine failures during `cut` as CutError naming its index and line."""
-    try:
-        yield
-    except CutError:
-        raise
-    except MillsimError as exc:
-        raise CutError(str(exc), cut.index, cut.line) from exc
-    except Exception as exc:  # an internal bug: say where it happened
-        raise CutError(f"{type(exc).__name__}: {exc}", cut.index, cut.line) from exc
 
 
 class Simulation:
@@ -177,93 +146,44 @@ class Simulation:
         max_cuts = job.simulation.max_cuts
         strict = job.simulation.strict or is_strict()
         limits = Limits(job.simulation.max_triangles)
-
-        def record(cut: _Cut) -> None:
-            """The cut's record, with the workpiece as that cut left it."""
-            removed = cut.removed
+        for line, kind, p0, p1, tool in itertools.islice(self.linear_cuts(), summary.cuts, None):
+            if max_cuts is not None and summary.cuts >= max_cuts:
+                break
+            index = summary.cuts + 1
+            t0 = time.perf_counter()
+            removed = 0.0
+            if not np.array_equal(p0, p1):
+                solid = self.tool_plan(tool).sweep(p0, p1)
+                if solid is not None:
+                    try:
+                        removed = wp.subtract(solid)
+                    except MillsimError as exc:
+                        raise CutError(str(exc), index, line) from exc
+                    except Exception as exc:  # an internal bug: say where it happened
+                        raise CutError(f"{type(exc).__name__}: {exc}", index, line) from exc
+            ms = 1000.0 * (time.perf_counter() - t0)
             if removed == 0.0:
                 summary.air_moves += 1
-            elif cut.kind == "rapid" and removed > MATERIAL_VOLUME and removed > _noise_volume(cut.solid, wp):
-                summary.warnings.append((cut.line, f"rapid move removes {removed:.6g} mm^3 of material"))
+            elif kind == "rapid" and removed > MATERIAL_VOLUME and removed > _noise_volume(solid, wp):
+                summary.warnings.append((line, f"rapid move removes {removed:.6g} mm^3 of material"))
             if strict:
                 from millsim.geometry.check import check_or_raise
 
                 try:
-                    check_or_raise(wp.mesh(), f"workpiece after cut {cut.index}")
+                    check_or_raise(wp.mesh(), f"workpiece after cut {index}")
                 except MillsimError as exc:
-                    raise CutError(str(exc), cut.index, cut.line) from exc
-            summary.cuts = cut.index
+                    raise CutError(str(exc), index, line) from exc
+            summary.cuts = index
             summary.seconds = time.perf_counter() - start  # so that a checkpoint carries the time
             summary.removed += removed
             summary.triangles_peak = max(summary.triangles_peak, wp.n_faces)
-            result = CutRecord(cut.index, cut.line, cut.kind, tuple(float(x) for x in cut.p0),
-                               tuple(float(x) for x in cut.p1), cut.tool, wp.n_faces, wp.n_vertices,
-                               wp.volume, removed, cut.ms)
+            record = CutRecord(index, line, kind, tuple(float(x) for x in p0), tuple(float(x) for x in p1),
+                               tool, wp.n_faces, wp.n_vertices, wp.volume, removed, ms)
             if on_cut is not None:
-                on_cut(result)
+                on_cut(record)
             problem = limits.problem(wp)
             if problem is not None:
-                raise LimitError(problem, cut.index, cut.line)
-
-        # With two cores a cut's check runs while the next cut is computed (millsim/pipeline.py):
-        # a cut's record waits until its check has passed, and so do the moves in air after it.
-        pipeline = CutPipeline(wp) if (pipelined() and not strict) else None
-        pending = None   # the cut written back whose check runs
-        waiting = []     # moves in air after it
-        try:
-            for line, kind, p0, p1, tool in itertools.islice(self.linear_cuts(), summary.cuts, None):
-                if max_cuts is not None and summary.cuts + (pending is not None) + len(waiting) >= max_cuts:
-                    break
-                cut = _Cut(summary.cuts + (pending is not None) + len(waiting) + 1, line, kind, p0, p1, tool)
-                t0 = time.perf_counter()
-                if not np.array_equal(p0, p1):
-                    cut.solid = self.tool_plan(tool).sweep(p0, p1)
-                if cut.solid is None:
-                    cut.ms = 1000.0 * (time.perf_counter() - t0)
-                    if pending is None:
-                        record(cut)
-                    else:
-                        waiting.append(cut)
-                    continue
-                with _cut_errors(cut):
-                    if pipeline is None:
-                        cut.removed = wp.subtract(cut.solid)
-                        cut.ms = 1000.0 * (time.perf_counter() - t0)
-                        record(cut)
-                        continue
-                    prepared = pipeline.prepare(cut.solid)
-                cut.ms = 1000.0 * (time.perf_counter() - t0)
-                if pending is not None:
-                    t1 = time.perf_counter()
-                    with _cut_errors(pending):
-                        pending.removed = pipeline.settle()
-                    pending.ms += 1000.0 * (time.perf_counter() - t1)
-                    for done in [pending] + waiting:
-                        record(done)
-                    pending, waiting = None, []
-                t2 = time.perf_counter()
-                with _cut_errors(cut):
-                    removed = pipeline.launch(prepared)
-                cut.ms += 1000.0 * (time.perf_counter() - t2)
-                if removed is None:
-                    pending = cut
-                else:
-                    cut.removed = removed
-                    record(cut)
-            if pending is not None:
-                t1 = time.perf_counter()
-                with _cut_errors(pending):
-                    pending.removed = pipeline.settle()
-                pending.ms += 1000.0 * (time.perf_counter() - t1)
-                for done in [pending] + waiting:
-                    record(done)
-                pending, waiting = None, []
-            for done in waiting:
-                record(done)
-        finally:
-            if pipeline is not None:
-                pipeline.close()  # a run stopped with a cut pending: the workpiece is as its record says
-        self.takebacks = pipeline.takebacks if pipeline is not None else 0  # (cuts made twice)
+                raise LimitError(problem, index, line)
         if summary.cuts and summary.removed <= MATERIAL_VOLUME:
             summary.warnings.append((0, "the program never touches the stock"))
         summary.triangles_final = wp.n_faces

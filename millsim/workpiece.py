@@ -186,7 +186,7 @@ class Workpiece:
                 for d, g, m in failures[:2]) + f" (and {len(failures) - 2} more attempts)")
         if result.shift is not None:
             self.nudged += 1
-        removed, _ = self._commit(patch, result.mesh)
+        removed = self._commit(patch, result.mesh)
         self._compact_if_mostly_dead()
         return removed
 
@@ -263,25 +263,17 @@ class Workpiece:
     def _verdict(patch: "_Patch", option: "_Option", outside):
         """(why `option` is not a valid replacement of the patch or None, its fin count). Reads
         nothing of the workpiece: `outside` holds the faces outside the patch that growth
-        control's fans may meet (`_outside_faces`), so a second thread can run it while the
-        next cut starts (millsim/pipeline.py). One kernel decides (it holds no GIL); only a
-        failure is explained, by `_verdict_reference`."""
-        mesh = option.mesh
-        if len(mesh.faces) == 0:
+        control's fans may meet (`_outside_faces`). One kernel decides; only a failure is
+        explained, by `_verdict_reference`."""
+        if len(option.mesh.faces) == 0:
             return _verdict_reference(patch, option, outside)
-        ov, of, k = outside if outside is not None else (_NO_POINTS, _NO_FACES, 0)
-        alike = _NO_FLAGS if option.alike is None else np.ascontiguousarray(option.alike, dtype=np.bool_)
-        c = np.ascontiguousarray
-        status, fins = _verdict_kernel(c(mesh.vertices, dtype=np.float64), c(mesh.faces, dtype=np.int64), patch.boundary, np.int64(max(len(patch.va), 1)),
-                                       np.int64(len(patch.va)), np.ascontiguousarray(option.fresh, dtype=np.int64),
-                                       alike, ov, of, np.int64(k), FIN_COSINE)
-        if status != 0:
+        passed, fins = _verdict_counts(patch, option, outside)
+        if not passed:
             return _verdict_reference(patch, option, outside)
-        return None, int(fins)
+        return None, fins
 
-    def _commit(self, patch: "_Patch", mesh: Mesh):
-        """Replace the patch's faces by the cut patch `mesh`; returns (the volume removed, what
-        `_undo` needs to take the cut back)."""
+    def _commit(self, patch: "_Patch", mesh: Mesh) -> float:
+        """Replace the patch's faces by the cut patch `mesh`; returns the volume removed."""
         points = mesh.vertices  # the cleanup may append vertex copies (pinches)
         cleaned = mesh.faces
         # map back: patch vertices keep their ids, the others are appended
@@ -295,30 +287,15 @@ class Workpiece:
             self.refs.extend(np.zeros(len(fresh), dtype=np.int64))
         new_faces = global_id[cleaned]
         before = self._signed_volume(patch.faces)
-        volume = self.volume
         self._kill_faces(patch.ids)
-        first = self.F.n
         self._add_faces(new_faces)
         removed = before - self._signed_volume(new_faces)
         self.volume -= removed
-        return removed, (patch.ids, np.arange(first, self.F.n), volume)
-
-    def _undo(self, journal) -> None:
-        """Take back a cut `_commit` made (and nothing after it): its faces die, the patch's
-        faces live again. Rows stay (dead ones are dropped by the next compaction), so the
-        live faces keep their order and a cut made again sees the same patch."""
-        killed, made, volume = journal
-        self._kill_faces(made)
-        self.n_live_vertices += _count_references(self.refs.data, self.F.view[killed].reshape(-1), 1)
-        self.alive.view[killed] = True
-        self.n_faces += len(killed)
-        self._insert(killed)  # entries a query unlinked meanwhile come back (a duplicate is taken once)
-        self.volume = volume
+        return removed
 
     def _outside_faces(self, patch: "_Patch", option: "_Option"):
         """The faces outside the patch that growth control's fans (`option.fans`) may cross,
-        with the fans, as `_outside_problem`'s arguments (a copy: later cuts may change the
-        workpiece), or None when no fan reaches past the box the patch was gathered with.
+        with the fans, as `_outside_problem`'s arguments, or None when no fan reaches past the box the patch was gathered with.
 
         A removal re-triangulates a fan within the tolerance, and a fan may reach beyond that
         box (a big face), where faces not in the patch may lie within the tolerance of it."""
@@ -454,6 +431,19 @@ def _verdict_reference(patch: _Patch, option: _Option, outside):
     if problem is not None:
         return problem, 0
     return None, _fin_count(option.mesh, option.fresh)
+
+
+def _verdict_counts(patch: _Patch, option: _Option, outside):
+    """(whether the non-empty cut patch passes every check of `_verdict_reference`, its fin
+    count when it does), from `_verdict_kernel`."""
+    mesh = option.mesh
+    ov, of, k = outside if outside is not None else (_NO_POINTS, _NO_FACES, 0)
+    alike = _NO_FLAGS if option.alike is None else np.ascontiguousarray(option.alike, dtype=np.bool_)
+    c = np.ascontiguousarray
+    status, fins = _verdict_kernel(c(mesh.vertices, dtype=np.float64), c(mesh.faces, dtype=np.int64), patch.boundary,
+                                   np.int64(max(len(patch.va), 1)), np.int64(len(patch.va)),
+                                   c(option.fresh, dtype=np.int64), alike, ov, of, np.int64(k), FIN_COSINE)
+    return status == 0, int(fins)
 
 
 @njit

@@ -421,7 +421,7 @@ def test_tolerances_are_sane():
 def test_new_face_problems_are_checks_pairs_with_a_fresh_face():
     """new_face_problems (the fresh faces against all, or against `others`, alike pairs left out)
     finds exactly the improper pairs `check` finds among the pairs it is asked about."""
-    from millsim.geometry.check import new_face_problems
+    from millsim.geometry.check import new_face_counts, new_face_problems
 
     a = Mesh.from_trimesh(trimesh.creation.icosphere(2, 1.0))
     b = a.transformed(translation=(0.4, 0.3, 0.2))
@@ -445,3 +445,20 @@ def test_new_face_problems_are_checks_pairs_with_a_fresh_face():
             assert zero == 0
             got = [frozenset(map(int, p)) for p in bad]
             assert len(got) == len(set(got)) and set(got) == want
+            # the one-kernel count (the milling fast path) agrees
+            others_ = kwargs.get("others", np.zeros(0, dtype=np.int64))
+            alike_ = kwargs.get("alike", np.zeros(0, dtype=bool))
+            assert new_face_counts(m.vertices, m.faces, fresh, others_, alike_) == (0, len(want))
+
+
+def test_new_face_counts_count_zero_area_faces():
+    """new_face_counts counts the fresh zero-area faces as new_face_problems does."""
+    from millsim.geometry.check import new_face_counts, new_face_problems
+
+    m = Mesh.box([0, 0, 0], [1, 1, 1])
+    V = np.concatenate([m.vertices, [[0.25, 0.5, 0.5], [0.5, 0.5, 0.5], [0.75, 0.5, 0.5]]])
+    F = np.concatenate([m.faces, [[8, 9, 10]]])  # a collinear face inside the box
+    fresh = np.array([len(F) - 1, 0])
+    zero, bad = new_face_problems(V, F, fresh)
+    assert zero == 1
+    assert new_face_counts(V, F, fresh, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)) == (zero, len(bad))

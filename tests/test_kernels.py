@@ -403,3 +403,39 @@ def test_patch_edges_match_numpy():
     for faces, want in ((fa, 0), (repeated, 1), (dropped, 2), (grown, 2)):
         top = np.int64(max(int(faces.max()) + 1, int(n)))
         assert _patch_edges(faces, top, boundary, n) == _patch_edges_reference(faces, top, boundary, n) == want
+
+
+def test_verdict_kernel_matches_its_reference():
+    """workpiece._verdict_counts (one kernel) against _verdict_reference (the Python steps): on cut
+    patches of a real cut, on the same with a face repeated, with a boundary face dropped,
+    with a fresh face flipped into its neighbours, and with a flap folded back (a fin)."""
+    import dataclasses
+
+    from millsim.cutter import ball_end
+    from millsim.sweep import sweep
+    from millsim.workpiece import MILLING_GROWTH, Workpiece, _verdict_counts, _verdict_reference
+
+    wp = Workpiece(Mesh.box([0, 0, -5], [10, 10, 0]), cell_size=1.5, simplify_tolerance=1e-6)
+    tool = ball_end(3.0, 10.0, segments=12)
+    wp.subtract(sweep(tool, np.array([1.0, 5.0, -1.0]), np.array([6.0, 5.0, -1.0])))
+    patch = wp._gather(sweep(tool, np.array([4.0, 4.0, -1.5]), np.array([8.0, 6.0, -1.0])))
+    for option in wp._options(patch, None, MILLING_GROWTH):
+        mesh = option.mesh
+        variants = [option,
+                    dataclasses.replace(option, mesh=Mesh(mesh.vertices, np.concatenate([mesh.faces, mesh.faces[:1]]))),
+                    dataclasses.replace(option, mesh=Mesh(mesh.vertices, mesh.faces[1:]),
+                                        fresh=option.fresh[option.fresh > 0] - 1, alike=None,
+                                        fans=None if option.fans is None else option.fans[option.fans > 0] - 1)]
+        flipped = mesh.faces.copy()
+        f = int(option.fresh[0])
+        moved = mesh.vertices.copy()
+        moved[flipped[f, 0]] += (moved[flipped[f, 1]] - moved[flipped[f, 0]]) * 3.0  # folds over its neighbours
+        variants.append(dataclasses.replace(option, mesh=Mesh(moved, flipped)))
+        for broken, variant in enumerate(variants):
+            outside = wp._outside_faces(patch, variant)
+            passed, fins = _verdict_counts(patch, variant, outside)
+            problem, want_fins = _verdict_reference(patch, variant, outside)
+            assert passed == (problem is None)
+            if passed:
+                assert fins == want_fins
+            assert passed == (not broken)

@@ -83,6 +83,16 @@ def test_sweep_pairs_match_brute_force(kind):
     want = {(int(i), int(j)) for i, j in naive.box_pairs(lo_a[sub], hi_a[sub], lo_a, hi_a)}
     assert as_set(spatial.sweep_pairs(lo_a[sub], hi_a[sub], lo_a, hi_a)) == want
     assert len(spatial.sweep_pairs(lo_a[:0], hi_a[:0], lo_b, hi_b)) == 0
+    # the kernels' version sorts for itself: the same pairs in the same order
+    assert np.array_equal(spatial.sweep_pairs_sorting(lo_a, hi_a, lo_b, hi_b), spatial.sweep_pairs(lo_a, hi_a, lo_b, hi_b))
+    assert len(spatial.sweep_pairs_sorting(lo_a[:0], hi_a[:0], lo_b, hi_b)) == 0
+
+
+def test_stable_order_is_numpys_stable_argsort():
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 2, 7, 64, 1000):
+        for keys in (rng.uniform(size=n), rng.integers(0, 4, n).astype(np.float64), np.zeros(n)):
+            assert np.array_equal(spatial.stable_order(keys), np.argsort(keys, kind="stable"))
 
 
 @pytest.mark.parametrize("kind", KINDS)

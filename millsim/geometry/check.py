@@ -239,8 +239,8 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
 
 @njit
 def new_face_counts(vertices, faces, fresh, others, alike):
-    """`new_face_problems` counted in one kernel, for a caller that must not hold the GIL
-    between steps (millsim/pipeline.py): (zero-area faces among fresh, improper pairs). others:
+    """`new_face_problems` counted in one kernel, for callers that only need to know whether
+    the faces pass (the milling fast path): (zero-area faces among fresh, improper pairs). others:
     (j,) int64 face ids, or an empty array for every face; alike: (m,) bool or empty. Always the
     serial test and no grid filter (for patch-sized meshes)."""
     if len(fresh) == 0:
