@@ -48,14 +48,17 @@ class _Level:
         b = np.clip(np.floor((hi - self.origin) / self.cell), 0, last).astype(np.int64)
         return a, b
 
-    def insert(self, ids, a, b):
-        need = int((b - a + 1).prod(axis=1).sum())
+    def insert_level(self, ids, a, b, level, k, need):
+        """`insert` of the faces whose `level` is k, `need` entries in all (FaceGrid.insert)."""
+        self._room(need)
+        self.used, self.free = _insert_at_level(self.head, self.item, self.link, self.used, self.free, ids, a, b,
+                                                self.dims, level, np.int8(k))
+
+    def _room(self, need):
         if self.used + need > len(self.item):
             size = max(2 * len(self.item), self.used + need)
             self.item = np.concatenate([self.item[:self.used], np.empty(size - self.used, dtype=np.int64)])
             self.link = np.concatenate([self.link[:self.used], np.empty(size - self.used, dtype=np.int64)])
-        self.used, self.free = _insert(self.head, self.item, self.link, self.used, self.free,
-                                       np.ascontiguousarray(ids, dtype=np.int64), a, b, self.dims)
 
     def query(self, los, his, alive, stamp, mark, exact, face_lo, face_hi):
         """The live faces in the cells the boxes [los[i], his[i]] ((k, 3) each) meet (`_walk`)."""
@@ -96,19 +99,23 @@ class FaceGrid:
         """Add faces `ids` with boxes lo, hi ((k, 3) each)."""
         if len(ids) == 0:
             return
+        ids = np.ascontiguousarray(ids, dtype=np.int64)
         top = int(ids.max()) + 1
         if top > len(self.stamp):
             self.stamp = np.concatenate([self.stamp, np.zeros(max(top, 2 * len(self.stamp)) - len(self.stamp),
                                                                dtype=np.int64)])
-        for level in self.levels:
-            a, b, longer = _cells_and_length(lo, hi, level.origin, np.float64(level.cell), level.dims,
-                                             LARGE_FACE_CELLS)
-            if not longer.all():
-                level.insert(ids[~longer], a[~longer], b[~longer])
-            ids, lo, hi = ids[longer], lo[longer], hi[longer]
-            if len(ids) == 0:
-                return
-        self.large.update(ids.tolist())
+        fine, coarse = self.levels
+        # each face's level (0 fine, 1 coarse, 2 large) and cells there, and the entries each
+        # level needs: one pass (`_levels_and_cells`), then one insertion pass per level
+        level, a, b, need = _levels_and_cells(np.ascontiguousarray(lo, dtype=np.float64),
+                                              np.ascontiguousarray(hi, dtype=np.float64), fine.origin,
+                                              np.float64(fine.cell), fine.dims, np.float64(coarse.cell),
+                                              coarse.dims, LARGE_FACE_CELLS)
+        for k, grid_level in enumerate(self.levels):
+            if need[k]:
+                grid_level.insert_level(ids, a, b, level, k, int(need[k]))
+        if need[2]:
+            self.large.update(ids[level == 2].tolist())
 
     def query_many(self, los, his, alive: np.ndarray, face_lo, face_hi, exclude) -> np.ndarray:
         """The live faces not in `exclude` whose closed boxes (face_lo, face_hi by id) meet at
@@ -156,13 +163,48 @@ class FaceGrid:
 
 
 @njit
-def _insert(head, item, link, used, free, ids, a, b, dims):
+def _levels_and_cells(lo, hi, origin, cell, dims, coarse_cell, coarse_dims, threshold):
+    """Per box (k, 3) each: its level (0: fewer than `threshold` fine cells on every axis, 1: as
+    many coarse cells at most, 2: longer still, a large face) and its cell range there
+    (a, b: (k, 3), the same floating-point steps as _Level.cells); and the grid entries each
+    level needs, (3,) int64 (for level 2, the number of large faces)."""
+    k = lo.shape[0]
+    level = np.empty(k, dtype=np.int8)
+    a = np.empty((k, 3), dtype=np.int64)
+    b = np.empty((k, 3), dtype=np.int64)
+    need = np.zeros(3, dtype=np.int64)
+    r = np.empty(6, dtype=np.int64)
+    for i in range(k):
+        level[i] = 2
+        for grid_level in range(2):
+            if grid_level == 0:
+                _cell_range(lo, hi, i, origin, cell, dims, r)
+            else:
+                _cell_range(lo, hi, i, origin, coarse_cell, coarse_dims, r)
+            if r[3] - r[0] < threshold and r[4] - r[1] < threshold and r[5] - r[2] < threshold:
+                level[i] = grid_level
+                for d in range(3):
+                    a[i, d] = r[d]
+                    b[i, d] = r[3 + d]
+                need[grid_level] += (r[3] - r[0] + 1) * (r[4] - r[1] + 1) * (r[5] - r[2] + 1)
+                break
+        if level[i] == 2:
+            need[2] += 1
+    return level, a, b, need
+
+
+@njit
+def _insert_at_level(head, item, link, used, free, ids, a, b, dims, level, k):
+    """Link the faces `ids` whose `level` is k into the cells a..b of theirs (recycled entries
+    first); returns the new (used, free)."""
     for r in range(len(ids)):
+        if level[r] != k:
+            continue
         f = ids[r]
         for i in range(a[r, 0], b[r, 0] + 1):
             for j in range(a[r, 1], b[r, 1] + 1):
-                for k in range(a[r, 2], b[r, 2] + 1):
-                    c = (i * dims[1] + j) * dims[2] + k
+                for kk in range(a[r, 2], b[r, 2] + 1):
+                    c = (i * dims[1] + j) * dims[2] + kk
                     if free >= 0:
                         e = free
                         free = link[e]
@@ -173,25 +215,6 @@ def _insert(head, item, link, used, free, ids, a, b, dims):
                     link[e] = head[c]
                     head[c] = e
     return used, free
-
-
-@njit
-def _cells_and_length(lo, hi, origin, cell, dims, threshold):
-    """_Level.cells of every box (k, 3) each, and whether a box spans `threshold` cells or more
-    on some axis."""
-    k = lo.shape[0]
-    a = np.empty((k, 3), dtype=np.int64)
-    b = np.empty((k, 3), dtype=np.int64)
-    longer = np.zeros(k, dtype=np.bool_)
-    r = np.empty(6, dtype=np.int64)
-    for i in range(k):
-        _cell_range(lo, hi, i, origin, cell, dims, r)  # the same floating-point steps as _Level.cells
-        for d in range(3):
-            a[i, d] = r[d]
-            b[i, d] = r[3 + d]
-            if r[3 + d] - r[d] >= threshold:
-                longer[i] = True
-    return a, b, longer
 
 
 @njit

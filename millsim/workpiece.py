@@ -29,10 +29,12 @@ from millsim.jit import inner, leaf, njit
 
 
 MILLING_GROWTH = -1
-#: How far beyond the sweep's box the patch reaches, in grid cells (about the cutter's radius): the
+#: How far beyond the sweep's box the patch reaches, in grid cells (about the cutter's radius). The
 #: cleanup and growth control keep the patch's open boundary fixed and the faces they make are
-#: checked against the workpiece outside the patch, so a narrow margin only has to give them room.
-PATCH_MARGIN = 0.25
+#: checked against the workpiece outside the patch, so no margin is needed; one of a quarter
+#: cell gave them more room, for a third more faces in every cut's patch, and left bear.nc with
+#: 0.04 % fewer triangles at the end.
+PATCH_MARGIN = 0.0
 #: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
 #: rounded to a valid patch with either perturbation sign; None is the sweep as given.
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))

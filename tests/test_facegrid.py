@@ -65,16 +65,30 @@ def test_a_tiny_cell_over_a_large_stock_is_coarsened():
     assert len(grid.head) <= MAX_CELLS and grid.cell > 0.05
 
 
-def test_compiled_cell_ranges_are_the_numpy_ones():
-    """facegrid._cells_and_length (the kernels' cell ranges) against _Level.cells, boxes inside,
-    across and outside the grid, on cell boundaries too."""
-    from millsim.facegrid import LARGE_FACE_CELLS, _cells_and_length, _Level
+def test_compiled_levels_and_cell_ranges_are_the_numpy_ones():
+    """facegrid._levels_and_cells (each box's level and cells there, and the entries each level
+    needs) against _Level.cells, boxes inside, across and outside the grid, on cell boundaries
+    too, short ones, long ones and longer still."""
+    from millsim.facegrid import LARGE_FACE_CELLS, _levels_and_cells
 
     rng = np.random.default_rng(5)
-    level = _Level(np.array([-1.0, 0.0, 2.0]), np.array([10.0, 7.5, 3.0]), 0.5)
-    lo = np.concatenate([rng.uniform(-3, 12, (300, 3)), np.round(rng.uniform(-1, 9, (100, 3)) * 2) / 2])
-    hi = lo + rng.uniform(0, 4, lo.shape)
-    a, b, longer = _cells_and_length(lo, hi, level.origin, np.float64(level.cell), level.dims, LARGE_FACE_CELLS)
-    want_a, want_b = level.cells(lo, hi)
-    assert np.array_equal(a, want_a) and np.array_equal(b, want_b)
-    assert np.array_equal(longer, (want_b - want_a).max(axis=1) >= LARGE_FACE_CELLS)
+    grid = FaceGrid(np.array([-1.0, 0.0, 2.0]), np.array([40.0, 30.5, 13.0]), 0.5)
+    fine, coarse = grid.levels
+    lo = np.concatenate([rng.uniform(-3, 42, (300, 3)), np.round(rng.uniform(-1, 30, (100, 3)) * 2) / 2])
+    hi = lo + np.where(rng.random((len(lo), 1)) < 0.3, rng.uniform(0, 40, lo.shape), rng.uniform(0, 3, lo.shape))
+    level, a, b, need = _levels_and_cells(lo, hi, fine.origin, np.float64(fine.cell), fine.dims,
+                                          np.float64(coarse.cell), coarse.dims, LARGE_FACE_CELLS)
+    want_level = np.full(len(lo), 2)
+    want_need = np.zeros(3, dtype=np.int64)
+    for k, grid_level in reversed(list(enumerate(grid.levels))):
+        ca, cb = grid_level.cells(lo, hi)
+        short = (cb - ca).max(axis=1) < LARGE_FACE_CELLS
+        want_level[short] = k
+    for k, grid_level in enumerate(grid.levels):
+        ca, cb = grid_level.cells(lo, hi)
+        mine = want_level == k
+        assert np.array_equal(a[mine], ca[mine]) and np.array_equal(b[mine], cb[mine])
+        want_need[k] = (cb[mine] - ca[mine] + 1).prod(axis=1).sum()
+    want_need[2] = np.count_nonzero(want_level == 2)
+    assert np.array_equal(level, want_level) and np.array_equal(need, want_need)
+    assert set(level.tolist()) == {0, 1, 2}
