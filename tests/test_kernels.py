@@ -109,6 +109,37 @@ def test_pair_crossings_match_fraction_segment_tests():
         assert out[0, 0] == want
 
 
+def test_pair_crossings_sides_are_the_perturbed_orientations():
+    """_pair_crossings' vertex sides (its shared-minor filter, `_plane_sides`) are
+    orient3d_sos's signs: generic triangles, corners within rounding of the other's plane (the
+    filter cannot certify them) and corners exactly on it (the perturbation decides)."""
+    from millsim.geometry.predicates import orient3d_sos
+
+    for trial in range(300):
+        va = rng.normal(size=(3, 3))
+        vb = rng.normal(size=(3, 3))
+        if trial % 3:  # A's corners near or on B's plane
+            u, w = vb[1] - vb[0], vb[2] - vb[0]
+            n = np.cross(u, w)
+            st = rng.uniform(-1, 2, size=(3, 2))
+            va = vb[0] + st[:, :1] * u + st[:, 1:] * w
+            if trial % 3 == 1:
+                va = va + rng.choice([-1.0, 0.0, 1.0], size=(3, 1)) * 1e-15 * n
+        fa = np.array([[0, 1, 2]])
+        centre = vb.mean(axis=0) + rng.normal(size=3) * 0.1
+        for s in (1, -1):
+            out, side_a, side_b = _pair_crossings(va, fa, vb, fa, np.array([[0, 0]]), centre, s)
+            want_a = [orient3d_sos(vb[0], vb[1], vb[2], va[k], 3, centre, s) for k in range(3)]
+            assert side_a[0].tolist() == want_a
+            if len(set(want_a)) > 1:  # B's corners are tested only when A's straddle
+                want_b = [orient3d_sos(va[0], va[1], va[2], vb[k], 1, centre, s) for k in range(3)]
+                assert side_b[0].tolist() == want_b
+            for k in range(3):
+                exact = naive.orient3d(vb[0], vb[1], vb[2], va[k])
+                if exact != 0:
+                    assert side_a[0, k] == exact
+
+
 def test_point_in_solid_matches_plane_test_on_convex_mesh():
     """Ray parity against 'behind every face plane' (exact) on a convex polytope."""
     mesh = sphere(1)
