@@ -130,6 +130,13 @@ def _random_pairs(kind, n):
                 xy = rng.integers(-8, 9, (3, 2)) * 0.25
                 return np.column_stack([xy, xy[:, 0] + 2 * xy[:, 1]])
             p, q = _random_triangle(on_plane), _random_triangle(on_plane)
+        elif kind == "coplanar_shared_vertex":  # fans on a plane: axis-aligned or z = x + 2y
+            tilted = rng.random() < 0.5
+
+            def lift(xy):
+                return np.column_stack([xy, xy[:, 0] + 2 * xy[:, 1] if tilted else np.zeros(len(xy))])
+            p = _random_triangle(lambda: lift(rng.integers(-2, 3, (3, 2)).astype(float)))
+            q = _random_triangle(lambda: np.vstack([p[rng.integers(3)], lift(rng.integers(-2, 3, (2, 2)).astype(float))]))
         elif kind == "uniform":
             p = _random_triangle(lambda: rng.uniform(-1, 1, (3, 3)))
             q = _random_triangle(lambda: rng.uniform(-1, 1, (3, 3)))
@@ -139,7 +146,8 @@ def _random_pairs(kind, n):
     return pairs
 
 
-@pytest.mark.parametrize("kind", ["grid", "grid_shared_vertex", "grid_shared_edge", "coplanar_float", "uniform"])
+@pytest.mark.parametrize("kind", ["grid", "grid_shared_vertex", "grid_shared_edge", "coplanar_float",
+                                  "coplanar_shared_vertex", "uniform"])
 def test_pairs_match_fractions(kind):
     pairs = _random_pairs(kind, 250)
     expected = [naive.triangles_improper(p, q) for p, q in pairs]

@@ -728,6 +728,11 @@ def _improper(V, F, axis, f, g):
             return True
         if oe == 0 and _in_angle(V, axf, v, b, c, e):
             return True
+        if ob == 0 and oc == 0:
+            # coplanar: each face lies in its angle at v, and two such angles (each under a
+            # half turn) meet beyond v only if a side ray of one lies in the other, which the
+            # four tests above rule out
+            return False
         return (_segment_meets_triangle(V, b, c, ob, oc, q0, q1, q2, axg)
                 or _segment_meets_triangle(V, d, e, od, oe, p0, p1, p2, axf))
     # no common position: any contact
