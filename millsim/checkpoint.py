@@ -21,7 +21,8 @@ A checkpoint is one uncompressed `.npz` file (`FILE_NAME` in the output folder) 
 
 The spatial grid (with its set of large faces) is not stored: it is rebuilt from the live faces
 (`Workpiece._rebuild_grid`), which gives the same cells holding the same face ids (in another
-order within a cell, which no result depends on: queries are sorted).
+order within a cell, which no result depends on: queries are sorted). Nor are the scratch marks
+that gather a patch's vertices (all -1 between cuts), made again there.
 """
 from __future__ import annotations
 
@@ -50,7 +51,7 @@ FORMAT = 1
 _GROWN = ("V", "F", "alive", "lo", "hi", "refs")
 _FACE_ROWS = ("F", "lo", "hi")
 _VERTEX_ROWS = ("V", "refs")
-_REBUILT = ("grid",)
+_REBUILT = ("grid", "scratch")
 _SCALAR_TYPES = {"bool": bool, "int": int, "float": float}
 
 

@@ -25,6 +25,7 @@ from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import _signed_volumes, new_face_counts, new_face_problems
 from millsim.geometry.mesh import Mesh
+from millsim.geometry.spatial import stable_order
 from millsim.jit import inner, leaf, njit
 
 
@@ -104,9 +105,18 @@ class Workpiece:
 
     # ------------------------------------------------------------------ grid
     def _rebuild_grid(self):
-        """A fresh grid holding the live faces (construction, and a checkpoint's restore)."""
+        """A fresh grid holding the live faces (construction, and a checkpoint's restore), and
+        the scratch marks `_local_rows` uses (-1 for every vertex row)."""
         self.grid = FaceGrid(self.origin, self.box_hi, self.cell)
         self._insert(np.flatnonzero(self.alive.view))
+        self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
+
+    def _local(self, ids):
+        """(F[ids], their distinct vertices ascending, F[ids] as positions among those): what
+        np.unique(F[ids], return_inverse=True) gives, by marks instead of a sort of the rows."""
+        if len(self.scratch) < self.V.n:
+            self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
+        return _local_rows(self.F.data, np.ascontiguousarray(ids, dtype=np.int64), self.scratch)
 
     def _insert(self, ids):
         ids = np.asarray(ids, dtype=np.int64)
@@ -203,9 +213,7 @@ class Workpiece:
         ids = self.faces_near(lo, hi)
         if len(ids) == 0:
             return None
-        faces = self.F.view[ids]
-        used, local = np.unique(faces, return_inverse=True)
-        fa = local.reshape(-1, 3).astype(np.int64)
+        faces, used, fa = self._local(ids)
         # the patch's open boundary, and its vertices: no edit of the cleanup may move them
         boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
         return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, lo, hi,
@@ -317,10 +325,9 @@ class Workpiece:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
         # takes corners at one position as shared, so contact along the patch boundary is fine
-        extra = self.F.view[outside]
-        used, local = np.unique(extra, return_inverse=True)
+        _, used, local = self._local(outside)
         V = np.concatenate([mesh.vertices, self.V.view[used]])
-        F = np.concatenate([faces[fresh], local.reshape(-1, 3).astype(np.int64) + len(mesh.vertices)])
+        F = np.concatenate([faces[fresh], local + len(mesh.vertices)])
         return V, F, len(fresh)
 
     def _simplified(self, mesh: Mesh, fresh: np.ndarray, frozen: np.ndarray):
@@ -509,6 +516,39 @@ def _attempt_text(how) -> str:
     if how[0] == "shrink":
         return f" and shrunk by up to {how[1]} grid steps"
     return f" and moved by {how} grid steps"
+
+
+@njit
+def _local_rows(F, ids, marks):
+    """`Workpiece._local`'s kernel: (F[ids], the distinct vertices of those rows ascending, the
+    rows as positions among them). marks: (n,) int64 over the vertex rows, -1 everywhere on
+    entry and again on return; only the rows' vertices are touched, so the cost follows the
+    patch, not the workpiece."""
+    k = len(ids)
+    rows = np.empty((k, 3), dtype=np.int64)
+    found = np.empty(3 * k, dtype=np.int64)
+    n = 0
+    for r in range(k):
+        for c in range(3):
+            v = F[ids[r], c]
+            rows[r, c] = v
+            if marks[v] < 0:
+                marks[v] = 0
+                found[n] = v
+                n += 1
+    found = found[:n]
+    order = stable_order(found)
+    used = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        used[i] = found[order[i]]
+        marks[used[i]] = i
+    local = np.empty((k, 3), dtype=np.int64)
+    for r in range(k):
+        for c in range(3):
+            local[r, c] = marks[rows[r, c]]
+    for i in range(n):
+        marks[used[i]] = -1
+    return rows, used, local
 
 
 @njit

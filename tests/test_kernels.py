@@ -470,3 +470,19 @@ def test_verdict_kernel_matches_its_reference():
             if passed:
                 assert fins == want_fins
             assert passed == (not broken)
+
+
+def test_local_rows_are_numpys_unique_with_inverse():
+    """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
+    against np.unique(F[ids], return_inverse=True); the marks are left as they were."""
+    from millsim.workpiece import _local_rows
+
+    m = sphere(3)
+    marks = np.full(len(m.vertices) + 5, -1, dtype=np.int64)
+    for ids in (np.arange(0), np.array([7]), rng.choice(len(m.faces), 200, replace=False),
+                np.arange(len(m.faces))[::-3]):
+        rows, used, local = _local_rows(m.faces, ids.astype(np.int64), marks)
+        want_used, want_local = np.unique(m.faces[ids], return_inverse=True)
+        assert np.array_equal(rows, m.faces[ids])
+        assert np.array_equal(used, want_used) and np.array_equal(local, want_local.reshape(-1, 3))
+        assert np.all(marks == -1)
