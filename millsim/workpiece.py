@@ -288,8 +288,7 @@ class Workpiece:
         cleaned = mesh.faces
         # map back: patch vertices keep their ids, the others are appended
         na = len(patch.va)
-        ref = arrays.unique(cleaned)
-        fresh = ref[ref >= na]
+        fresh = _corners_from(np.ascontiguousarray(cleaned, dtype=np.int64), np.int64(len(points)), np.int64(na))
         global_id = np.empty(len(points), dtype=np.int64)
         global_id[:na] = patch.used
         if len(fresh):
@@ -336,7 +335,8 @@ class Workpiece:
         faces = mesh.faces
         if len(fresh) == 0:
             return None
-        candidates = arrays.unique(faces[fresh])
+        candidates = _corners_of(np.ascontiguousarray(faces, dtype=np.int64), np.ascontiguousarray(fresh, dtype=np.int64),
+                                 np.int64(len(mesh.vertices)))
         mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
         mask[frozen] = True
         simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
@@ -549,6 +549,26 @@ def _local_rows(F, ids, marks):
     for i in range(n):
         marks[used[i]] = -1
     return rows, used, local
+
+
+@njit
+def _corners_from(faces, n, first):
+    """The distinct corners of `faces` (ids below n) from `first` on, ascending: a mark per id."""
+    seen = np.zeros(n, dtype=np.bool_)
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            seen[faces[f, c]] = True
+    return np.flatnonzero(seen[first:]) + first
+
+
+@njit
+def _corners_of(faces, rows, n):
+    """The distinct corners of faces[rows] (ids below n), ascending: a mark per id."""
+    seen = np.zeros(n, dtype=np.bool_)
+    for r in range(len(rows)):
+        for c in range(3):
+            seen[faces[rows[r], c]] = True
+    return np.flatnonzero(seen)
 
 
 @njit

@@ -486,3 +486,15 @@ def test_local_rows_are_numpys_unique_with_inverse():
         assert np.array_equal(rows, m.faces[ids])
         assert np.array_equal(used, want_used) and np.array_equal(local, want_local.reshape(-1, 3))
         assert np.all(marks == -1)
+
+
+def test_corner_sets_are_numpys_unique():
+    from millsim.workpiece import _corners_from, _corners_of
+
+    m = sphere(2)
+    for rows in (np.arange(0), np.array([3]), rng.choice(len(m.faces), 50, replace=False)):
+        n = np.int64(len(m.vertices))
+        assert np.array_equal(_corners_of(m.faces, rows.astype(np.int64), n), np.unique(m.faces[rows]))
+        for first in (0, 40, len(m.vertices)):
+            want = np.unique(m.faces[rows])
+            assert np.array_equal(_corners_from(m.faces[rows], n, np.int64(first)), want[want >= first])
