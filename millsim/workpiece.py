@@ -36,6 +36,10 @@ MILLING_GROWTH = -1
 #: cell gave them more room, for a third more faces in every cut's patch, and left bear.nc with
 #: 0.04 % fewer triangles at the end.
 PATCH_MARGIN = 0.0
+#: How far beyond the patch's box the faces around it are gathered with it, in grid cells: the
+#: fans growth control makes past the box are checked against those, without another grid walk
+#: (a fan reaching farther still is checked against what the grid finds).
+CONTEXT_MARGIN = 0.25
 #: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
 #: rounded to a valid patch with either perturbation sign; None is the sweep as given.
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
@@ -206,18 +210,18 @@ class Workpiece:
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
         vb = tool.vertices
         blo, bhi = vb.min(axis=0), vb.max(axis=0)
-        # the patch reaches a margin beyond the tool's box, so that the cleanup of what the cut
-        # leaves near the box's edge has the neighbouring faces in view (its open boundary is frozen)
         margin = PATCH_MARGIN * self.cell
         lo, hi = blo - margin, bhi + margin
-        ids = self.faces_near(lo, hi)
+        reach = CONTEXT_MARGIN * self.cell
+        wide_lo, wide_hi = lo - reach, hi + reach
+        ids, context = _split_by_box(self.faces_near(wide_lo, wide_hi), self.lo.data, self.hi.data, lo, hi)
         if len(ids) == 0:
             return None
         faces, used, fa = self._local(ids)
         # the patch's open boundary, and its vertices: no edit of the cleanup may move them
         boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
         return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, lo, hi,
-                      perturbation_centre(vb))
+                      perturbation_centre(vb), context, wide_lo, wide_hi)
 
     def _subtract_unpatched(self, tool: Mesh) -> float:
         """A cut whose tool's box meets no face: in air, or wholly inside material."""
@@ -317,9 +321,13 @@ class Workpiece:
                                       np.asarray(patch.lo, dtype=np.float64), np.asarray(patch.hi, dtype=np.float64))
         if len(fresh) == 0:
             return None
-        # the faces outside the patch whose boxes meet an escaping fan's (one grid walk for all
-        # the fans: their common box would hold many faces none of them is near)
-        outside = self.grid.query_many(t_lo, t_hi, self.alive.data, self.lo.data, self.hi.data, patch.ids)
+        # the faces outside the patch whose boxes meet an escaping fan's: among those gathered
+        # around the patch when the fans stay in their box, else from one grid walk for all the
+        # fans (their common box would hold many faces none of them is near)
+        if np.all(t_lo >= patch.wide_lo) and np.all(t_hi <= patch.wide_hi):
+            outside = _meeting_any(patch.context, self.lo.data, self.hi.data, t_lo, t_hi)
+        else:
+            outside = self.grid.query_many(t_lo, t_hi, self.alive.data, self.lo.data, self.hi.data, patch.ids)
         if len(outside) == 0:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
@@ -398,7 +406,8 @@ class _Patch:
     """The part of the workpiece a cut works on: the live faces `ids` whose boxes meet [lo, hi]
     (the tool's box and a margin), as rows `faces` of workpiece vertex ids `used`, and locally
     (`va` the vertices, `fa` the faces); `boundary` and `frozen` its open edges and their
-    vertices (`_patch_boundary`); `centre` the tool's perturbation centre."""
+    vertices (`_patch_boundary`); `centre` the tool's perturbation centre; `context` the live
+    faces whose boxes meet the wider box [wide_lo, wide_hi] and not [lo, hi], ascending."""
 
     tool: Mesh
     ids: np.ndarray
@@ -411,6 +420,9 @@ class _Patch:
     lo: np.ndarray
     hi: np.ndarray
     centre: np.ndarray
+    context: np.ndarray
+    wide_lo: np.ndarray
+    wide_hi: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -569,6 +581,46 @@ def _corners_of(faces, rows, n):
         for c in range(3):
             seen[faces[rows[r], c]] = True
     return np.flatnonzero(seen)
+
+
+@njit
+def _split_by_box(ids, face_lo, face_hi, lo, hi):
+    """(the faces among `ids` whose closed boxes meet [lo, hi], the others), both in the order
+    of `ids`."""
+    inner = np.empty(len(ids), dtype=np.int64)
+    outer = np.empty(len(ids), dtype=np.int64)
+    n_in = 0
+    n_out = 0
+    for r in range(len(ids)):
+        f = ids[r]
+        meets = True
+        for k in range(3):
+            if face_lo[f, k] > hi[k] or face_hi[f, k] < lo[k]:
+                meets = False
+        if meets:
+            inner[n_in] = f
+            n_in += 1
+        else:
+            outer[n_out] = f
+            n_out += 1
+    return inner[:n_in], outer[:n_out]
+
+
+@njit
+def _meeting_any(ids, face_lo, face_hi, q_lo, q_hi):
+    """The faces among `ids` whose closed boxes meet at least one box [q_lo[i], q_hi[i]], in
+    the order of `ids`."""
+    out = np.empty(len(ids), dtype=np.int64)
+    n = 0
+    for r in range(len(ids)):
+        f = ids[r]
+        for q in range(q_lo.shape[0]):
+            if (face_lo[f, 0] <= q_hi[q, 0] and face_lo[f, 1] <= q_hi[q, 1] and face_lo[f, 2] <= q_hi[q, 2]
+                    and face_hi[f, 0] >= q_lo[q, 0] and face_hi[f, 1] >= q_lo[q, 1] and face_hi[f, 2] >= q_lo[q, 2]):
+                out[n] = f
+                n += 1
+                break
+    return out[:n]
 
 
 @njit

@@ -498,3 +498,24 @@ def test_corner_sets_are_numpys_unique():
         for first in (0, 40, len(m.vertices)):
             want = np.unique(m.faces[rows])
             assert np.array_equal(_corners_from(m.faces[rows], n, np.int64(first)), want[want >= first])
+
+
+def test_box_splits_match_numpy():
+    """workpiece._split_by_box and _meeting_any (the patch and the faces around it, the faces
+    near growth control's fans) against numpy box tests, touching boxes included."""
+    from millsim.workpiece import _meeting_any, _split_by_box
+
+    lo = np.round(rng.uniform(0, 10, (300, 3)) * 4) / 4
+    hi = lo + np.round(rng.uniform(0, 2, (300, 3)) * 4) / 4
+    ids = np.sort(rng.choice(300, 200, replace=False)).astype(np.int64)
+    q_lo, q_hi = np.array([2.0, 2.0, 2.0]), np.array([6.0, 5.0, 7.0])  # on the quarter grid: touching boxes
+    meets = np.all(lo[ids] <= q_hi, axis=1) & np.all(hi[ids] >= q_lo, axis=1)
+    inner, outer = _split_by_box(ids, lo, hi, q_lo, q_hi)
+    assert np.array_equal(inner, ids[meets]) and np.array_equal(outer, ids[~meets])
+    boxes_lo = np.round(rng.uniform(0, 10, (5, 3)) * 4) / 4
+    boxes_hi = boxes_lo + 1.0
+    want = np.zeros(len(ids), dtype=bool)
+    for a, b in zip(boxes_lo, boxes_hi):
+        want |= np.all(lo[ids] <= b, axis=1) & np.all(hi[ids] >= a, axis=1)
+    assert np.array_equal(_meeting_any(ids, lo, hi, boxes_lo, boxes_hi), ids[want])
+    assert want.any() and not want.all()
