@@ -250,7 +250,8 @@ class Workpiece:
         # shared wall planes, opposite normals), and a shrunk tool leaves those untouched.
         centre = patch.centre
         points, faces, origin = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
-                                              b_inside_a=lambda p: self.contains(p, centre, growth))
+                                              b_inside_a=lambda p: self.contains(p, centre, growth),
+                                              centre=centre if shift is None else None)
         cleaned, source = cleanup_stage.cleanup_sources(Mesh(points, faces), frozen=patch.frozen,
                                                         first_new_vertex=len(va) + len(vt))
         # new to the workpiece: all but the patch's faces kept whole; the sweep's faces kept
@@ -472,7 +473,8 @@ def _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, f
     """`_verdict_reference` as one kernel on a non-empty cut patch (V, F): (0 when the patch
     passes every check, else 1, its fin count)."""
     n = max(n_local, np.int64(F.max()) + 1)
-    if _patch_edges(F, n, boundary, n_patch) != 0:
+    start, slot = outgoing_half_edges(F, n)  # shared by the edge and the fin tests
+    if _patch_edges_of(F, n, boundary, n_patch, start, slot) != 0:
         return 1, 0
     zero, bad = new_face_counts(V, F, fresh, _NO_IDS, alike)
     if zero != 0 or bad != 0:
@@ -481,7 +483,7 @@ def _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, f
         zero, bad = new_face_counts(OV, OF, np.arange(k), np.arange(k, OF.shape[0]), _NO_FLAGS)
         if bad != 0:
             return 1, 0
-    return 0, _fins(V, F, fresh, fin_cosine) if len(fresh) else 0
+    return 0, _fins_of(V, F, fresh, fin_cosine, start, slot) if len(fresh) else 0
 
 
 def _outside_problem(V, F, k):
@@ -700,6 +702,12 @@ def _patch_edges(faces, n, boundary, n_patch):
     patch's `boundary` (keys u * n_patch + v, ascending) exactly; 1 when an edge repeats; 2 when
     the boundary changed. `_patch_edges_reference` is the numpy version."""
     start, slot = outgoing_half_edges(faces, n)
+    return _patch_edges_of(faces, n, boundary, n_patch, start, slot)
+
+
+@inner
+def _patch_edges_of(faces, n, boundary, n_patch, start, slot):
+    """_patch_edges given the patch's outgoing half-edges (`outgoing_half_edges(faces, n)`)."""
     for u in range(n):
         for j in range(start[u], start[u + 1]):
             v = faces[slot[j] // 3, (slot[j] % 3 + 1) % 3]
@@ -793,6 +801,12 @@ def _fins(V, F, fresh, fin_cosine):
     normal (cosine below -fin_cosine). Twins are found among the half-edges leaving the edge's
     end vertex."""
     start, slot = outgoing_half_edges(F, V.shape[0])
+    return _fins_of(V, F, fresh, fin_cosine, start, slot)
+
+
+@inner
+def _fins_of(V, F, fresh, fin_cosine, start, slot):
+    """_fins given the outgoing half-edges of F (over any vertex count above F's ids)."""
     p = np.empty(3)
     q = np.empty(3)
     count = 0

@@ -350,7 +350,7 @@ def test_assemble_matches_the_numpy_reference(op):
 def test_segment_keys_match_the_numpy_reference(shift):
     """crossings' segment-end keys and their distinct rows (_end_keys, one sort, _distinct_keys)
     against segment_keys_reference (numpy's lexsort); the lexsort path of the kernels too."""
-    from millsim.boolean.crossings import _distinct_keys, _segment_end_keys, segment_keys_reference
+    from millsim.boolean.crossings import _crossing_keys, _distinct_keys, _segment_end_keys, segment_keys_reference
     from millsim.boolean.engine import perturbation_centre
     from millsim.boolean.topology import EdgeKeys
 
@@ -367,6 +367,14 @@ def test_segment_keys_match_the_numpy_reference(shift):
     assert len(want[0]) > 50
     for g, l, w in zip(got, lex, want):
         assert np.array_equal(g, w) and np.array_equal(l, w)
+    # find_crossings' one kernel for the same steps, and its report of an inconsistent pair
+    bad, *fused = _crossing_keys(out, pairs, a.faces, b.faces, ea.n, eb.n)
+    assert bad == -1
+    for g, w in zip(fused, want):
+        assert np.array_equal(g, w)
+    broken = out.copy()
+    broken[7, 0] = -1
+    assert _crossing_keys(broken, pairs, a.faces, b.faces, ea.n, eb.n)[0] == 7
 
 
 def test_edge_groups_match_the_numpy_reference():

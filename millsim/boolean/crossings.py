@@ -12,6 +12,7 @@ import numpy as np
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion,
                                         orient3d_sos_rows)
+from millsim.geometry.spatial import stable_order
 from millsim.jit import leaf, njit
 
 
@@ -376,6 +377,27 @@ def _distinct_keys(flat, order):
     return kind, edge, face, inverse.reshape(-1, 2)
 
 
+@njit
+def _crossing_keys(out, pairs, fa, fb, na, nb):
+    """find_crossings' steps after `_pair_crossings`, in one kernel: (the first pair whose
+    crossings are inconsistent or -1, the crossing pairs' rows, and kind, edge, face, seg as
+    `_distinct_keys` gives them in the order of the combined keys). kind, edge, face and seg
+    are empty when the keys do not fit in one int64 (the caller sorts them lexicographically)."""
+    for r in range(out.shape[0]):
+        if out[r, 0] < 0:
+            return (r, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int8), np.zeros(0, dtype=np.int64),
+                    np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64))
+    hit, flat, fits, face_bits = _end_keys(out, pairs, fa, fb, na, nb)
+    if not fits:
+        return (-1, hit, np.zeros(0, dtype=np.int8), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                np.zeros((0, 2), dtype=np.int64))
+    combined = np.empty(flat.shape[0], dtype=np.int64)
+    for r in range(flat.shape[0]):
+        combined[r] = (flat[r, 0] << np.int64(62)) | (flat[r, 1] << np.int64(face_bits)) | flat[r, 2]
+    kind, edge, face, seg = _distinct_keys(flat, stable_order(combined))
+    return -1, hit, kind, edge, face, seg
+
+
 def segment_keys_reference(out, pairs, ea, eb):
     """The distinct crossings of the segments in numpy, the reference of _end_keys and
     _distinct_keys: (the crossing pairs' rows, kind, edge, face, seg)."""
@@ -404,20 +426,17 @@ def segment_keys_reference(out, pairs, ea, eb):
 def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     """Stage 3 for candidate pairs (k, 2) of (face of A, face of B)."""
     out, _, _ = _pair_crossings(va, fa, vb, fb, pairs, centre, s)
-    if np.any(out[:, 0] < 0):
-        bad = pairs[np.flatnonzero(out[:, 0] < 0)[0]]
-        raise BooleanError(f"inconsistent crossings for face pair A{bad[0]} / B{bad[1]}")
     fa, fb = np.ascontiguousarray(fa), np.ascontiguousarray(fb)
-    hit, flat, combined = _segment_end_keys(out, pairs, fa, fb, ea.n, eb.n)
-    pairs_hit = pairs[hit]
     # the distinct keys in lexicographic order (as np.unique(axis=0) gives them, without its
-    # structured-dtype sort) and each segment end's index among them; one int64 key sorts
-    # alike when (kind, edge, face) fit in it
-    if combined is not None and len(flat):
-        order = np.argsort(combined, kind="stable")
-    else:
-        order = np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0]))
-    kind, edge, face, seg = _distinct_keys(flat, order)
+    # structured-dtype sort) and each segment end's index among them: one kernel when
+    # (kind, edge, face) fit in one int64 key, which sorts alike
+    bad, hit, kind, edge, face, seg = _crossing_keys(out, pairs, fa, fb, ea.n, eb.n)
+    if bad >= 0:
+        raise BooleanError(f"inconsistent crossings for face pair A{pairs[bad, 0]} / B{pairs[bad, 1]}")
+    if len(kind) == 0 and len(hit):  # too many ids for one key
+        hit, flat, _ = _segment_end_keys(out, pairs, fa, fb, ea.n, eb.n)
+        kind, edge, face, seg = _distinct_keys(flat, np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0])))
+    pairs_hit = pairs[hit]
     point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, fa, vb, fb, ea.n, eb.n, centre,
                                                        np.float64(s))
     return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg,

@@ -264,7 +264,7 @@ def _corner_hashes(tris: np.ndarray) -> np.ndarray:
     return pair[:, 0] ^ pair[:, 1] ^ pair[:, 2]
 
 
-def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=False):
+def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=False, centre=None):
     """The stages 1-6 on arrays; returns (points (N, 3), faces (k, 3), origin (k,) int8) before
     compaction and cleanup: origin WHOLE_A or WHOLE_B for an input face kept whole, MADE for a
     face the operation made (a piece of an intersected face). Global vertex ids: A's, then B's,
@@ -278,9 +278,11 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
     the larger mesh whose box meets B's box is in the patch; then `b_inside_a(point)` must
     answer whether a point of B lies inside the larger mesh (used only when B has no crossing).
     growth (+1 / -1) overrides the operation's default perturbation of B (GROWTH).
+    centre : perturbation_centre(vb) when the caller has it already.
     """
     s = GROWTH[op] if growth is None else growth
-    centre = perturbation_centre(vb)
+    if centre is None:
+        centre = perturbation_centre(vb)
     na, nbv = len(va), len(vb)
     lo_a, hi_a = candidates.face_boxes(va, fa)
     lo_b, hi_b = candidates.face_boxes(vb, fb)
