@@ -750,29 +750,24 @@ def triangulate_pieces(piece_sets, points, motion):
     if n_total == 0:
         return [(np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)) for _ in piece_sets] + \
             [np.zeros((0, 3), dtype=np.float64)]
-    # the planes' rows, concatenated; each piece's polygon as rows
-    row_base = np.cumsum([0] + [len(x.row_gid) for x in piece_sets])
-    P = np.concatenate([x.P for x in piece_sets])
-    DE = np.concatenate([x.DE for x in piece_sets])
-    DT = np.concatenate([x.DT for x in piece_sets])
-    row_id = np.concatenate([x.row_gid for x in piece_sets])
-    rows = np.concatenate([x.rows + b for x, b in zip(piece_sets, row_base)])
-    sizes = np.concatenate([np.diff(x.start) for x in piece_sets])
-    starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    scales = np.concatenate([x.scale[x.face_of] for x in piece_sets])
+    if len(piece_sets) != 2:
+        raise ValueError("triangulate_pieces takes the pieces of both meshes")
+    # the planes' rows, concatenated, with a spare row per Steiner vertex the slow path may add
+    # (at most one per split and one fan per piece: a split per corner); each piece's polygon
+    # as rows
+    a, b = piece_sets
+    P, DE, DT, row_id, rows, starts, scales, n_rows, n_corners = _joined_pieces(
+        a.P, a.DE, a.DT, a.row_gid, a.rows, a.start, a.scale, a.face_of,
+        b.P, b.DE, b.DT, b.row_gid, b.rows, b.start, b.scale, b.face_of)
     # the registry starts with every piece's sides, with room for what the pieces add: a
     # diagonal per ear, three edges per split and a fan's, at most eight per corner
-    taken = side_registry(rows, starts, row_id, np.int64(8 * len(rows)))
+    taken = side_registry(rows, starts, row_id[:n_rows], np.int64(8 * len(rows)))
     # a piece of n corners has at most n - 2 ears; the slow path adds at most n splits of two
     # triangles and one fan of at most n, each split and the fan a Steiner vertex (a spare row)
-    out = np.empty((4 * int(sizes.sum()), 3), dtype=np.int64)
+    out = np.empty((4 * n_corners, 3), dtype=np.int64)
     owner = np.empty(len(out), dtype=np.int64)
-    n_spare = n_total + int(sizes.sum())
-    spare = np.zeros((n_spare, 2))
-    P, DE, DT = (np.concatenate([x, spare]) for x in (P, DE, DT))
-    row_id = np.concatenate([row_id, np.zeros(n_spare, dtype=np.int64)])
-    steiner = np.empty((n_spare, 3), dtype=np.float64)
-    m, n_steiner = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, np.int64(len(row_id) - n_spare),
+    steiner = np.empty((len(row_id) - n_rows, 3), dtype=np.float64)
+    m, n_steiner = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, np.int64(n_rows),
                                np.ascontiguousarray(points, dtype=np.float64), out, owner, steiner)
     tris = row_id[out[:m]]
     owners = owner[:m]
@@ -783,6 +778,46 @@ def triangulate_pieces(piece_sets, points, motion):
         result.append((tris[mine], owners[mine] - piece_base[k]))
     result.append(steiner[:n_steiner].copy())
     return result
+
+
+@njit
+def _joined_pieces(P0, DE0, DT0, gid0, rows0, start0, scale0, face_of0, P1, DE1, DT1, gid1, rows1, start1, scale1,
+                   face_of1):
+    """The two meshes' pieces as one set for `clip_pieces`: the plane rows (P, DE, DT (r, 2),
+    row_id (r,)) with zero spare rows after them, one per piece and per corner; the polygons'
+    rows renumbered, their starts and their faces' scales; the rows before the spares, and
+    the number of corners."""
+    k0, k1 = len(face_of0), len(face_of1)
+    r0, r1 = len(gid0), len(gid1)
+    corners = (start0[k0] - start0[0]) + (start1[k1] - start1[0])
+    total = r0 + r1 + k0 + k1 + corners
+    P = np.zeros((total, 2))
+    DE = np.zeros((total, 2))
+    DT = np.zeros((total, 2))
+    row_id = np.zeros(total, dtype=np.int64)
+    for i in range(r0):
+        row_id[i] = gid0[i]
+        for c in range(2):
+            P[i, c], DE[i, c], DT[i, c] = P0[i, c], DE0[i, c], DT0[i, c]
+    for i in range(r1):
+        row_id[r0 + i] = gid1[i]
+        for c in range(2):
+            P[r0 + i, c], DE[r0 + i, c], DT[r0 + i, c] = P1[i, c], DE1[i, c], DT1[i, c]
+    rows = np.empty(len(rows0) + len(rows1), dtype=np.int64)
+    for i in range(len(rows0)):
+        rows[i] = rows0[i]
+    for i in range(len(rows1)):
+        rows[len(rows0) + i] = rows1[i] + r0
+    starts = np.empty(k0 + k1 + 1, dtype=np.int64)
+    scales = np.empty(k0 + k1)
+    starts[0] = 0
+    for j in range(k0):
+        starts[j + 1] = starts[j] + (start0[j + 1] - start0[j])
+        scales[j] = scale0[face_of0[j]]
+    for j in range(k1):
+        starts[k0 + j + 1] = starts[k0 + j] + (start1[j + 1] - start1[j])
+        scales[k0 + j] = scale1[face_of1[j]]
+    return P, DE, DT, row_id, rows, starts, scales, r0 + r1, corners
 
 
 class _SteinerVertices:
