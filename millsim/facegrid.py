@@ -49,16 +49,13 @@ class _Level:
         return a, b
 
     def insert_level(self, ids, a, b, level, k, need):
-        """`insert` of the faces whose `level` is k, `need` entries in all (FaceGrid.insert)."""
-        self._room(need)
-        self.used, self.free = _insert_at_level(self.head, self.item, self.link, self.used, self.free, ids, a, b,
-                                                self.dims, level, np.int8(k))
-
-    def _room(self, need):
+        """Link the faces whose `level` is k into this level, `need` entries in all (FaceGrid.insert)."""
         if self.used + need > len(self.item):
             size = max(2 * len(self.item), self.used + need)
             self.item = np.concatenate([self.item[:self.used], np.empty(size - self.used, dtype=np.int64)])
             self.link = np.concatenate([self.link[:self.used], np.empty(size - self.used, dtype=np.int64)])
+        self.used, self.free = _insert_at_level(self.head, self.item, self.link, self.used, self.free, ids, a, b,
+                                                self.dims, level, np.int8(k))
 
     def query(self, los, his, alive, stamp, mark, exact, face_lo, face_hi):
         """The live faces in the cells the boxes [los[i], his[i]] ((k, 3) each) meet (`_walk`)."""

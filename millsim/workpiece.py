@@ -181,7 +181,7 @@ class Workpiece:
                     continue
                 problem = None
                 for option in options:
-                    problem, fins = self._verdict(patch, option, self._outside_faces(patch, option))
+                    problem, fins = _verdict(patch, option, self._outside_faces(patch, option))
                     if problem is not None:
                         continue
                     if fins == 0:
@@ -274,26 +274,14 @@ class Workpiece:
                                           np.flatnonzero(kept < 0), shift))
         return options
 
-    @staticmethod
-    def _verdict(patch: "_Patch", option: "_Option", outside):
-        """(why `option` is not a valid replacement of the patch or None, its fin count). Reads
-        nothing of the workpiece: `outside` holds the faces outside the patch that growth
-        control's fans may meet (`_outside_faces`). One kernel decides; only a failure is
-        explained, by `_verdict_reference`."""
-        if len(option.mesh.faces) == 0:
-            return _verdict_reference(patch, option, outside)
-        passed, fins = _verdict_counts(patch, option, outside)
-        if not passed:
-            return _verdict_reference(patch, option, outside)
-        return None, fins
-
     def _commit(self, patch: "_Patch", mesh: Mesh) -> float:
         """Replace the patch's faces by the cut patch `mesh`; returns the volume removed."""
         points = mesh.vertices  # the cleanup may append vertex copies (pinches)
         cleaned = mesh.faces
         # map back: patch vertices keep their ids, the others are appended
         na = len(patch.va)
-        fresh = _corners_from(np.ascontiguousarray(cleaned, dtype=np.int64), np.int64(len(points)), np.int64(na))
+        ref = _corners(np.ascontiguousarray(cleaned, dtype=np.int64), np.arange(len(cleaned)), np.int64(len(points)))
+        fresh = ref[ref >= na]
         global_id = np.empty(len(points), dtype=np.int64)
         global_id[:na] = patch.used
         if len(fresh):
@@ -344,8 +332,8 @@ class Workpiece:
         faces = mesh.faces
         if len(fresh) == 0:
             return None
-        candidates = _corners_of(np.ascontiguousarray(faces, dtype=np.int64), np.ascontiguousarray(fresh, dtype=np.int64),
-                                 np.int64(len(mesh.vertices)))
+        candidates = _corners(np.ascontiguousarray(faces, dtype=np.int64), np.ascontiguousarray(fresh, dtype=np.int64),
+                              np.int64(len(mesh.vertices)))
         mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
         mask[frozen] = True
         simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
@@ -445,8 +433,21 @@ _NO_FLAGS = np.zeros(0, dtype=np.bool_)
 _NO_IDS = np.zeros(0, dtype=np.int64)
 
 
+def _verdict(patch: _Patch, option: _Option, outside):
+    """(why `option` is not a valid replacement of the patch or None, its fin count); `outside`
+    holds the faces outside the patch that growth control's fans may meet
+    (`Workpiece._outside_faces`). One kernel decides; only a failure is explained, by
+    `_verdict_reference`."""
+    if len(option.mesh.faces) == 0:
+        return _verdict_reference(patch, option, outside)
+    passed, fins = _verdict_counts(patch, option, outside)
+    if not passed:
+        return _verdict_reference(patch, option, outside)
+    return None, fins
+
+
 def _verdict_reference(patch: _Patch, option: _Option, outside):
-    """`Workpiece._verdict` as the Python steps it fuses, with the reasons spelled out."""
+    """`_verdict` as the Python steps it fuses, with the reasons spelled out."""
     problem = _patch_problem(option.mesh, patch.boundary, len(patch.va), option.fresh, option.alike)
     if problem is None and outside is not None:
         problem = _outside_problem(*outside)
@@ -566,17 +567,7 @@ def _local_rows(F, ids, marks):
 
 
 @njit
-def _corners_from(faces, n, first):
-    """The distinct corners of `faces` (ids below n) from `first` on, ascending: a mark per id."""
-    seen = np.zeros(n, dtype=np.bool_)
-    for f in range(faces.shape[0]):
-        for c in range(3):
-            seen[faces[f, c]] = True
-    return np.flatnonzero(seen[first:]) + first
-
-
-@njit
-def _corners_of(faces, rows, n):
+def _corners(faces, rows, n):
     """The distinct corners of faces[rows] (ids below n), ascending: a mark per id."""
     seen = np.zeros(n, dtype=np.bool_)
     for r in range(len(rows)):

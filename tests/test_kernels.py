@@ -350,7 +350,7 @@ def test_assemble_matches_the_numpy_reference(op):
 def test_segment_keys_match_the_numpy_reference(shift):
     """crossings' segment-end keys and their distinct rows (_end_keys, one sort, _distinct_keys)
     against segment_keys_reference (numpy's lexsort); the lexsort path of the kernels too."""
-    from millsim.boolean.crossings import _crossing_keys, _distinct_keys, _segment_end_keys, segment_keys_reference
+    from millsim.boolean.crossings import _crossing_keys, _distinct_keys, _end_keys, segment_keys_reference
     from millsim.boolean.engine import perturbation_centre
     from millsim.boolean.topology import EdgeKeys
 
@@ -360,7 +360,9 @@ def test_segment_keys_match_the_numpy_reference(shift):
     pairs = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
     out, _, _ = _pair_crossings(a.vertices, a.faces, b.vertices, b.faces, pairs, perturbation_centre(b.vertices), 1)
     ea, eb = EdgeKeys(a.faces, len(a.vertices)), EdgeKeys(b.faces, len(b.vertices))
-    hit, flat, combined = _segment_end_keys(out, pairs, a.faces, b.faces, ea.n, eb.n)
+    hit, flat, fits, face_bits = _end_keys(out, pairs, a.faces, b.faces, ea.n, eb.n)
+    assert fits
+    combined = (flat[:, 0] << np.int64(62)) | (flat[:, 1] << np.int64(face_bits)) | flat[:, 2]
     got = (hit,) + _distinct_keys(flat, np.argsort(combined, kind="stable"))
     lex = (hit,) + _distinct_keys(flat, np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0])))
     want = segment_keys_reference(out, pairs, ea, eb)
@@ -497,15 +499,12 @@ def test_local_rows_are_numpys_unique_with_inverse():
 
 
 def test_corner_sets_are_numpys_unique():
-    from millsim.workpiece import _corners_from, _corners_of
+    from millsim.workpiece import _corners
 
     m = sphere(2)
     for rows in (np.arange(0), np.array([3]), rng.choice(len(m.faces), 50, replace=False)):
         n = np.int64(len(m.vertices))
-        assert np.array_equal(_corners_of(m.faces, rows.astype(np.int64), n), np.unique(m.faces[rows]))
-        for first in (0, 40, len(m.vertices)):
-            want = np.unique(m.faces[rows])
-            assert np.array_equal(_corners_from(m.faces[rows], n, np.int64(first)), want[want >= first])
+        assert np.array_equal(_corners(m.faces, rows.astype(np.int64), n), np.unique(m.faces[rows]))
 
 
 def test_box_splits_match_numpy():

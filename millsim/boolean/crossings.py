@@ -300,18 +300,11 @@ class Crossings:
     t_err: np.ndarray = None
 
 
-def _segment_end_keys(out, pairs, fa, fb, na, nb):
-    """The crossing keys (kind, edge key, face) of both ends of each face pair's segment, for
-    the pairs that cross (out[:, 0] == 2): (those pairs' rows, keys (2k, 3) int64, and one int64
-    key per row ordering them alike, or None when they do not fit in one)."""
-    hit, flat, fits, face_bits = _end_keys(out, pairs, fa, fb, na, nb)
-    if not fits:
-        return hit, flat, None
-    return hit, flat, (flat[:, 0] << np.int64(62)) | (flat[:, 1] << np.int64(face_bits)) | flat[:, 2]
-
-
 @njit
 def _end_keys(out, pairs, fa, fb, na, nb):
+    """The crossing keys (kind, edge key, face) of both ends of each face pair's segment, for
+    the pairs that cross (out[:, 0] == 2): (those pairs' rows, keys (2k, 3) int64, whether the
+    keys fit in one int64 as (kind << 62) | (edge << face_bits) | face, face_bits)."""
     n_hit = 0
     for r in range(out.shape[0]):
         if out[r, 0] == 2:
@@ -434,7 +427,7 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     if bad >= 0:
         raise BooleanError(f"inconsistent crossings for face pair A{pairs[bad, 0]} / B{pairs[bad, 1]}")
     if len(kind) == 0 and len(hit):  # too many ids for one key
-        hit, flat, _ = _segment_end_keys(out, pairs, fa, fb, ea.n, eb.n)
+        hit, flat, _, _ = _end_keys(out, pairs, fa, fb, ea.n, eb.n)
         kind, edge, face, seg = _distinct_keys(flat, np.lexsort((flat[:, 2], flat[:, 1], flat[:, 0])))
     pairs_hit = pairs[hit]
     point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, fa, vb, fb, ea.n, eb.n, centre,

@@ -143,9 +143,9 @@ def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
 
 @njit
 def stable_order(keys):
-    """np.argsort(keys, kind="stable") for (n,) float64 keys without NaN, as a bottom-up merge
-    sort (numba's own argsort costs seconds of compile time). For kernels that sort boxes
-    themselves (`sweep_pairs_sorting`)."""
+    """np.argsort(keys, kind="stable") for (n,) int64 or float64 keys without NaN, as a bottom-up
+    merge sort (numba's own argsort costs seconds of compile time), for kernels that sort
+    (`sweep_pairs_sorting`, the crossings' keys, a patch's vertices)."""
     n = len(keys)
     order = np.arange(n)
     spare = np.empty(n, dtype=np.int64)
