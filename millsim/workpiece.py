@@ -475,7 +475,8 @@ def _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, f
     passes every check, else 1, its fin count)."""
     n = max(n_local, np.int64(F.max()) + 1)
     start, slot = outgoing_half_edges(F, n)  # shared by the edge and the fin tests
-    if _patch_edges_of(F, n, boundary, n_patch, start, slot) != 0:
+    ends = _half_edge_ends(F, slot)
+    if _patch_edges_of(F, n, boundary, n_patch, start, ends) != 0:
         return 1, 0
     zero, bad = new_face_counts(V, F, fresh, _NO_IDS, alike)
     if zero != 0 or bad != 0:
@@ -484,7 +485,7 @@ def _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, f
         zero, bad = new_face_counts(OV, OF, np.arange(k), np.arange(k, OF.shape[0]), _NO_FLAGS)
         if bad != 0:
             return 1, 0
-    return 0, _fins_of(V, F, fresh, fin_cosine, start, slot) if len(fresh) else 0
+    return 0, _fins_of(V, F, fresh, fin_cosine, start, slot, ends) if len(fresh) else 0
 
 
 def _outside_problem(V, F, k):
@@ -623,24 +624,35 @@ def _patch_boundary(faces, n):
     numpy are the reference)."""
     start, slot = outgoing_half_edges(faces, n)
     on = np.zeros(n, dtype=np.bool_)
-    return _open_keys(faces, n, start, slot, on), np.flatnonzero(on)
+    return _open_keys(n, start, _half_edge_ends(faces, slot), on), np.flatnonzero(on)
 
 
 @inner
-def _open_keys(faces, n, start, slot, on):
+def _half_edge_ends(faces, slot):
+    """The end vertex of each half-edge in the order of `slot` (`outgoing_half_edges`): the
+    loops over a vertex's half-edges then compare vertex ids, with no division."""
+    ends = np.empty(len(slot), dtype=np.int64)
+    for j in range(len(slot)):
+        f = slot[j] // 3
+        k = slot[j] - 3 * f
+        ends[j] = faces[f, 0 if k == 2 else k + 1]
+    return ends
+
+
+@inner
+def _open_keys(n, start, ends, on):
     """The keys of the patch's directed edges without a twin, ascending, given its outgoing
-    half-edges (`outgoing_half_edges`); marks their ends in `on` ((n,) bool)."""
-    keys = np.empty(len(slot), dtype=np.int64)
+    half-edges (`outgoing_half_edges`) and their ends (`_half_edge_ends`); marks their ends in
+    `on` ((n,) bool)."""
+    keys = np.empty(len(ends), dtype=np.int64)
     count = 0
     for u in range(n):
         first = count
         for j in range(start[u], start[u + 1]):
-            f, k = slot[j] // 3, slot[j] % 3
-            v = faces[f, (k + 1) % 3]
+            v = ends[j]
             twin = False
             for i in range(start[v], start[v + 1]):
-                g, kk = slot[i] // 3, slot[i] % 3
-                if faces[g, (kk + 1) % 3] == u:
+                if ends[i] == u:
                     twin = True
                     break
             if twin:
@@ -693,19 +705,20 @@ def _patch_edges(faces, n, boundary, n_patch):
     patch's `boundary` (keys u * n_patch + v, ascending) exactly; 1 when an edge repeats; 2 when
     the boundary changed. `_patch_edges_reference` is the numpy version."""
     start, slot = outgoing_half_edges(faces, n)
-    return _patch_edges_of(faces, n, boundary, n_patch, start, slot)
+    return _patch_edges_of(faces, n, boundary, n_patch, start, _half_edge_ends(faces, slot))
 
 
 @inner
-def _patch_edges_of(faces, n, boundary, n_patch, start, slot):
-    """_patch_edges given the patch's outgoing half-edges (`outgoing_half_edges(faces, n)`)."""
+def _patch_edges_of(faces, n, boundary, n_patch, start, ends):
+    """_patch_edges given the patch's outgoing half-edges (`outgoing_half_edges(faces, n)`)
+    and their ends (`_half_edge_ends`)."""
+    last = np.full(n, -1, dtype=np.int64)  # the last vertex with a half-edge to each vertex
     for u in range(n):
         for j in range(start[u], start[u + 1]):
-            v = faces[slot[j] // 3, (slot[j] % 3 + 1) % 3]
-            for i in range(start[u], j):  # the same directed edge earlier
-                if faces[slot[i] // 3, (slot[i] % 3 + 1) % 3] == v:
-                    return 1
-    open_keys = _open_keys(faces, n, start, slot, np.zeros(n, dtype=np.bool_))
+            if last[ends[j]] == u:  # the same directed edge again
+                return 1
+            last[ends[j]] = u
+    open_keys = _open_keys(n, start, ends, np.zeros(n, dtype=np.bool_))
     if len(open_keys) != len(boundary):
         return 2
     for i in range(len(open_keys)):
@@ -792,12 +805,13 @@ def _fins(V, F, fresh, fin_cosine):
     normal (cosine below -fin_cosine). Twins are found among the half-edges leaving the edge's
     end vertex."""
     start, slot = outgoing_half_edges(F, V.shape[0])
-    return _fins_of(V, F, fresh, fin_cosine, start, slot)
+    return _fins_of(V, F, fresh, fin_cosine, start, slot, _half_edge_ends(F, slot))
 
 
 @inner
-def _fins_of(V, F, fresh, fin_cosine, start, slot):
-    """_fins given the outgoing half-edges of F (over any vertex count above F's ids)."""
+def _fins_of(V, F, fresh, fin_cosine, start, slot, ends):
+    """_fins given the outgoing half-edges of F (over any vertex count above F's ids) and their
+    ends (`_half_edge_ends`)."""
     p = np.empty(3)
     q = np.empty(3)
     count = 0
@@ -808,9 +822,8 @@ def _fins_of(V, F, fresh, fin_cosine, start, slot):
             u = F[f, k]
             v = F[f, (k + 1) % 3]
             for j in range(start[v], start[v + 1]):
-                g, kk = slot[j] // 3, slot[j] % 3
-                if F[g, (kk + 1) % 3] == u:
-                    _unit_normal(V, F, g, q)
+                if ends[j] == u:
+                    _unit_normal(V, F, slot[j] // 3, q)
                     if p[0] * q[0] + p[1] * q[1] + p[2] * q[2] < -fin_cosine:
                         count += 1
                     break

@@ -140,6 +140,37 @@ def test_pair_crossings_sides_are_the_perturbed_orientations():
                     assert side_a[0, k] == exact
 
 
+def test_face_plane_sides_are_exact_orientations():
+    """The checker's point-against-face test (`_side`, from the minors `_face_planes` keeps per
+    face) is the exact orientation: generic points, points within rounding of the plane (the
+    filter cannot certify them), points exactly on it and on axis-aligned planes."""
+    from numba import njit
+
+    from millsim.geometry.check import _face_planes, _side
+
+    @njit
+    def sides(V, F, f, points):
+        planes = _face_planes(V, F)
+        out = np.empty(len(points), dtype=np.int64)
+        for i in range(len(points)):
+            out[i] = _side(V, F, planes, f, points[i])
+        return out
+
+    for trial in range(200):
+        tri = rng.normal(size=(3, 3))
+        if trial % 4 == 3:
+            tri[:, 2] = 0.5  # an axis-aligned plane
+        u, w = tri[1] - tri[0], tri[2] - tri[0]
+        st = rng.uniform(-1, 2, size=(12, 2))
+        pts = tri[0] + st[:, :1] * u + st[:, 1:] * w  # on the plane, up to rounding
+        pts[4:8] += rng.choice([-1.0, 1.0], size=(4, 1)) * 1e-15 * np.cross(u, w)
+        pts[8:] = rng.normal(size=(4, 3))
+        V = np.concatenate([tri, pts])
+        F = np.array([[0, 1, 2]])
+        got = sides(V, F, 0, np.arange(3, len(V)))
+        assert got.tolist() == [naive.orient3d(tri[0], tri[1], tri[2], p) for p in pts]
+
+
 def test_point_in_solid_matches_plane_test_on_convex_mesh():
     """Ray parity against 'behind every face plane' (exact) on a convex polytope."""
     mesh = sphere(1)

@@ -83,8 +83,14 @@ def test_sweep_pairs_match_brute_force(kind):
     want = {(int(i), int(j)) for i, j in naive.box_pairs(lo_a[sub], hi_a[sub], lo_a, hi_a)}
     assert as_set(spatial.sweep_pairs(lo_a[sub], hi_a[sub], lo_a, hi_a)) == want
     assert len(spatial.sweep_pairs(lo_a[:0], hi_a[:0], lo_b, hi_b)) == 0
-    # the kernels' version sorts for itself: the same pairs in the same order
-    assert np.array_equal(spatial.sweep_pairs_sorting(lo_a, hi_a, lo_b, hi_b), spatial.sweep_pairs(lo_a, hi_a, lo_b, hi_b))
+    # the kernels' version sorts for itself and sweeps along the axis it chooses: the same
+    # pairs, each once, whichever axis that is (the sets stretched along each in turn)
+    for axis in range(3):
+        stretch = np.ones(3)
+        stretch[axis] = 8.0
+        pairs = spatial.sweep_pairs_sorting(lo_a * stretch, hi_a * stretch, lo_b * stretch, hi_b * stretch)
+        assert len(pairs) == len(as_set(pairs))
+        assert as_set(pairs) == naive.box_pairs(lo_a, hi_a, lo_b, hi_b)
     assert len(spatial.sweep_pairs_sorting(lo_a[:0], hi_a[:0], lo_b, hi_b)) == 0
 
 

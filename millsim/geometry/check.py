@@ -35,7 +35,7 @@ import numpy as np
 from numba import prange
 
 from millsim.errors import BooleanError, InputError
-from millsim.geometry.predicates import _orient3d_exact, _rows_equal, orient2d, orient3d_filter
+from millsim.geometry.predicates import O3D_ERRBOUND, _orient3d_exact, _rows_equal, orient2d, orient3d_filter
 from millsim.geometry.spatial import _face_boxes, near_boxes, sweep_pairs, sweep_pairs_sorting, triangle_pairs
 from millsim.jit import leaf, njit
 
@@ -218,7 +218,7 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
     fresh = np.asarray(fresh, dtype=np.int64)
     if len(fresh) == 0:
         return 0, np.zeros((0, 2), dtype=np.int64)
-    axis, lo, hi = _axes_and_boxes(vertices, faces)
+    axis, lo, hi, planes = _axes_and_boxes(vertices, faces)
     if others is not None:
         others = np.asarray(others, dtype=np.int64)
         pairs = _pairs_of(sweep_pairs(lo[fresh], hi[fresh], lo[others], hi[others]), fresh, others)
@@ -233,7 +233,7 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
         # pair of two alike faces is not tested
         pairs = _kept_pairs(pairs, fresh, np.int64(len(faces)),
                             np.zeros(0, dtype=np.bool_) if alike is None else np.ascontiguousarray(alike, dtype=np.bool_))
-    bad = pairs[_improper_flags(vertices, faces, axis, pairs).view(np.bool_)]
+    bad = pairs[_improper_flags(vertices, faces, axis, planes, pairs).view(np.bool_)]
     return _count_zero(axis, fresh), bad
 
 
@@ -242,10 +242,10 @@ def new_face_counts(vertices, faces, fresh, others, alike):
     """`new_face_problems` counted in one kernel, for callers that only need to know whether
     the faces pass (the milling fast path): (zero-area faces among fresh, improper pairs). others:
     (j,) int64 face ids, or an empty array for every face; alike: (m,) bool or empty. Always the
-    serial test and no grid filter (for patch-sized meshes)."""
+    serial test, with the pairs from `sweep_pairs_sorting` (for patch-sized meshes)."""
     if len(fresh) == 0:
         return 0, 0
-    axis, lo, hi = _axes_and_boxes(vertices, faces)
+    axis, lo, hi, planes = _axes_and_boxes(vertices, faces)
     rows = others if len(others) > 0 else np.arange(faces.shape[0])
     pairs = _pairs_of(sweep_pairs_sorting(_rows_of(lo, fresh), _rows_of(hi, fresh), _rows_of(lo, rows),
                                           _rows_of(hi, rows)), fresh, rows)
@@ -253,7 +253,7 @@ def new_face_counts(vertices, faces, fresh, others, alike):
         pairs = _kept_pairs(pairs, fresh, np.int64(faces.shape[0]), alike)
     bad = 0
     for r in range(pairs.shape[0]):
-        if _improper(vertices, faces, axis, pairs[r, 0], pairs[r, 1]):
+        if _improper(vertices, faces, axis, planes, pairs[r, 0], pairs[r, 1]):
             bad += 1
     return _count_zero(axis, fresh), bad
 
@@ -270,11 +270,12 @@ def _rows_of(a, rows):
 
 @njit
 def _axes_and_boxes(vertices, faces):
-    """_projection_axes and the faces' boxes (spatial.triangle_boxes), in one call."""
+    """_projection_axes, the faces' boxes (spatial.triangle_boxes) and their planes
+    (`_face_planes`), in one call."""
     lo = np.empty((faces.shape[0], 3))
     hi = np.empty((faces.shape[0], 3))
     _face_boxes(vertices, faces, lo, hi)
-    return _projection_axes(vertices, faces), lo, hi
+    return _projection_axes(vertices, faces), lo, hi, _face_planes(vertices, faces)
 
 
 @njit
@@ -328,14 +329,15 @@ def improper_flags(mesh, pairs) -> np.ndarray:
     pairs = np.ascontiguousarray(pairs, dtype=np.int64).reshape(-1, 2)
     if pairs.size and (pairs.min() < 0 or pairs.max() >= len(faces)):
         raise InputError(f"face pairs must index faces in [0, {len(faces)})")
-    return _improper_flags(vertices, faces, _projection_axes(vertices, faces), pairs).view(np.bool_)
+    return _improper_flags(vertices, faces, _projection_axes(vertices, faces), _face_planes(vertices, faces),
+                           pairs).view(np.bool_)
 
 
 def _intersecting_pairs(vertices, faces, axis):
     if len(faces) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     candidates = triangle_pairs(vertices, faces)
-    pairs = candidates[_improper_flags(vertices, faces, axis, candidates).view(np.bool_)]
+    pairs = candidates[_improper_flags(vertices, faces, axis, _face_planes(vertices, faces), candidates).view(np.bool_)]
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
@@ -574,6 +576,42 @@ def _o3(V, a, b, c, d):
     return _orient3d_exact(V[a], V[b], V[c], V[d])
 
 
+@njit
+def _face_planes(V, F):
+    """(m, 6) per face f = p0 p1 p2: the minors of its plane, m = (p1 - p0) x (p2 - p0), and
+    their sums of absolute products, so that `_side` tests a point against the plane with one
+    dot product."""
+    out = np.empty((F.shape[0], 6))
+    for f in range(F.shape[0]):
+        a, b, c = F[f, 0], F[f, 1], F[f, 2]
+        ux, uy, uz = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
+        vx, vy, vz = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
+        out[f, 0] = uy * vz - uz * vy
+        out[f, 1] = uz * vx - ux * vz
+        out[f, 2] = ux * vy - uy * vx
+        out[f, 3] = abs(uy * vz) + abs(uz * vy)
+        out[f, 4] = abs(uz * vx) + abs(ux * vz)
+        out[f, 5] = abs(ux * vy) + abs(uy * vx)
+    return out
+
+
+@leaf
+def _side(V, F, planes, f, d):
+    """o3(f, d) = _o3(V, p0, p1, p2, d) for face f = p0 p1 p2, with its plane's minors given
+    (`_face_planes`): the determinant expanded along d's row, a sum of three products of a
+    difference and a minor like orient3d's own, so the same static error bound holds; a sign
+    the filter cannot certify comes from `_o3`."""
+    a = F[f, 0]
+    wx, wy, wz = V[d, 0] - V[a, 0], V[d, 1] - V[a, 1], V[d, 2] - V[a, 2]
+    det = wx * planes[f, 0] + wy * planes[f, 1] + wz * planes[f, 2]
+    bound = O3D_ERRBOUND * (abs(wx) * planes[f, 3] + abs(wy) * planes[f, 4] + abs(wz) * planes[f, 5])
+    if det > bound:
+        return 1
+    if det < -bound:
+        return -1
+    return _o3(V, a, F[f, 1], F[f, 2], d)
+
+
 @leaf
 def _same_position(V, a, b):
     return a == b or _rows_equal(V, a, V, b)
@@ -678,8 +716,9 @@ def _match(V, F, f, i, g):
 
 
 @leaf
-def _improper(V, F, axis, f, g):
-    """Faces f and g intersect improperly (module docstring). Zero-area faces are skipped."""
+def _improper(V, F, axis, planes, f, g):
+    """Faces f and g intersect improperly (module docstring). Zero-area faces are skipped.
+    planes: `_face_planes(V, F)`."""
     axf = axis[f]
     axg = axis[g]
     if axf < 0 or axg < 0:
@@ -700,7 +739,7 @@ def _improper(V, F, axis, f, g):
         v = F[f, (i0 + 1) % 3]
         w = F[f, (i0 + 2) % 3]
         c2 = F[g, j0]
-        if _o3(V, v, w, c1, c2) != 0:
+        if _side(V, F, planes, f, c2) != 0:  # (v, w, c1) is f's corner order rotated
             return False
         return _o2(V, axf, v, w, c1) == _o2(V, axf, v, w, c2)
     if shared == 1:
@@ -712,12 +751,12 @@ def _improper(V, F, axis, f, g):
         vg = F[g, j0]
         d = F[g, (j0 + 1) % 3]
         e = F[g, (j0 + 2) % 3]
-        ob = _o3(V, q0, q1, q2, b)
-        oc = _o3(V, q0, q1, q2, c)
+        ob = _side(V, F, planes, g, b)
+        oc = _side(V, F, planes, g, c)
         if ob * oc > 0:  # f meets the plane of g only at v
             return False
-        od = _o3(V, p0, p1, p2, d)
-        oe = _o3(V, p0, p1, p2, e)
+        od = _side(V, F, planes, f, d)
+        oe = _side(V, F, planes, f, e)
         if od * oe > 0:
             return False
         if ob == 0 and _in_angle(V, axg, vg, d, e, b):
@@ -736,16 +775,16 @@ def _improper(V, F, axis, f, g):
         return (_segment_meets_triangle(V, b, c, ob, oc, q0, q1, q2, axg)
                 or _segment_meets_triangle(V, d, e, od, oe, p0, p1, p2, axf))
     # no common position: any contact
-    oq0 = _o3(V, p0, p1, p2, q0)
-    oq1 = _o3(V, p0, p1, p2, q1)
-    oq2 = _o3(V, p0, p1, p2, q2)
+    oq0 = _side(V, F, planes, f, q0)
+    oq1 = _side(V, F, planes, f, q1)
+    oq2 = _side(V, F, planes, f, q2)
     if (oq0 > 0 and oq1 > 0 and oq2 > 0) or (oq0 < 0 and oq1 < 0 and oq2 < 0):
         return False
     if oq0 == 0 and oq1 == 0 and oq2 == 0:
         return _coplanar_triangles_meet(V, axf, p0, p1, p2, q0, q1, q2)
-    op0 = _o3(V, q0, q1, q2, p0)
-    op1 = _o3(V, q0, q1, q2, p1)
-    op2 = _o3(V, q0, q1, q2, p2)
+    op0 = _side(V, F, planes, g, p0)
+    op1 = _side(V, F, planes, g, p1)
+    op2 = _side(V, F, planes, g, p2)
     if (op0 > 0 and op1 > 0 and op2 > 0) or (op0 < 0 and op1 < 0 and op2 < 0):
         return False
     return (_segment_meets_triangle(V, p0, p1, op0, op1, q0, q1, q2, axg)
@@ -761,33 +800,33 @@ def _improper(V, F, axis, f, g):
 PARALLEL_PAIRS = 50_000
 
 
-def _improper_flags(V, F, axis, pairs):
-    """(k,) uint8: whether each face pair intersects improperly."""
+def _improper_flags(V, F, axis, planes, pairs):
+    """(k,) uint8: whether each face pair intersects improperly (planes: `_face_planes`)."""
     if len(pairs) >= PARALLEL_PAIRS:
-        return _improper_flags_parallel(V, F, axis, pairs)
-    return _improper_flags_serial(V, F, axis, pairs)
+        return _improper_flags_parallel(V, F, axis, planes, pairs)
+    return _improper_flags_serial(V, F, axis, planes, pairs)
 
 
 @leaf
-def _flag_improper(V, F, axis, pairs, flags, lo, hi):
+def _flag_improper(V, F, axis, planes, pairs, flags, lo, hi):
     """flags[r] = 1 where pair r (lo <= r < hi) intersects improperly."""
     for r in range(lo, hi):
-        if _improper(V, F, axis, pairs[r, 0], pairs[r, 1]):
+        if _improper(V, F, axis, planes, pairs[r, 0], pairs[r, 1]):
             flags[r] = 1
 
 
 @njit
-def _improper_flags_serial(V, F, axis, pairs):
+def _improper_flags_serial(V, F, axis, planes, pairs):
     flags = np.zeros(pairs.shape[0], dtype=np.uint8)
-    _flag_improper(V, F, axis, pairs, flags, 0, pairs.shape[0])
+    _flag_improper(V, F, axis, planes, pairs, flags, 0, pairs.shape[0])
     return flags
 
 
 @njit(parallel=True)
-def _improper_flags_parallel(V, F, axis, pairs):
+def _improper_flags_parallel(V, F, axis, planes, pairs):
     k = pairs.shape[0]
     flags = np.zeros(k, dtype=np.uint8)
     chunks = 256
     for c in prange(chunks):
-        _flag_improper(V, F, axis, pairs, flags, c * k // chunks, (c + 1) * k // chunks)
+        _flag_improper(V, F, axis, planes, pairs, flags, c * k // chunks, (c + 1) * k // chunks)
     return flags

@@ -138,7 +138,7 @@ def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
     # sorted here: numba's own argsort would add seconds to the first run's compile time
     return _sweep_pairs(lo_a, np.ascontiguousarray(hi_a, dtype=np.float64), lo_b,
                         np.ascontiguousarray(hi_b, dtype=np.float64), np.argsort(lo_a[:, 0], kind="stable"),
-                        np.argsort(lo_b[:, 0], kind="stable"))
+                        np.argsort(lo_b[:, 0], kind="stable"), 0)
 
 
 @njit
@@ -176,12 +176,47 @@ def stable_order(keys):
     return order
 
 
+#: Boxes of each set whose sizes `sweep_pairs_sorting` samples to choose its axis.
+AXIS_SAMPLE = 32
+
+
 @njit
 def sweep_pairs_sorting(lo_a, hi_a, lo_b, hi_b):
-    """`sweep_pairs` for kernels: the same pairs in the same order, sorting inside."""
+    """The pairs `sweep_pairs` finds, in another order, for kernels that only count or test
+    them: the sweep runs along the axis where the boxes overlap least, the one with the largest
+    extent of both sets against the sum of their median box sizes (medians of AXIS_SAMPLE
+    boxes a set). A raster's patch lies along its pass, where a sweep along x would test most
+    pairs."""
     if lo_a.shape[0] == 0 or lo_b.shape[0] == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return _sweep_pairs(lo_a, hi_a, lo_b, hi_b, stable_order(lo_a[:, 0].copy()), stable_order(lo_b[:, 0].copy()))
+    best = 0
+    best_ratio = -1.0
+    for k in range(3):
+        low = min(lo_a[:, k].min(), lo_b[:, k].min())
+        high = max(hi_a[:, k].max(), hi_b[:, k].max())
+        typical = _sampled_median_size(lo_a, hi_a, k) + _sampled_median_size(lo_b, hi_b, k)
+        ratio = (high - low) / typical if typical > 0.0 else np.inf
+        if ratio > best_ratio:
+            best, best_ratio = k, ratio
+    return _sweep_pairs(lo_a, hi_a, lo_b, hi_b, stable_order(lo_a[:, best].copy()), stable_order(lo_b[:, best].copy()),
+                        best)
+
+
+@inner
+def _sampled_median_size(lo, hi, k):
+    """The median size along axis k of up to AXIS_SAMPLE boxes taken evenly from lo, hi."""
+    n = lo.shape[0]
+    m = min(n, AXIS_SAMPLE)
+    sample = np.empty(m)
+    for i in range(m):
+        r = i * n // m
+        v = hi[r, k] - lo[r, k]
+        j = i
+        while j > 0 and sample[j - 1] > v:  # insertion, kept ascending
+            sample[j] = sample[j - 1]
+            j -= 1
+        sample[j] = v
+    return sample[m // 2]
 
 
 #: Cells at most in the grid of `near_boxes` (a byte each).
@@ -457,20 +492,22 @@ def _near_boxes(lo, hi, q_lo, q_hi, origin, top, cell, dims):
 
 
 @leaf
-def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, out, n_out):
-    """Box f against the open boxes of the other set: drops those closed before f's lower x and
-    writes the overlapping pairs into out from row n_out (A's id first; out has room for
-    n_opened more). Returns (open count, n_out)."""
-    x = lo_me[f, 0]
+def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, out, n_out, ax):
+    """Box f against the open boxes of the other set: drops those closed before f's lower end
+    on the sweep's axis `ax` and writes the overlapping pairs into out from row n_out (A's id
+    first; out has room for n_opened more). Returns (open count, n_out)."""
+    x = lo_me[f, ax]
+    u = 1 if ax == 0 else 0  # the two other axes
+    w = 1 if ax == 2 else 2
     kept = 0
     for k in range(n_opened):
         g = opened[k]
-        if hi_other[g, 0] < x:
+        if hi_other[g, ax] < x:
             continue  # closed before x: it meets no later box
         opened[kept] = g
         kept += 1
-        if (lo_me[f, 1] <= hi_other[g, 1] and lo_other[g, 1] <= hi_me[f, 1]
-                and lo_me[f, 2] <= hi_other[g, 2] and lo_other[g, 2] <= hi_me[f, 2]):
+        if (lo_me[f, u] <= hi_other[g, u] and lo_other[g, u] <= hi_me[f, u]
+                and lo_me[f, w] <= hi_other[g, w] and lo_other[g, w] <= hi_me[f, w]):
             out[n_out, 0] = f if f_is_a else g
             out[n_out, 1] = g if f_is_a else f
             n_out += 1
@@ -478,8 +515,9 @@ def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, ou
 
 
 @njit
-def _sweep_pairs(lo_a, hi_a, lo_b, hi_b, order_a, order_b):
-    """sweep_pairs with the boxes' orders by lower x given."""
+def _sweep_pairs(lo_a, hi_a, lo_b, hi_b, order_a, order_b, ax):
+    """sweep_pairs along axis `ax` (0 for x) with the boxes' orders by their lower end on it
+    given."""
     na = lo_a.shape[0]
     nb = lo_b.shape[0]
     open_a = np.empty(na, dtype=np.int64)
@@ -497,17 +535,17 @@ def _sweep_pairs(lo_a, hi_a, lo_b, hi_b, order_a, order_b):
             grown = np.empty((2 * out.shape[0] + max(n_open_a, n_open_b), 2), dtype=np.int64)
             copy_into(grown, 0, out, n_out)
             out = grown
-        # a box of A goes first on equal lower x: the box of B after it still sees it open
-        if j >= nb or (i < na and lo_a[order_a[i], 0] <= lo_b[order_b[j], 0]):
+        # a box of A goes first on an equal lower end: the box of B after it still sees it open
+        if j >= nb or (i < na and lo_a[order_a[i], ax] <= lo_b[order_b[j], ax]):
             f = order_a[i]
             i += 1
-            n_open_b, n_out = _scan_open(lo_a, hi_a, f, lo_b, hi_b, open_b, n_open_b, True, out, n_out)
+            n_open_b, n_out = _scan_open(lo_a, hi_a, f, lo_b, hi_b, open_b, n_open_b, True, out, n_out, ax)
             open_a[n_open_a] = f
             n_open_a += 1
         else:
             f = order_b[j]
             j += 1
-            n_open_a, n_out = _scan_open(lo_b, hi_b, f, lo_a, hi_a, open_a, n_open_a, False, out, n_out)
+            n_open_a, n_out = _scan_open(lo_b, hi_b, f, lo_a, hi_a, open_a, n_open_a, False, out, n_out, ax)
             open_b[n_open_b] = f
             n_open_b += 1
     return out[:n_out]
