@@ -316,7 +316,10 @@ class Workpiece:
         if np.all(t_lo >= patch.wide_lo) and np.all(t_hi <= patch.wide_hi):
             outside = _meeting_any(patch.context, self.lo.data, self.hi.data, t_lo, t_hi)
         else:
-            outside = self.grid.query_many(t_lo, t_hi, self.alive.data, self.lo.data, self.hi.data, patch.ids)
+            # (fans of one big face have nearly one box: walked once, as their union; the
+            # faces the union holds beyond the fans' boxes meet no fan and make no pair)
+            m_lo, m_hi = _merged_boxes(t_lo, t_hi, self.cell)
+            outside = self.grid.query_many(m_lo, m_hi, self.alive.data, self.lo.data, self.hi.data, patch.ids)
         if len(outside) == 0:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
@@ -767,6 +770,47 @@ def _escaping(V, F, fresh, lo, hi):
             ids[n] = f
             n += 1
     return ids[:n], t_lo[:n], t_hi[:n]
+
+
+@njit
+def _merged_boxes(lo, hi, pad):
+    """Boxes covering the boxes [lo[i], hi[i]] ((k, 3) each), fewer of them: two are replaced
+    by their union while its volume, every box grown by `pad` on each axis, is at most the
+    two volumes together (greedy, in order). Returns (lo, hi) of the boxes kept."""
+    m_lo = lo.copy()
+    m_hi = hi.copy()
+    n = lo.shape[0]
+    alive = np.ones(n, dtype=np.bool_)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(n):
+            if not alive[i]:
+                continue
+            for j in range(i + 1, n):
+                if not alive[j]:
+                    continue
+                own = 1.0
+                other = 1.0
+                union = 1.0
+                for k in range(3):
+                    own *= m_hi[i, k] - m_lo[i, k] + pad
+                    other *= m_hi[j, k] - m_lo[j, k] + pad
+                    union *= max(m_hi[i, k], m_hi[j, k]) - min(m_lo[i, k], m_lo[j, k]) + pad
+                if union <= own + other:
+                    for k in range(3):
+                        m_lo[i, k] = min(m_lo[i, k], m_lo[j, k])
+                        m_hi[i, k] = max(m_hi[i, k], m_hi[j, k])
+                    alive[j] = False
+                    merged = True
+    keep = np.flatnonzero(alive)
+    out_lo = np.empty((len(keep), 3))
+    out_hi = np.empty((len(keep), 3))
+    for r in range(len(keep)):
+        for k in range(3):
+            out_lo[r, k] = m_lo[keep[r], k]
+            out_hi[r, k] = m_hi[keep[r], k]
+    return out_lo, out_hi
 
 
 @njit

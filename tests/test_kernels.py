@@ -557,3 +557,49 @@ def test_box_splits_match_numpy():
         want |= np.all(lo[ids] <= b, axis=1) & np.all(hi[ids] >= a, axis=1)
     assert np.array_equal(_meeting_any(ids, lo, hi, boxes_lo, boxes_hi), ids[want])
     assert want.any() and not want.all()
+
+
+def _merged_boxes_reference(lo, hi, pad):
+    """workpiece._merged_boxes in Python: the greedy merge, pass after pass."""
+    boxes = [[a.copy(), b.copy()] for a, b in zip(lo, hi)]
+    alive = [True] * len(boxes)
+    measure = lambda a, b: float(np.prod(b - a + pad))
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                if alive[i] and alive[j]:
+                    u_lo, u_hi = np.minimum(boxes[i][0], boxes[j][0]), np.maximum(boxes[i][1], boxes[j][1])
+                    if measure(u_lo, u_hi) <= measure(*boxes[i]) + measure(*boxes[j]):
+                        boxes[i] = [u_lo, u_hi]
+                        alive[j] = False
+                        merged = True
+    kept = [b for b, keep in zip(boxes, alive) if keep]
+    return np.array([b[0] for b in kept]).reshape(-1, 3), np.array([b[1] for b in kept]).reshape(-1, 3)
+
+
+def test_merged_boxes_cover_the_boxes_and_match_the_reference():
+    """workpiece._merged_boxes (growth control's escaping fans walked as fewer boxes): every box
+    lies in a merged one, nearly equal boxes become one, far apart ones stay apart."""
+    from millsim.workpiece import _merged_boxes
+
+    strip = np.array([[0.0, 15.0, 0.0], [64.0, 80.0, 0.0]])
+    for trial in range(20):
+        n = int(rng.integers(1, 12))
+        lo = rng.uniform(0, 20, (n, 3))
+        hi = lo + rng.uniform(0, 3, (n, 3))
+        if trial % 2:  # a few fans of one big face: nearly one box
+            lo[: n // 2 + 1] = strip[0] + rng.uniform(0, 0.5, (n // 2 + 1, 3)) * [1, 1, 0]
+            hi[: n // 2 + 1] = strip[1] + rng.uniform(0, 0.5, (n // 2 + 1, 3)) * [1, 0, 0]
+        m_lo, m_hi = _merged_boxes(lo, hi, 1.5)
+        want_lo, want_hi = _merged_boxes_reference(lo, hi, 1.5)
+        assert np.array_equal(m_lo, want_lo) and np.array_equal(m_hi, want_hi)
+        assert len(m_lo) <= n
+        for a, b in zip(lo, hi):
+            assert np.any(np.all(m_lo <= a, axis=1) & np.all(m_hi >= b, axis=1))
+        if trial % 2:
+            assert len(m_lo) <= n - n // 2
+    far_lo = np.array([[0.0, 0, 0], [50.0, 50, 50]])
+    m_lo, _ = _merged_boxes(far_lo, far_lo + 1.0, 1.5)
+    assert len(m_lo) == 2
