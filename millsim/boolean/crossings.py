@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from millsim.errors import BooleanError
+from millsim.geometry.check import _face_planes
 from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion,
                                         orient3d_sos_rows)
 from millsim.geometry.spatial import stable_order
@@ -17,21 +18,15 @@ from millsim.jit import leaf, njit
 
 
 @leaf(literal=True)  # nb stays a constant: orient3d_sos_rows folds its branches on it
-def _plane_sides(T, t0, t1, t2, W, p0, p1, p2, nb, centre, s, out, r):
+def _plane_sides(T, planes, f, t0, t1, t2, W, p0, p1, p2, nb, centre, s, out, r):
     """out[r, k] = orient3d_sos_rows(T, t0, T, t1, T, t2, W, pk, nb, centre, s) for the three
-    points pk of W against one triangle of T: the static filter with the triangle's minors
-    computed once (the determinant expanded along the point's row: the same kind of sum of
-    three products of a difference and a 2x2 minor, so the same error bound), and
-    orient3d_sos_rows itself for a sign the filter cannot certify."""
+    points pk of W against triangle f = t0 t1 t2 of T: the static filter with the triangle's
+    minors computed once per face (`check._face_planes`; the determinant expanded along the
+    point's row: the same kind of sum of three products of a difference and a 2x2 minor, so the
+    same error bound), and orient3d_sos_rows itself for a sign the filter cannot certify."""
     ax, ay, az = T[t0, 0], T[t0, 1], T[t0, 2]
-    ux, uy, uz = T[t1, 0] - ax, T[t1, 1] - ay, T[t1, 2] - az
-    vx, vy, vz = T[t2, 0] - ax, T[t2, 1] - ay, T[t2, 2] - az
-    mx = uy * vz - uz * vy
-    my = uz * vx - ux * vz
-    mz = ux * vy - uy * vx
-    px = abs(uy * vz) + abs(uz * vy)
-    py = abs(uz * vx) + abs(ux * vz)
-    pz = abs(ux * vy) + abs(uy * vx)
+    mx, my, mz = planes[f, 0], planes[f, 1], planes[f, 2]
+    px, py, pz = planes[f, 3], planes[f, 4], planes[f, 5]
     for k in range(3):
         q = p0 if k == 0 else (p1 if k == 1 else p2)
         wx, wy, wz = W[q, 0] - ax, W[q, 1] - ay, W[q, 2] - az
@@ -57,16 +52,18 @@ def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
     side_a = np.zeros((k, 3), dtype=np.int8)
     side_b = np.zeros((k, 3), dtype=np.int8)
     ee = np.zeros((3, 3), dtype=np.int8)
+    planes_a = _face_planes(va, fa_all)  # every face's minors once, not once per pair
+    planes_b = _face_planes(vb, fb_all)
     for r in range(k):
         fa = pairs[r, 0]
         fb = pairs[r, 1]
         i0, i1, i2 = fa_all[fa, 0], fa_all[fa, 1], fa_all[fa, 2]
         j0, j1, j2 = fb_all[fb, 0], fb_all[fb, 1], fb_all[fb, 2]
-        _plane_sides(vb, j0, j1, j2, va, i0, i1, i2, 3, centre, s, side_a, r)
+        _plane_sides(vb, planes_b, fb, j0, j1, j2, va, i0, i1, i2, 3, centre, s, side_a, r)
         sa0, sa1, sa2 = side_a[r, 0], side_a[r, 1], side_a[r, 2]
         if sa0 == sa1 and sa1 == sa2:
             continue
-        _plane_sides(va, i0, i1, i2, vb, j0, j1, j2, 1, centre, s, side_b, r)
+        _plane_sides(va, planes_a, fa, i0, i1, i2, vb, j0, j1, j2, 1, centre, s, side_b, r)
         sb0, sb1, sb2 = side_b[r, 0], side_b[r, 1], side_b[r, 2]
         if sb0 == sb1 and sb1 == sb2:
             continue

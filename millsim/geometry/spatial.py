@@ -292,31 +292,29 @@ def _owned(p, lo, hi, root_hi):
     return True
 
 
-@inner
-def _child_bits(flo, fhi, ids, mid, split, counts):
-    """(len(ids),) uint8: bit c set where face ids[i] meets child c of a node split at mid along
-    the axes `split` (a child with a bit on an axis that is not split does not exist); adds to
-    counts[c] the faces that meet child c. The faces all meet the node, so on each split axis a
-    face meets the lower half when it starts at or below mid and the upper half when it ends at
-    or above it."""
+@leaf
+def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
+    """bits[start + i] = the children of a node split at mid along the axes `split` that face
+    pool[start + i] meets (bit c for child c; a child with a bit on an axis that is not split
+    does not exist), for i < n; adds to counts[c] the faces that meet child c. The faces all
+    meet the node, so on each split axis a face meets the lower half when it starts at or below
+    mid and the upper half when it ends at or above it."""
     # children with bit k clear (lower on axis k) and set (upper)
     lower = (0x55, 0x33, 0x0F)
-    out = np.empty(len(ids), dtype=np.uint8)
-    for i in range(len(ids)):
-        f = ids[i]
-        bits = 0xFF
+    for i in range(start, start + n):
+        f = pool[i]
+        b = 0xFF
         for k in range(3):
             if not split[k]:
-                bits &= lower[k]
+                b &= lower[k]
             else:
                 if flo[f, k] > mid[k]:
-                    bits &= 0xFF ^ lower[k]
+                    b &= 0xFF ^ lower[k]
                 if fhi[f, k] < mid[k]:
-                    bits &= lower[k]
-        out[i] = bits
+                    b &= lower[k]
+        bits[i] = b
         for child in range(8):
-            counts[child] += (bits >> child) & 1
-    return out
+            counts[child] += (b >> child) & 1
 
 
 @njit
@@ -333,6 +331,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     f_hi = np.empty((frames, 3))
     f_info = np.empty((frames, 5), dtype=np.int64)  # depth, A start, A count, B start, B count
     pool = np.empty(max(1024, 2 * (len(a_ids) + len(b_ids))), dtype=np.int64)
+    bits = np.empty(len(pool), dtype=np.uint8)  # per pool entry, the children its box meets
     copy_into(pool, 0, a_ids, len(a_ids))
     copy_into(pool, len(a_ids), b_ids, len(b_ids))
     for k in range(3):
@@ -346,7 +345,10 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     mid = np.empty(3)
     corner = np.empty(3)
     split = np.empty(3, dtype=np.bool_)
-    counts = np.zeros(8, dtype=np.int64)
+    count_a = np.zeros(8, dtype=np.int64)  # per child, the boxes of each side that meet it
+    count_b = np.zeros(8, dtype=np.int64)
+    fill_a = np.empty(8, dtype=np.int64)  # per child taken, where its ids go in the pool
+    fill_b = np.empty(8, dtype=np.int64)
     while top > 0:
         top -= 1
         for k in range(3):
@@ -356,21 +358,23 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         used = b0 + nb
         if na == 0 or nb == 0:
             continue
-        la = pool[a0:a0 + na]
-        lb = pool[b0:b0 + nb]
         is_leaf = na + nb <= leaf_size or depth >= max_depth
         # an axis without room to split (zero or one-ulp extent) keeps one child, so that the
         # half-open ownership rule still gives every point exactly one cell
         for k in range(3):
             mid[k] = 0.5 * (lo[k] + hi[k])
             split[k] = lo[k] < mid[k] < hi[k]
-        counts[:] = 0
-        bits_a = _child_bits(alo, ahi, la, mid, split, counts) if not is_leaf else np.zeros(0, dtype=np.uint8)
-        bits_b = _child_bits(blo, bhi, lb, mid, split, counts) if not is_leaf else np.zeros(0, dtype=np.uint8)
         if not is_leaf:
+            count_a[:] = 0
+            count_b[:] = 0
+            _child_bits(alo, ahi, pool, a0, na, mid, split, count_a, bits)
+            _child_bits(blo, bhi, pool, b0, nb, mid, split, count_b, bits)
             # large triangles overlap every child: when a split would not separate the node's
             # triangles (the fullest child keeps nearly all of them), it only multiplies work
-            if counts.max() * 10 >= 9 * (na + nb):
+            fullest = 0
+            for child in range(8):
+                fullest = max(fullest, count_a[child] + count_b[child])
+            if fullest * 10 >= 9 * (na + nb):
                 is_leaf = True
         if is_leaf:
             # room for every pair of the leaf first (an array reassigned in the loop below
@@ -380,24 +384,29 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                 grown = np.empty((cap, 2), dtype=np.int64)
                 copy_into(grown, 0, out, n_out)
                 out = grown
-            n_out = _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, corner, out, n_out)
+            n_out = _leaf_pairs(alo, ahi, pool[a0:a0 + na], blo, bhi, pool[b0:b0 + nb], lo, hi, root_hi, corner, out,
+                                n_out)
             continue
+        # the children with boxes of both sides, in order, each its A ids then its B ids after
+        # the live ones (a child of an axis that is not split has no boxes)
+        end = used
         for child in range(8):
-            skip = False
-            for k in range(3):
-                if (child >> k) & 1 and not split[k]:
-                    skip = True
-            if skip or counts[child] == 0:
-                continue
-            if used + na + nb > len(pool):
-                grown_pool = np.empty(2 * (used + na + nb), dtype=np.int64)
-                copy_into(grown_pool, 0, pool, used)
-                pool = grown_pool
-            ca = _select_bit(la, bits_a, child, pool, used)
-            if ca == 0:
-                continue
-            cb = _select_bit(lb, bits_b, child, pool, used + ca)
-            if cb == 0:
+            fill_a[child] = -1
+            fill_b[child] = -1
+            if count_a[child] > 0 and count_b[child] > 0:
+                fill_a[child] = end
+                fill_b[child] = end + count_a[child]
+                end += count_a[child] + count_b[child]
+        if end > len(pool):
+            grown_pool = np.empty(2 * end, dtype=np.int64)
+            copy_into(grown_pool, 0, pool, used)
+            pool = grown_pool
+            grown_bits = np.empty(2 * end, dtype=np.uint8)
+            for i in range(used):
+                grown_bits[i] = bits[i]
+            bits = grown_bits
+        for child in range(8):
+            if fill_a[child] < 0:
                 continue
             for k in range(3):
                 f_lo[top, k] = lo[k]
@@ -407,22 +416,27 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                         f_lo[top, k] = mid[k]
                     else:
                         f_hi[top, k] = mid[k]
-            f_info[top, 0], f_info[top, 1], f_info[top, 2] = depth + 1, used, ca
-            f_info[top, 3], f_info[top, 4] = used + ca, cb
-            used += ca + cb
+            f_info[top, 0], f_info[top, 1], f_info[top, 2] = depth + 1, fill_a[child], count_a[child]
+            f_info[top, 3], f_info[top, 4] = fill_b[child], count_b[child]
             top += 1
+        # one pass a side hands each box to its children (in order, so each child's ids keep
+        # the node's order)
+        _scatter_to_children(pool, bits, a0, na, fill_a)
+        _scatter_to_children(pool, bits, b0, nb, fill_b)
     return out[:n_out]
 
 
 @leaf
-def _select_bit(ids, bits, child, pool, at):
-    """Write the ids whose bit `child` is set, in order, into pool from `at`; returns how many."""
-    n = 0
-    for i in range(len(ids)):
-        if (bits[i] >> child) & 1:
-            pool[at + n] = ids[i]
-            n += 1
-    return n
+def _scatter_to_children(pool, bits, start, n, fill):
+    """Copy each of pool[start:start + n] to pool[fill[c]], advancing fill[c], for every child
+    c whose bit it has (`_child_bits`) and that is taken (fill[c] >= 0); the children's ids lie
+    after the node's own."""
+    for i in range(start, start + n):
+        b = bits[i]
+        for child in range(8):
+            if (b >> child) & 1 and fill[child] >= 0:
+                pool[fill[child]] = pool[i]
+                fill[child] += 1
 
 
 @leaf
