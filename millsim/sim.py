@@ -93,7 +93,7 @@ class Simulation:
         radius = max(t.diameter for t in job.tools.values()) / 2
         self.workpiece = Workpiece(stock, cell_size=max(radius, 0.5),
                                    simplify_tolerance=job.simulation.simplify_tolerance)
-        self.volume_initial = stock.volume
+        self.volume_initial = self.workpiece.volume
         self.stock_bounds = stock.bounds
         self.tool_meshes: dict[int, Mesh] = {}
         self._plans = {}

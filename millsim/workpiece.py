@@ -2,14 +2,16 @@
 
 DESIGN.md, "The milling fast path". The workpiece is kept as growable vertex and face arrays with
 a uniform grid over face boxes that is updated, not rebuilt (millsim/facegrid.py). A cut gathers the faces whose
-closed boxes meet the sweep's box — an open patch that contains every face the sweep can
-cross, since a crossing lies in both boxes — runs the Boolean stages on that patch only, and
-writes back what changed. A move in air costs a grid lookup. The cost of one cut depends on
+closed boxes reach inside the sweep's 26-DOP (its box and its support planes along the diagonals)
+— an open patch that contains every face the sweep can cross, since a crossing lies in the
+sweep and in the face's box — runs the Boolean stages on that patch only, and writes back what
+changed. A move in air costs a grid lookup. The cost of one cut depends on
 the faces near it, not on the size of the workpiece.
 """
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 
@@ -30,12 +32,19 @@ from millsim.jit import inner, leaf, njit
 
 
 MILLING_GROWTH = -1
-#: How far beyond the sweep's box the patch reaches, in grid cells (about the cutter's radius). The
-#: cleanup and growth control keep the patch's open boundary fixed and the faces they make are
-#: checked against the workpiece outside the patch, so no margin is needed; one of a quarter
-#: cell gave them more room, for a third more faces in every cut's patch, and left bear.nc with
-#: 0.04 % fewer triangles at the end.
-PATCH_MARGIN = 0.0
+#: The directions of the 26-DOP a cut's patch is gathered with: every sum of the axes times -1, 0
+#: or 1 but zero. The sweep lies within its support plane along each, and a face whose box lies
+#: beyond one of those planes cannot meet it: the patch is the faces whose boxes meet the sweep's
+#: box and reach inside every plane (about three quarters of those the box alone gives: a ball
+#: end's sweep is round where its box has corners). The cleanup and growth control keep the
+#: patch's open boundary fixed and the faces they make are checked against the workpiece outside
+#: the patch, so the patch needs no margin beyond the sweep.
+DOP = np.array([d for d in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(d)])
+#: mm: how far the patch's planes lie beyond the sweep's, for a nudged sweep (NUDGES: one grid
+#: step along each axis at most, so 3 steps along a diagonal); and DOP_ROUNDING beyond that for
+#: the rounding of the floating-point plane tests (sums of three coordinates).
+PATCH_REACH = 3 * GRID
+DOP_ROUNDING = 1e-9
 #: How far beyond the patch's box the faces around it are gathered with it, in grid cells: the
 #: fans growth control makes past the box are checked against those, without another grid walk
 #: (a fan reaching farther still is checked against what the grid finds).
@@ -53,6 +62,10 @@ FIN_COSINE = 1.0 - 1e-12  # back-to-back faces: dihedral angle below about 1.4e-
 MAX_NUDGE = max(float(np.sqrt(3.0)), float(max(SHRINK_STEPS))) * GRID
 #: Dead rows tolerated beyond the live ones before the arrays are compacted.
 COMPACT_SLACK = 1 << 16
+#: The stock's edges longer than this many grid cells are split before the first cut
+#: (`split_long_edges`): a box stock's faces span the workpiece, and the cuts then split them
+#: into slivers as long, each in every patch along it and meeting every face around it by box.
+LONG_EDGE_CELLS = 4.0
 
 
 class _Grow:
@@ -82,12 +95,14 @@ class _Grow:
 class Workpiece:
     """A closed mesh cut by consecutive differences.
 
-    mesh      : the stock, a closed outward-oriented Mesh
+    mesh      : the stock, a closed outward-oriented Mesh; its edges longer than LONG_EDGE_CELLS
+                cells are split first (`split_long_edges`, the same solid exactly)
     cell_size : edge of the grid cells (mm), about the cutter's radius
     simplify_tolerance : how far growth control may move the surface (mm); 0 turns it off
     """
 
     def __init__(self, mesh: Mesh, cell_size: float, simplify_tolerance: float = 0.0):
+        mesh = split_long_edges(mesh, LONG_EDGE_CELLS * float(cell_size))
         self.V = _Grow(mesh.vertices.astype(np.float64))
         self.F = _Grow(mesh.faces.astype(np.int64))
         self.alive = _Grow(np.ones(len(mesh.faces), dtype=np.bool_))
@@ -209,22 +224,24 @@ class Workpiece:
     def _gather(self, tool: Mesh):
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
         vb = tool.vertices
-        blo, bhi = vb.min(axis=0), vb.max(axis=0)
-        margin = PATCH_MARGIN * self.cell
-        lo, hi = blo - margin, bhi + margin
+        support = _dop_support(vb, DOP) + PATCH_REACH
+        margin = PATCH_REACH + DOP_ROUNDING
+        lo, hi = vb.min(axis=0) - margin, vb.max(axis=0) + margin
         reach = CONTEXT_MARGIN * self.cell
         wide_lo, wide_hi = lo - reach, hi + reach
-        ids, context = _split_by_box(self.faces_near(wide_lo, wide_hi), self.lo.data, self.hi.data, lo, hi)
+        ids, context = _split_by_dop(self.faces_near(wide_lo, wide_hi), self.lo.data, self.hi.data, DOP,
+                                     support + DOP_ROUNDING)
         if len(ids) == 0:
             return None
         faces, used, fa = self._local(ids)
         # the patch's open boundary, and its vertices: no edit of the cleanup may move them
         boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
-        return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, lo, hi,
+        return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, support,
                       perturbation_centre(vb), context, wide_lo, wide_hi)
 
     def _subtract_unpatched(self, tool: Mesh) -> float:
-        """A cut whose tool's box meets no face: in air, or wholly inside material."""
+        """A cut whose tool meets no face (no face's box reaches inside the patch's planes): in
+        air, or wholly inside material."""
         vb, fb = tool.vertices, tool.faces
         blo, bhi = vb.min(axis=0), vb.max(axis=0)
         if self.n_faces and np.all(blo >= self.box_lo) and np.all(bhi <= self.box_hi) \
@@ -305,9 +322,10 @@ class Workpiece:
         if fresh is None or len(fresh) == 0:
             return None
         faces = mesh.faces
-        # a face inside [lo, hi] can only touch faces whose boxes meet [lo, hi]: patch faces
-        fresh, t_lo, t_hi = _escaping(mesh.vertices, faces, np.ascontiguousarray(fresh, dtype=np.int64),
-                                      np.asarray(patch.lo, dtype=np.float64), np.asarray(patch.hi, dtype=np.float64))
+        # a face whose box lies inside the patch's planes can only touch faces whose boxes reach
+        # inside them: patch faces
+        fresh, t_lo, t_hi = _escaping(mesh.vertices, faces, np.ascontiguousarray(fresh, dtype=np.int64), DOP,
+                                      patch.support - DOP_ROUNDING)
         if len(fresh) == 0:
             return None
         # the faces outside the patch whose boxes meet an escaping fan's: among those gathered
@@ -393,13 +411,107 @@ class Workpiece:
         return Mesh(self.V.view.copy(), self.F.view[self.alive.view].copy()).compact()
 
 
+def split_long_edges(mesh: Mesh, length: float) -> Mesh:
+    """`mesh` with its edges longer than `length` bisected until none is (Rivara's longest-edge
+    bisection: an edge is split only when it is a longest edge of both its faces, the faces
+    along the path of longer neighbours first, which keeps the triangles' shapes bounded). Each
+    split puts the edge's midpoint in both faces on it. The midpoint of two float64 points is
+    exact when their sum is (grid-snapped coordinates: the stock's), so each face's halves
+    cover it exactly, in its plane, and the solid is the same; an edge whose midpoint is not
+    exact is kept whole. Returns `mesh` itself when no edge is longer."""
+    V, F = mesh.vertices, mesh.faces
+    if len(F) == 0:
+        return mesh
+    t = V[F]
+    if not np.any(np.sum((t - np.roll(t, -1, axis=1)) ** 2, axis=2) > length * length):
+        return mesh
+    points = [tuple(p) for p in V.tolist()]
+    faces = [list(f) for f in F.tolist()]
+    on_edge: dict = {}  # undirected edge -> the faces on it
+    for f, (a, b, c) in enumerate(faces):
+        for u, v in ((a, b), (b, c), (c, a)):
+            on_edge.setdefault((min(u, v), max(u, v)), set()).add(f)
+
+    def squared(edge):
+        return sum((x - y) ** 2 for x, y in zip(points[edge[0]], points[edge[1]]))
+
+    def longest(f):
+        """(a longest edge of face f, its squared length); the lowest key among equals."""
+        c = faces[f]
+        edges = sorted((min(c[k], c[(k + 1) % 3]), max(c[k], c[(k + 1) % 3])) for k in range(3))
+        return max(((e, squared(e)) for e in edges), key=lambda x: x[1])
+
+    def split(edge, middle):
+        u, v = edge
+        m = len(points)
+        points.append(middle)
+        made = []
+        for g in sorted(on_edge.pop(edge)):
+            k = next(i for i in range(3) if {faces[g][i], faces[g][(i + 1) % 3]} == {u, v})
+            p, q, r = faces[g][k], faces[g][(k + 1) % 3], faces[g][(k + 2) % 3]
+            # g = p q r with the split edge p -> q: p m r stays g, m q r is new
+            h = len(faces)
+            faces[g] = [p, m, r]
+            faces.append([m, q, r])
+            on_edge[(min(q, r), max(q, r))].discard(g)
+            on_edge[(min(q, r), max(q, r))].add(h)
+            on_edge.setdefault((min(p, m), max(p, m)), set()).add(g)
+            on_edge.setdefault((min(m, q), max(m, q)), set()).add(h)
+            on_edge.setdefault((min(m, r), max(m, r)), set()).update((g, h))
+            made.extend((g, h))
+        return made
+
+    kept = set()  # edges whose midpoint is not exact
+    pending = list(range(len(faces)))
+    while pending:
+        path = [pending.pop()]
+        while path:
+            f = path[-1]
+            edge, d = longest(f)
+            if d <= length * length or edge in kept:
+                path.pop()
+                continue
+            # the longest-edge propagation path: a neighbour with a longer edge goes first
+            longer = [g for g in on_edge[edge] if g != f and longest(g)[1] > d]
+            if longer:
+                if longest(longer[0])[0] in kept:  # that neighbour cannot be split first
+                    kept.add(edge)
+                    path.pop()
+                else:
+                    path.append(longer[0])
+                continue
+            middle = _exact_midpoint(points[edge[0]], points[edge[1]])
+            if middle is None:
+                kept.add(edge)
+                path.pop()
+                continue
+            pending.extend(split(edge, middle))
+    return Mesh(np.array(points, dtype=np.float64), np.array(faces, dtype=np.int64))
+
+
+def _exact_midpoint(a, b):
+    """(a + b) / 2 as a tuple when it is exact in float64 for every coordinate, else None."""
+    out = []
+    for x, y in zip(a, b):
+        total = x + y
+        if not np.isfinite(total) or _two_sum_error(x, y, total) != 0.0:
+            return None
+        half = total / 2.0
+        if half + half != total or (total != 0.0 and half == 0.0):
+            return None
+        out.append(half)
+    return tuple(out)
+
+
 @dataclasses.dataclass(frozen=True)
 class _Patch:
-    """The part of the workpiece a cut works on: the live faces `ids` whose boxes meet [lo, hi]
-    (the tool's box and a margin), as rows `faces` of workpiece vertex ids `used`, and locally
-    (`va` the vertices, `fa` the faces); `boundary` and `frozen` its open edges and their
-    vertices (`_patch_boundary`); `centre` the tool's perturbation centre; `context` the live
-    faces whose boxes meet the wider box [wide_lo, wide_hi] and not [lo, hi], ascending."""
+    """The part of the workpiece a cut works on: the live faces `ids` whose boxes reach inside
+    the planes x . DOP[k] <= support[k] (the sweep's 26-DOP, PATCH_REACH beyond it), as rows
+    `faces` of workpiece vertex ids `used`, and locally (`va` the vertices, `fa` the faces);
+    `boundary` and `frozen` its open edges and their vertices (`_patch_boundary`); `centre` the
+    tool's perturbation centre; `context` the live faces whose boxes meet the wider box
+    [wide_lo, wide_hi] (the DOP's box and CONTEXT_MARGIN cells) and are not in the patch,
+    ascending."""
 
     tool: Mesh
     ids: np.ndarray
@@ -409,8 +521,7 @@ class _Patch:
     fa: np.ndarray
     boundary: np.ndarray
     frozen: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
+    support: np.ndarray
     centre: np.ndarray
     context: np.ndarray
     wide_lo: np.ndarray
@@ -581,9 +692,30 @@ def _corners(faces, rows, n):
 
 
 @njit
-def _split_by_box(ids, face_lo, face_hi, lo, hi):
-    """(the faces among `ids` whose closed boxes meet [lo, hi], the others), both in the order
-    of `ids`."""
+def _dop_support(V, directions):
+    """(k,) the largest of V's points along each direction (the support planes of their hull)."""
+    out = np.full(directions.shape[0], -np.inf)
+    for i in range(V.shape[0]):
+        for d in range(directions.shape[0]):
+            out[d] = max(out[d], directions[d, 0] * V[i, 0] + directions[d, 1] * V[i, 1] + directions[d, 2] * V[i, 2])
+    return out
+
+
+@leaf
+def _box_reach(lo, hi, f, directions, d, lowest):
+    """The lowest (or, lowest False, the highest) of box f's corners along direction d."""
+    total = 0.0
+    for k in range(3):
+        a = directions[d, k] * lo[f, k]
+        b = directions[d, k] * hi[f, k]
+        total += min(a, b) if lowest else max(a, b)
+    return total
+
+
+@njit
+def _split_by_dop(ids, face_lo, face_hi, directions, support):
+    """(the faces among `ids` whose closed boxes reach inside every plane x . directions[d] <=
+    support[d], the others), both in the order of `ids`."""
     inner = np.empty(len(ids), dtype=np.int64)
     outer = np.empty(len(ids), dtype=np.int64)
     n_in = 0
@@ -591,9 +723,10 @@ def _split_by_box(ids, face_lo, face_hi, lo, hi):
     for r in range(len(ids)):
         f = ids[r]
         meets = True
-        for k in range(3):
-            if face_lo[f, k] > hi[k] or face_hi[f, k] < lo[k]:
+        for d in range(directions.shape[0]):
+            if _box_reach(face_lo, face_hi, f, directions, d, True) > support[d]:
                 meets = False
+                break
         if meets:
             inner[n_in] = f
             n_in += 1
@@ -750,22 +883,24 @@ def _fin_count(mesh: Mesh, fresh: np.ndarray) -> int:
 
 
 @njit
-def _escaping(V, F, fresh, lo, hi):
-    """The faces `fresh` whose boxes reach outside the box [lo, hi]: (their ids, their boxes'
-    lower and upper corners (k, 3))."""
+def _escaping(V, F, fresh, directions, support):
+    """The faces `fresh` whose boxes reach beyond one of the planes x . directions[d] <=
+    support[d]: (their ids, their boxes' lower and upper corners (k, 3))."""
     ids = np.empty(len(fresh), dtype=np.int64)
     t_lo = np.empty((len(fresh), 3))
     t_hi = np.empty((len(fresh), 3))
     n = 0
     for r in range(len(fresh)):
         f = fresh[r]
-        out = False
         for k in range(3):
             a, b, c = V[F[f, 0], k], V[F[f, 1], k], V[F[f, 2], k]
             t_lo[n, k] = min(a, b, c)
             t_hi[n, k] = max(a, b, c)
-            if t_lo[n, k] < lo[k] or t_hi[n, k] > hi[k]:
+        out = False
+        for d in range(directions.shape[0]):
+            if _box_reach(t_lo, t_hi, n, directions, d, False) > support[d]:
                 out = True
+                break
         if out:
             ids[n] = f
             n += 1

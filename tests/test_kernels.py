@@ -344,18 +344,31 @@ def test_uncrossed_edges_match_the_numpy_reference():
     assert len(_uncrossed_edges(m.faces, np.zeros(0, dtype=np.int64), keys, crossed, 0)) == 0
 
 
+def _dop_reference(vertices):
+    """The 26-DOP directions and the support of `vertices` along each, in numpy."""
+    from millsim.workpiece import DOP
+
+    return DOP, (vertices @ DOP.T).max(axis=0)
+
+
 def test_escaping_faces_match_numpy():
-    """workpiece._escaping (the growth-control fans reaching past the patch's box) against numpy."""
-    from millsim.workpiece import _escaping
+    """workpiece._escaping (the growth-control fans reaching past the patch's planes) and
+    _dop_support against numpy: a box lies inside the planes when its farthest corner along
+    every direction does."""
+    from millsim.workpiece import _dop_support, _escaping
 
     m = sphere(2)
     fresh = np.sort(rng.choice(len(m.faces), 150, replace=False))
-    lo, hi = np.array([-0.6, -0.5, -2.0]), np.array([0.7, 0.4, 0.9])
-    ids, t_lo, t_hi = _escaping(m.vertices, m.faces, fresh, lo, hi)
+    hull = m.vertices[np.abs(m.vertices[:, 0]) < 0.5]
+    dop, support = _dop_reference(hull)
+    assert np.allclose(_dop_support(hull, dop), support, rtol=0, atol=1e-15)
+    ids, t_lo, t_hi = _escaping(m.vertices, m.faces, fresh, dop, support)
     t = m.vertices[m.faces[fresh]]
-    out = np.any(t.min(axis=1) < lo, axis=1) | np.any(t.max(axis=1) > hi, axis=1)
+    lo, hi = t.min(axis=1), t.max(axis=1)
+    farthest = np.maximum(lo[:, None, :] * dop[None], hi[:, None, :] * dop[None]).sum(axis=2)
+    out = np.any(farthest > support[None], axis=1)
     assert np.array_equal(ids, fresh[out]) and 0 < len(ids) < len(fresh)
-    assert np.array_equal(t_lo, t.min(axis=1)[out]) and np.array_equal(t_hi, t.max(axis=1)[out])
+    assert np.array_equal(t_lo, lo[out]) and np.array_equal(t_hi, hi[out])
 
 
 @pytest.mark.parametrize("op", ["union", "intersection", "difference"])
@@ -539,17 +552,20 @@ def test_corner_sets_are_numpys_unique():
 
 
 def test_box_splits_match_numpy():
-    """workpiece._split_by_box and _meeting_any (the patch and the faces around it, the faces
+    """workpiece._split_by_dop and _meeting_any (the patch and the faces around it, the faces
     near growth control's fans) against numpy box tests, touching boxes included."""
-    from millsim.workpiece import _meeting_any, _split_by_box
+    from millsim.workpiece import _meeting_any, _split_by_dop
 
     lo = np.round(rng.uniform(0, 10, (300, 3)) * 4) / 4
     hi = lo + np.round(rng.uniform(0, 2, (300, 3)) * 4) / 4
     ids = np.sort(rng.choice(300, 200, replace=False)).astype(np.int64)
-    q_lo, q_hi = np.array([2.0, 2.0, 2.0]), np.array([6.0, 5.0, 7.0])  # on the quarter grid: touching boxes
-    meets = np.all(lo[ids] <= q_hi, axis=1) & np.all(hi[ids] >= q_lo, axis=1)
-    inner, outer = _split_by_box(ids, lo, hi, q_lo, q_hi)
+    # an octahedron's planes on the quarter grid: boxes touching them are in
+    dop, support = _dop_reference(np.array([[5.0, 5, 1], [5, 5, 9], [1, 5, 5], [9, 5, 5], [5, 1, 5], [5, 9, 5]]))
+    nearest = np.minimum(lo[ids][:, None, :] * dop[None], hi[ids][:, None, :] * dop[None]).sum(axis=2)
+    meets = np.all(nearest <= support[None], axis=1)
+    inner, outer = _split_by_dop(ids, lo, hi, dop, support)
     assert np.array_equal(inner, ids[meets]) and np.array_equal(outer, ids[~meets])
+    assert 0 < len(inner) < len(ids) and np.any(np.isclose(nearest, support[None]).any(axis=1) & meets)
     boxes_lo = np.round(rng.uniform(0, 10, (5, 3)) * 4) / 4
     boxes_hi = boxes_lo + 1.0
     want = np.zeros(len(ids), dtype=bool)
@@ -603,3 +619,30 @@ def test_merged_boxes_cover_the_boxes_and_match_the_reference():
     far_lo = np.array([[0.0, 0, 0], [50.0, 50, 50]])
     m_lo, _ = _merged_boxes(far_lo, far_lo + 1.0, 1.5)
     assert len(m_lo) == 2
+
+
+def test_split_long_edges_keeps_the_solid_and_bounds_the_edges():
+    """workpiece.split_long_edges (the stock's long edges bisected before the first cut): the
+    same closed solid exactly, no edge longer than asked, shapes kept (Rivara's bisection), and
+    the mesh itself back when nothing is longer."""
+    from millsim.geometry.check import check
+    from millsim.workpiece import split_long_edges
+
+    box = Mesh.box([0, 0, -20], [80, 80, 0])
+    for length in (30.0, 6.35):
+        split = split_long_edges(box, length)
+        report = check(split)
+        assert report.is_valid and report.volume == 128000.0
+        t = split.vertices[split.faces]
+        edges = np.sqrt(np.sum((t - np.roll(t, -1, axis=1)) ** 2, axis=2))
+        assert edges.max() <= length
+        # every vertex lies on the box's surface, and the triangles stay fat
+        on_side = np.isclose(split.vertices, [0, 0, -20]) | np.isclose(split.vertices, [80, 80, 0])
+        assert np.all(on_side.any(axis=1))
+        area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        assert np.min(area / edges.max(axis=1) ** 2) > 0.1
+    assert split_long_edges(box, 200.0) is box
+    # coordinates whose sum is not exact in float64: that edge is left whole
+    odd = Mesh(box.vertices * [1.0, 1.0, 1.0] + [0.1, 0.0, 0.0], box.faces)
+    kept = split_long_edges(odd, 6.35)
+    assert check(kept).is_valid and abs(kept.volume - odd.volume) < 1e-9

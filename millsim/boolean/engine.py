@@ -275,7 +275,8 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
     crossing split and that may touch in the limit (solids in contact; see `boolean`).
 
     A may be an open patch of a larger closed mesh (the milling fast path) when every face of
-    the larger mesh whose box meets B's box is in the patch; then `b_inside_a(point)` must
+    the larger mesh that B can meet is in the patch (every face whose box meets B, at least);
+    then `b_inside_a(point)` must
     answer whether a point of B lies inside the larger mesh (used only when B has no crossing).
     growth (+1 / -1) overrides the operation's default perturbation of B (GROWTH).
     centre : perturbation_centre(vb) when the caller has it already.
