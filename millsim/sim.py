@@ -177,7 +177,7 @@ class Simulation:
             summary.seconds = time.perf_counter() - start  # so that a checkpoint carries the time
             summary.removed += removed
             summary.triangles_peak = max(summary.triangles_peak, wp.n_faces)
-            record = CutRecord(index, line, kind, tuple(float(x) for x in p0), tuple(float(x) for x in p1),
+            record = CutRecord(index, line, kind, tuple(p0.tolist()), tuple(p1.tolist()),
                                tool, wp.n_faces, wp.n_vertices, wp.volume, removed, ms)
             if on_cut is not None:
                 on_cut(record)

@@ -76,8 +76,8 @@ class _Grow:
         self.data = np.empty((max(16, 2 * len(data)),) + data.shape[1:], dtype=data.dtype)
         self.data[:self.n] = data
 
-    def extend(self, rows: np.ndarray) -> np.ndarray:
-        """Append rows; return their indices."""
+    def extend(self, rows) -> int:
+        """Append rows; returns the index of the first."""
         k = len(rows)
         if self.n + k > len(self.data):
             grown = np.empty((max(2 * len(self.data), self.n + k),) + self.data.shape[1:], dtype=self.data.dtype)
@@ -85,7 +85,16 @@ class _Grow:
             self.data = grown
         self.data[self.n:self.n + k] = rows
         self.n += k
-        return np.arange(self.n - k, self.n)
+        return self.n - k
+
+    def extend_with(self, k: int, value) -> None:
+        """Append k rows equal to `value`."""
+        if self.n + k > len(self.data):
+            grown = np.empty((max(2 * len(self.data), self.n + k),) + self.data.shape[1:], dtype=self.data.dtype)
+            grown[:self.n] = self.data[:self.n]
+            self.data = grown
+        self.data[self.n:self.n + k] = value
+        self.n += k
 
     @property
     def view(self) -> np.ndarray:
@@ -247,9 +256,9 @@ class Workpiece:
         if self.n_faces and np.all(blo >= self.box_lo) and np.all(bhi <= self.box_hi) \
                 and self.contains(vb[0], perturbation_centre(vb), MILLING_GROWTH):
             # the tool lies wholly inside material: it leaves a cavity
-            new = self.V.extend(vb)
-            self.refs.extend(np.zeros(len(vb), dtype=np.int64))
-            self._add_faces(new[fb[:, ::-1]])
+            first = self.V.extend(vb)
+            self.refs.extend_with(len(vb), 0)
+            self._add_faces(first + fb[:, ::-1])
             removed = tool.volume
             self.volume -= removed
             return removed
@@ -302,8 +311,8 @@ class Workpiece:
         global_id = np.empty(len(points), dtype=np.int64)
         global_id[:na] = patch.used
         if len(fresh):
-            global_id[fresh] = self.V.extend(points[fresh])
-            self.refs.extend(np.zeros(len(fresh), dtype=np.int64))
+            global_id[fresh] = self.V.extend(points[fresh]) + np.arange(len(fresh))
+            self.refs.extend_with(len(fresh), 0)
         new_faces = global_id[cleaned]
         before = self._signed_volume(patch.faces)
         self._kill_faces(patch.ids)
@@ -370,8 +379,9 @@ class Workpiece:
         if len(faces) == 0:
             return
         self.n_live_vertices += _count_references(self.refs.data, np.ascontiguousarray(faces).reshape(-1), 1)
-        ids = self.F.extend(faces)
-        self.alive.extend(np.ones(len(faces), dtype=np.bool_))
+        first = self.F.extend(faces)
+        ids = np.arange(first, first + len(faces))
+        self.alive.extend_with(len(faces), True)
         lo, hi = face_boxes(self.V.view, faces)
         self.lo.extend(lo)
         self.hi.extend(hi)

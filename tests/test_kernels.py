@@ -328,6 +328,35 @@ def test_endpoint_labels_match_the_numpy_reference():
             assert np.array_equal(got[1], want[1])
 
 
+@pytest.mark.parametrize("side", [0, 1])
+def test_edge_end_labels_match_the_numpy_steps(side):
+    """engine._edge_end_labels (a crossed edge's ends against the faces of its first and last
+    crossing, then one label per end) against those steps in numpy, on two spheres' crossings."""
+    from millsim.boolean.crossings import find_crossings
+    from millsim.boolean.engine import _behind, _edge_end_labels, _endpoint_labels_reference, perturbation_centre
+    from millsim.boolean.retriangulate import edge_sequences, flat_sequences
+    from millsim.boolean.topology import EdgeKeys
+
+    a, b = sphere(2), sphere(2, (0.3, 0.2, 0.1))
+    centre = perturbation_centre(b.vertices)
+    ea, eb = EdgeKeys(a.faces, len(a.vertices)), EdgeKeys(b.faces, len(b.vertices))
+    pairs = candidates.candidate_pairs(*candidates.face_boxes(a.vertices, a.faces),
+                                       *candidates.face_boxes(b.vertices, b.faces))
+    cr = find_crossings(a.vertices, a.faces, ea, b.vertices, b.faces, eb, pairs, centre, 1)
+    mine, other = (a, b) if side == 0 else (b, a)
+    et = ea if side == 0 else eb
+    keys, start, items = flat_sequences(edge_sequences(side, et, mine.vertices, other.faces, other.vertices, cr,
+                                                       len(a.vertices) + len(b.vertices), centre, 1))
+    assert len(keys) > 20
+    ends = np.concatenate([keys // et.n, keys % et.n])
+    tri = other.faces[cr.face[np.concatenate([items[start[:-1]], items[start[1:] - 1]])]].astype(np.int64)
+    inside = _behind(other.vertices, tri, mine.vertices, ends, 1 if side == 1 else 3, centre, 1)
+    want = _endpoint_labels_reference(ends, inside)
+    got = _edge_end_labels(keys, start, items, et.n, cr.face, other.faces.astype(np.int64), other.vertices,
+                           mine.vertices, 1 if side == 1 else 3, centre, 1)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and got[2] == want[2] == -1
+
+
 def test_uncrossed_edges_match_the_numpy_reference():
     """engine._uncrossed_edges (compiled) gives its numpy reference's edges in the same order."""
     from millsim.boolean.engine import _uncrossed_edges, _uncrossed_edges_reference

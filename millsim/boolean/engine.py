@@ -16,7 +16,7 @@ import numpy as np
 from millsim import arrays
 
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
-from millsim.boolean.crossings import find_crossings
+from millsim.boolean.crossings import DELTA, find_crossings
 from millsim.boolean.retriangulate import edge_sequences, subdivide, triangulate_pieces
 from millsim.boolean.topology import EdgeKeys
 from millsim.errors import BooleanError
@@ -41,33 +41,54 @@ def perturbation_centre(vb: np.ndarray) -> np.ndarray:
 def perturbation_motion(va, vb, cr, centre, s):
     """First-order motion of every global vertex under the perturbation: A's vertices stay,
     B's move by s * (p - centre) per eps and by delta per tau, crossings as crossings.py says."""
-    from millsim.boolean.crossings import DELTA
-
-    d_eps = np.concatenate([np.zeros_like(va), s * (vb - centre[None, :]), cr.d_eps])
-    d_tau = np.concatenate([np.zeros_like(va), np.broadcast_to(DELTA, vb.shape), cr.d_tau])
+    na, nb = len(va), len(vb)
+    d_eps = np.empty((na + nb + len(cr.d_eps), 3))
+    d_eps[:na] = 0.0
+    np.multiply(vb - centre, s, out=d_eps[na:na + nb])
+    d_eps[na + nb:] = cr.d_eps
+    d_tau = np.empty_like(d_eps)
+    d_tau[:na] = 0.0
+    d_tau[na:na + nb] = DELTA
+    d_tau[na + nb:] = cr.d_tau
     return d_eps, d_tau
 
 
 def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, sequences, vbase, centre, s):
     """Inside (1) / outside (0) label of each endpoint of a crossed edge, from the face that edge
     crosses first as seen from the endpoint: (global ids (k,), labels (k,) int8), one row per
-    vertex. sequences : the crossed edges (Pieces.sequences)."""
+    vertex. sequences : the crossed edges (Pieces.sequences). One kernel (`_edge_end_labels`)."""
     keys, start, items = sequences
     if len(keys) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int8)
-    first = items[start[:-1]]
-    last = items[start[1:] - 1]
-    lo, hi = et.ends(keys)
-    ends = np.concatenate([lo, hi]).astype(np.int64)
-    crossing = np.concatenate([first, last])
-    tri = np.ascontiguousarray(faces_other[cr.face[crossing]], dtype=np.int64)
-    # the perturbed points: B's face (3) or B's vertex (1)
-    inside = _behind(np.ascontiguousarray(vertices_other), tri, np.ascontiguousarray(vertices), ends,
-                     1 if side == 1 else 3, centre, int(s))  # an int, as everywhere: one specialization
-    ids, labels, clash = _endpoint_labels(ends, inside, np.int64(len(vertices)))
+    # the perturbed points: B's face (3) or B's vertex (1); an int, as everywhere: one specialization
+    ids, labels, clash = _edge_end_labels(np.ascontiguousarray(keys, dtype=np.int64), start, items, et.n,
+                                          np.ascontiguousarray(cr.face, dtype=np.int64),
+                                          np.ascontiguousarray(faces_other, dtype=np.int64),
+                                          np.ascontiguousarray(vertices_other), np.ascontiguousarray(vertices),
+                                          1 if side == 1 else 3, centre, int(s))
     if clash >= 0:
         raise BooleanError(f"vertex {clash} of {'AB'[side]} is labelled both inside and outside")
     return ids + vbase, labels
+
+
+@njit
+def _edge_end_labels(keys, start, items, n_keys, cross_face, faces_other, VO, V, nb, centre, s):
+    """`_vertex_labels`' kernel: each crossed edge's two ends (key = lo * n_keys + hi) against
+    the face of the other mesh its first (from lo) and last (from hi) crossing lies on
+    (`_behind`), and one label per distinct end (`_endpoint_labels`)."""
+    k = len(keys)
+    ends = np.empty(2 * k, dtype=np.int64)
+    tri = np.empty((2 * k, 3), dtype=np.int64)
+    for e in range(k):
+        ends[e] = keys[e] // n_keys
+        ends[k + e] = keys[e] % n_keys
+        first = cross_face[items[start[e]]]
+        last = cross_face[items[start[e + 1] - 1]]
+        for c in range(3):
+            tri[e, c] = faces_other[first, c]
+            tri[k + e, c] = faces_other[last, c]
+    inside = _behind(VO, tri, V, ends, nb, centre, s)
+    return _endpoint_labels(ends, inside, np.int64(V.shape[0]))
 
 
 def _endpoint_labels_reference(ends, inside):

@@ -771,13 +771,9 @@ def triangulate_pieces(piece_sets, points, motion):
                                np.ascontiguousarray(points, dtype=np.float64), out, owner, steiner)
     tris = row_id[out[:m]]
     owners = owner[:m]
-    piece_base = np.cumsum([0] + [len(x) for x in piece_sets])
-    result = []
-    for k in range(len(piece_sets)):
-        mine = (owners >= piece_base[k]) & (owners < piece_base[k + 1])
-        result.append((tris[mine], owners[mine] - piece_base[k]))
-    result.append(steiner[:n_steiner].copy())
-    return result
+    # the pieces are clipped in order, A's first: B's triangles follow A's
+    cut = int(np.searchsorted(owners, len(a)))
+    return [(tris[:cut], owners[:cut]), (tris[cut:], owners[cut:] - len(a)), steiner[:n_steiner].copy()]
 
 
 @njit
