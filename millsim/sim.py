@@ -91,15 +91,28 @@ class Simulation:
         warmup.start("simulate")  # on a cold numba cache, a second process compiles the later kernels
         stock = job.stock.build()
         radius = max(t.diameter for t in job.tools.values()) / 2
-        self.workpiece = Workpiece(stock, cell_size=max(radius, 0.5),
-                                   simplify_tolerance=job.simulation.simplify_tolerance)
+        cell = max(radius, 0.5)
+        chords = [linearize(m, job.machine.arc_tolerance) for m in self.program.moves]
+        self.workpiece = Workpiece(stock, cell_size=cell, simplify_tolerance=job.simulation.simplify_tolerance,
+                                   reach=self._reach(chords, radius, cell))
         self.volume_initial = self.workpiece.volume
         self.stock_bounds = stock.bounds
         self.tool_meshes: dict[int, Mesh] = {}
         self._plans = {}
-        self.total_cuts = sum(len(linearize(m, job.machine.arc_tolerance)) - 1 for m in self.program.moves)
+        self.total_cuts = sum(len(c) - 1 for c in chords)
         if job.simulation.max_cuts is not None:
             self.total_cuts = min(self.total_cuts, job.simulation.max_cuts)
+
+    def _reach(self, chords, radius, margin):
+        """The box the program's tools can reach (their tips' box, grown by the largest radius
+        sideways and the longest tool upwards, and by `margin`), or None for no move."""
+        if not chords:
+            return None
+        points = np.concatenate(chords)
+        length = max(t.length for t in self.job.tools.values())
+        lo = points.min(axis=0) - [radius + margin, radius + margin, margin]
+        hi = points.max(axis=0) + [radius + margin, radius + margin, length + margin]
+        return lo, hi
 
     def workpiece_mesh(self) -> Mesh:
         return self.workpiece.mesh()

@@ -105,13 +105,15 @@ class Workpiece:
     """A closed mesh cut by consecutive differences.
 
     mesh      : the stock, a closed outward-oriented Mesh; its edges longer than LONG_EDGE_CELLS
-                cells are split first (`split_long_edges`, the same solid exactly)
+                cells are split first (`split_long_edges`, the same solid exactly), those of the
+                faces that meet `reach` when it is given (the box the program's tools reach)
     cell_size : edge of the grid cells (mm), about the cutter's radius
     simplify_tolerance : how far growth control may move the surface (mm); 0 turns it off
+    reach     : (lo, hi) or None
     """
 
-    def __init__(self, mesh: Mesh, cell_size: float, simplify_tolerance: float = 0.0):
-        mesh = split_long_edges(mesh, LONG_EDGE_CELLS * float(cell_size))
+    def __init__(self, mesh: Mesh, cell_size: float, simplify_tolerance: float = 0.0, reach=None):
+        mesh = split_long_edges(mesh, LONG_EDGE_CELLS * float(cell_size), reach)
         self.V = _Grow(mesh.vertices.astype(np.float64))
         self.F = _Grow(mesh.faces.astype(np.int64))
         self.alive = _Grow(np.ones(len(mesh.faces), dtype=np.bool_))
@@ -421,19 +423,25 @@ class Workpiece:
         return Mesh(self.V.view.copy(), self.F.view[self.alive.view].copy()).compact()
 
 
-def split_long_edges(mesh: Mesh, length: float) -> Mesh:
+def split_long_edges(mesh: Mesh, length: float, region=None) -> Mesh:
     """`mesh` with its edges longer than `length` bisected until none is (Rivara's longest-edge
     bisection: an edge is split only when it is a longest edge of both its faces, the faces
     along the path of longer neighbours first, which keeps the triangles' shapes bounded). Each
     split puts the edge's midpoint in both faces on it. The midpoint of two float64 points is
     exact when their sum is (grid-snapped coordinates: the stock's), so each face's halves
     cover it exactly, in its plane, and the solid is the same; an edge whose midpoint is not
-    exact is kept whole. Returns `mesh` itself when no edge is longer."""
+    exact is kept whole. region: (lo, hi) or None; given, only the faces whose boxes meet it
+    are split for their own edges, and a face beyond it is split only where a neighbour inside
+    needs it (not along its own longest edge first): the faces no tool reaches stay large. Returns `mesh` itself when no edge is longer."""
     V, F = mesh.vertices, mesh.faces
     if len(F) == 0:
         return mesh
     t = V[F]
-    if not np.any(np.sum((t - np.roll(t, -1, axis=1)) ** 2, axis=2) > length * length):
+    inside = np.ones(len(F), dtype=bool)
+    if region is not None:
+        lo, hi = (np.asarray(x, dtype=np.float64) for x in region)
+        inside = np.all(t.max(axis=1) >= lo, axis=1) & np.all(t.min(axis=1) <= hi, axis=1)
+    if not np.any(np.sum((t - np.roll(t, -1, axis=1)) ** 2, axis=2)[inside] > length * length):
         return mesh
     points = [tuple(p) for p in V.tolist()]
     faces = [list(f) for f in F.tolist()]
@@ -472,7 +480,14 @@ def split_long_edges(mesh: Mesh, length: float) -> Mesh:
         return made
 
     kept = set()  # edges whose midpoint is not exact
-    pending = list(range(len(faces)))
+    pending = np.flatnonzero(inside).tolist()
+    if region is not None:
+        def meets(f):
+            return all(min(points[v][k] for v in faces[f]) <= hi[k] and max(points[v][k] for v in faces[f]) >= lo[k]
+                       for k in range(3))
+    else:
+        def meets(f):
+            return True
     while pending:
         path = [pending.pop()]
         while path:
@@ -482,7 +497,8 @@ def split_long_edges(mesh: Mesh, length: float) -> Mesh:
                 path.pop()
                 continue
             # the longest-edge propagation path: a neighbour with a longer edge goes first
-            longer = [g for g in on_edge[edge] if g != f and longest(g)[1] > d]
+            # (a neighbour no tool reaches is split wherever its region neighbour needs it)
+            longer = [g for g in on_edge[edge] if g != f and longest(g)[1] > d and meets(g)]
             if longer:
                 if longest(longer[0])[0] in kept:  # that neighbour cannot be split first
                     kept.add(edge)
@@ -495,7 +511,7 @@ def split_long_edges(mesh: Mesh, length: float) -> Mesh:
                 kept.add(edge)
                 path.pop()
                 continue
-            pending.extend(split(edge, middle))
+            pending.extend(g for g in split(edge, middle) if meets(g))
     return Mesh(np.array(points, dtype=np.float64), np.array(faces, dtype=np.int64))
 
 

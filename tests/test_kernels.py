@@ -671,6 +671,15 @@ def test_split_long_edges_keeps_the_solid_and_bounds_the_edges():
         area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
         assert np.min(area / edges.max(axis=1) ** 2) > 0.1
     assert split_long_edges(box, 200.0) is box
+    # given the region the tools reach (the top 6 mm), the faces beyond it stay large
+    region = (np.array([-2.0, -2.0, -6.0]), np.array([82.0, 82.0, 30.0]))
+    split = split_long_edges(box, 6.35, region)
+    assert check(split).is_valid and check(split).volume == 128000.0
+    t = split.vertices[split.faces]
+    longest = np.sqrt(np.sum((t - np.roll(t, -1, axis=1)) ** 2, axis=2)).max(axis=1)
+    reached = np.all(t.max(axis=1) >= region[0], axis=1) & np.all(t.min(axis=1) <= region[1], axis=1)
+    assert longest[reached].max() <= 6.35 and longest[~reached].max() > 6.35
+    assert np.count_nonzero(np.all(t[:, :, 2] == -20.0, axis=1)) < 100  # the bottom: a few fans
     # coordinates whose sum is not exact in float64: that edge is left whole
     odd = Mesh(box.vertices * [1.0, 1.0, 1.0] + [0.1, 0.0, 0.0], box.faces)
     kept = split_long_edges(odd, 6.35)
