@@ -79,22 +79,23 @@ class _Grow:
     def extend(self, rows) -> int:
         """Append rows; returns the index of the first."""
         k = len(rows)
-        if self.n + k > len(self.data):
-            grown = np.empty((max(2 * len(self.data), self.n + k),) + self.data.shape[1:], dtype=self.data.dtype)
-            grown[:self.n] = self.data[:self.n]
-            self.data = grown
+        self._room(k)
         self.data[self.n:self.n + k] = rows
         self.n += k
         return self.n - k
 
     def extend_with(self, k: int, value) -> None:
         """Append k rows equal to `value`."""
+        self._room(k)
+        self.data[self.n:self.n + k] = value
+        self.n += k
+
+    def _room(self, k: int) -> None:
+        """Grow the storage (doubling) so that k more rows fit."""
         if self.n + k > len(self.data):
             grown = np.empty((max(2 * len(self.data), self.n + k),) + self.data.shape[1:], dtype=self.data.dtype)
             grown[:self.n] = self.data[:self.n]
             self.data = grown
-        self.data[self.n:self.n + k] = value
-        self.n += k
 
     @property
     def view(self) -> np.ndarray:
