@@ -92,7 +92,8 @@ class Simulation:
         stock = job.stock.build()
         radius = max(t.diameter for t in job.tools.values()) / 2
         cell = max(radius, 0.5)
-        chords = [linearize(m, job.machine.arc_tolerance) for m in self.program.moves]
+        # every move's chords, once: for the tools' reach, the cut count and the cuts themselves
+        self._chords = chords = [linearize(m, job.machine.arc_tolerance) for m in self.program.moves]
         self.workpiece = Workpiece(stock, cell_size=cell, simplify_tolerance=job.simulation.simplify_tolerance,
                                    reach=self._reach(chords, radius, cell))
         self.volume_initial = self.workpiece.volume
@@ -132,9 +133,8 @@ class Simulation:
 
     def linear_cuts(self):
         """(line, kind, p0, p1, tool) for every linear cut, points snapped to the grid."""
-        tol = self.job.machine.arc_tolerance
-        for move in self.program.moves:
-            pts = snap_to_grid(linearize(move, tol))
+        for move, chords in zip(self.program.moves, self._chords):
+            pts = snap_to_grid(chords)
             for p0, p1 in zip(pts[:-1], pts[1:]):
                 yield move.line, move.kind, p0, p1, self._tool(move)
 

@@ -40,6 +40,9 @@ MILLING_GROWTH = -1
 #: patch's open boundary fixed and the faces they make are checked against the workpiece outside
 #: the patch, so the patch needs no margin beyond the sweep.
 DOP = np.array([d for d in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(d)])
+#: The rows of DOP along -x, -y, -z and +x, +y, +z: its planes there are the sweep's box.
+_DOP_LOW = np.array([int(np.flatnonzero((DOP == -np.eye(3)[k]).all(axis=1))[0]) for k in range(3)])
+_DOP_HIGH = np.array([int(np.flatnonzero((DOP == np.eye(3)[k]).all(axis=1))[0]) for k in range(3)])
 #: mm: how far the patch's planes lie beyond the sweep's, for a nudged sweep (NUDGES: one grid
 #: step along each axis at most, so 3 steps along a diagonal); and DOP_ROUNDING beyond that for
 #: the rounding of the floating-point plane tests (sums of three coordinates).
@@ -237,8 +240,7 @@ class Workpiece:
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
         vb = tool.vertices
         support = _dop_support(vb, DOP) + PATCH_REACH
-        margin = PATCH_REACH + DOP_ROUNDING
-        lo, hi = vb.min(axis=0) - margin, vb.max(axis=0) + margin
+        lo, hi = -support[_DOP_LOW] - DOP_ROUNDING, support[_DOP_HIGH] + DOP_ROUNDING
         reach = CONTEXT_MARGIN * self.cell
         wide_lo, wide_hi = lo - reach, hi + reach
         ids, context = _split_by_dop(self.faces_near(wide_lo, wide_hi), self.lo.data, self.hi.data, DOP,
@@ -480,15 +482,13 @@ def split_long_edges(mesh: Mesh, length: float, region=None) -> Mesh:
             made.extend((g, h))
         return made
 
+    def meets(f):
+        """Does face f's box meet the region (always, without one)?"""
+        return region is None or all(min(points[v][k] for v in faces[f]) <= hi[k]
+                                     and max(points[v][k] for v in faces[f]) >= lo[k] for k in range(3))
+
     kept = set()  # edges whose midpoint is not exact
     pending = np.flatnonzero(inside).tolist()
-    if region is not None:
-        def meets(f):
-            return all(min(points[v][k] for v in faces[f]) <= hi[k] and max(points[v][k] for v in faces[f]) >= lo[k]
-                       for k in range(3))
-    else:
-        def meets(f):
-            return True
     while pending:
         path = [pending.pop()]
         while path:
@@ -729,14 +729,19 @@ def _dop_support(V, directions):
 
 
 @leaf
-def _box_reach(lo, hi, f, directions, d, lowest):
-    """The lowest (or, lowest False, the highest) of box f's corners along direction d."""
-    total = 0.0
-    for k in range(3):
-        a = directions[d, k] * lo[f, k]
-        b = directions[d, k] * hi[f, k]
-        total += min(a, b) if lowest else max(a, b)
-    return total
+def _beyond_a_plane(lo, hi, f, directions, support, nearest):
+    """Does box f lie beyond one of the planes x . directions[d] <= support[d]: its nearest
+    corner along some direction (nearest True: the box misses the planes' region), or its
+    farthest (nearest False: the box reaches out of it)?"""
+    for d in range(directions.shape[0]):
+        total = 0.0
+        for k in range(3):
+            a = directions[d, k] * lo[f, k]
+            b = directions[d, k] * hi[f, k]
+            total += min(a, b) if nearest else max(a, b)
+        if total > support[d]:
+            return True
+    return False
 
 
 @njit
@@ -749,12 +754,7 @@ def _split_by_dop(ids, face_lo, face_hi, directions, support):
     n_out = 0
     for r in range(len(ids)):
         f = ids[r]
-        meets = True
-        for d in range(directions.shape[0]):
-            if _box_reach(face_lo, face_hi, f, directions, d, True) > support[d]:
-                meets = False
-                break
-        if meets:
+        if not _beyond_a_plane(face_lo, face_hi, f, directions, support, True):
             inner[n_in] = f
             n_in += 1
         else:
@@ -923,12 +923,7 @@ def _escaping(V, F, fresh, directions, support):
             a, b, c = V[F[f, 0], k], V[F[f, 1], k], V[F[f, 2], k]
             t_lo[n, k] = min(a, b, c)
             t_hi[n, k] = max(a, b, c)
-        out = False
-        for d in range(directions.shape[0]):
-            if _box_reach(t_lo, t_hi, n, directions, d, False) > support[d]:
-                out = True
-                break
-        if out:
+        if _beyond_a_plane(t_lo, t_hi, n, directions, support, False):
             ids[n] = f
             n += 1
     return ids[:n], t_lo[:n], t_hi[:n]
