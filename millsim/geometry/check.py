@@ -36,8 +36,9 @@ from numba import prange
 
 from millsim.errors import BooleanError, InputError
 from millsim.geometry.predicates import O3D_ERRBOUND, _orient3d_exact, _rows_equal, orient2d, orient3d_filter
-from millsim.geometry.spatial import _face_boxes, near_boxes, sweep_pairs, sweep_pairs_sorting, triangle_pairs
-from millsim.jit import leaf, njit
+from millsim.geometry.spatial import (_face_boxes, near_boxes, stable_order, sweep_axis, sweep_pairs, sweep_pairs_sorting,
+                                     triangle_pairs)
+from millsim.jit import inner, leaf, njit
 
 
 @dataclass(frozen=True)
@@ -246,16 +247,54 @@ def new_face_counts(vertices, faces, fresh, others, alike):
     if len(fresh) == 0:
         return 0, 0
     axis, lo, hi, planes = _axes_and_boxes(vertices, faces)
-    rows = others if len(others) > 0 else np.arange(faces.shape[0])
-    pairs = _pairs_of(sweep_pairs_sorting(_rows_of(lo, fresh), _rows_of(hi, fresh), _rows_of(lo, rows),
-                                          _rows_of(hi, rows)), fresh, rows)
     if len(others) == 0:
-        pairs = _kept_pairs(pairs, fresh, np.int64(faces.shape[0]), alike)
+        return _count_zero(axis, fresh), _improper_count_among(vertices, faces, axis, planes, lo, hi, fresh, alike)
+    pairs = _pairs_of(sweep_pairs_sorting(_rows_of(lo, fresh), _rows_of(hi, fresh), _rows_of(lo, others),
+                                          _rows_of(hi, others)), fresh, others)
     bad = 0
     for r in range(pairs.shape[0]):
         if _improper(vertices, faces, axis, planes, pairs[r, 0], pairs[r, 1]):
             bad += 1
     return _count_zero(axis, fresh), bad
+
+
+@inner
+def _improper_count_among(V, F, axis, planes, lo, hi, fresh, alike):
+    """The improper pairs `_kept_pairs` keeps of every fresh face against every face, counted
+    in one box sweep over all the faces (along the axis `sweep_axis` picks): no pair array, and
+    each pair of two fresh faces met once instead of both ways. alike: (m,) bool or empty."""
+    m = F.shape[0]
+    is_fresh = np.zeros(m, dtype=np.bool_)
+    for f in fresh:
+        is_fresh[f] = True
+    use_alike = len(alike) > 0
+    ax = sweep_axis(lo, hi, lo, hi)
+    u = 1 if ax == 0 else 0  # the two other axes
+    w = 1 if ax == 2 else 2
+    order = stable_order(lo[:, ax].copy())
+    opened = np.empty(m, dtype=np.int64)
+    n_open = 0
+    bad = 0
+    for r in range(m):
+        f = order[r]
+        x = lo[f, ax]
+        kept = 0
+        for k in range(n_open):
+            g = opened[k]
+            if hi[g, ax] < x:
+                continue  # closed before x: it meets no later box
+            opened[kept] = g
+            kept += 1
+            if not (is_fresh[f] or is_fresh[g]) or (use_alike and alike[f] and alike[g]):
+                continue
+            if lo[f, u] <= hi[g, u] and lo[g, u] <= hi[f, u] and lo[f, w] <= hi[g, w] and lo[g, w] <= hi[f, w]:
+                # as `_kept_pairs` orders it: the fresh face first, the lower id of two fresh ones
+                a, b = (f, g) if is_fresh[f] and (not is_fresh[g] or f < g) else (g, f)
+                if _improper(V, F, axis, planes, a, b):
+                    bad += 1
+        opened[kept] = f
+        n_open = kept + 1
+    return bad
 
 
 @njit

@@ -189,6 +189,15 @@ def sweep_pairs_sorting(lo_a, hi_a, lo_b, hi_b):
     pairs."""
     if lo_a.shape[0] == 0 or lo_b.shape[0] == 0:
         return np.zeros((0, 2), dtype=np.int64)
+    best = sweep_axis(lo_a, hi_a, lo_b, hi_b)
+    return _sweep_pairs(lo_a, hi_a, lo_b, hi_b, stable_order(lo_a[:, best].copy()), stable_order(lo_b[:, best].copy()),
+                        best)
+
+
+@inner
+def sweep_axis(lo_a, hi_a, lo_b, hi_b):
+    """The axis a box sweep of two non-empty sets runs along (`sweep_pairs_sorting`): the one
+    with the largest extent of both sets against the sum of their median box sizes."""
     best = 0
     best_ratio = -1.0
     for k in range(3):
@@ -198,8 +207,7 @@ def sweep_pairs_sorting(lo_a, hi_a, lo_b, hi_b):
         ratio = (high - low) / typical if typical > 0.0 else np.inf
         if ratio > best_ratio:
             best, best_ratio = k, ratio
-    return _sweep_pairs(lo_a, hi_a, lo_b, hi_b, stable_order(lo_a[:, best].copy()), stable_order(lo_b[:, best].copy()),
-                        best)
+    return best
 
 
 @inner
