@@ -290,17 +290,6 @@ def face_boxes(vertices: np.ndarray, faces: np.ndarray):
 
 
 @leaf
-def _owned(p, lo, hi, root_hi):
-    # A point belongs to the half-open cell [lo, hi), closed at the root's upper faces.
-    for k in range(3):
-        if p[k] < lo[k]:
-            return False
-        if p[k] >= hi[k] and hi[k] != root_hi[k]:
-            return False
-    return True
-
-
-@leaf
 def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
     """bits[start + i] = the children of a node split at mid along the axes `split` that face
     pool[start + i] meets (bit c for child c; a child with a bit on an axis that is not split
@@ -313,13 +302,12 @@ def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
         f = pool[i]
         b = 0xFF
         for k in range(3):
-            if not split[k]:
-                b &= lower[k]
-            else:
-                if flo[f, k] > mid[k]:
-                    b &= 0xFF ^ lower[k]
-                if fhi[f, k] < mid[k]:
-                    b &= lower[k]
+            # without branches (which side a box lies on is unpredictable): only the upper
+            # children when it starts above mid, only the lower ones when it ends below it or
+            # the axis is not split
+            upper_only = np.int64(split[k] & (flo[f, k] > mid[k]))
+            lower_only = np.int64((not split[k]) | (fhi[f, k] < mid[k]))
+            b &= (0xFF ^ (lower[k] * upper_only)) & (lower[k] | (0xFF * (1 - lower_only)))
         bits[i] = b
         for child in range(8):
             counts[child] += (b >> child) & 1
@@ -351,7 +339,6 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     lo = np.empty(3)
     hi = np.empty(3)
     mid = np.empty(3)
-    corner = np.empty(3)
     split = np.empty(3, dtype=np.bool_)
     count_a = np.zeros(8, dtype=np.int64)  # per child, the boxes of each side that meet it
     count_b = np.zeros(8, dtype=np.int64)
@@ -392,20 +379,27 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                 grown = np.empty((cap, 2), dtype=np.int64)
                 copy_into(grown, 0, out, n_out)
                 out = grown
-            n_out = _leaf_pairs(alo, ahi, pool[a0:a0 + na], blo, bhi, pool[b0:b0 + nb], lo, hi, root_hi, corner, out,
+            n_out = _leaf_pairs(alo, ahi, pool[a0:a0 + na], blo, bhi, pool[b0:b0 + nb], lo, hi, root_hi, out,
                                 n_out)
             continue
         # the children with boxes of both sides, in order, each its A ids then its B ids after
         # the live ones (a child of an axis that is not split has no boxes)
+        # (with a spare slot after each run of ids: the scatter writes every child's next slot
+        # for every box, and a full run's next slot is that spare one; an untaken child's slot
+        # is pool[end], past them all)
         end = used
+        taken = 0  # bit c: child c is taken
         for child in range(8):
-            fill_a[child] = -1
-            fill_b[child] = -1
             if count_a[child] > 0 and count_b[child] > 0:
+                taken |= 1 << child
                 fill_a[child] = end
-                fill_b[child] = end + count_a[child]
-                end += count_a[child] + count_b[child]
-        if end > len(pool):
+                fill_b[child] = end + count_a[child] + 1
+                end += count_a[child] + count_b[child] + 2
+        for child in range(8):
+            if not (taken >> child) & 1:
+                fill_a[child] = end
+                fill_b[child] = end
+        if end >= len(pool):
             grown_pool = np.empty(2 * end, dtype=np.int64)
             copy_into(grown_pool, 0, pool, used)
             pool = grown_pool
@@ -414,7 +408,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                 grown_bits[i] = bits[i]
             bits = grown_bits
         for child in range(8):
-            if fill_a[child] < 0:
+            if not (taken >> child) & 1:
                 continue
             for k in range(3):
                 f_lo[top, k] = lo[k]
@@ -429,46 +423,51 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             top += 1
         # one pass a side hands each box to its children (in order, so each child's ids keep
         # the node's order)
-        _scatter_to_children(pool, bits, a0, na, fill_a)
-        _scatter_to_children(pool, bits, b0, nb, fill_b)
+        _scatter_to_children(pool, bits, a0, na, fill_a, taken)
+        _scatter_to_children(pool, bits, b0, nb, fill_b, taken)
     return out[:n_out]
 
 
 @leaf
-def _scatter_to_children(pool, bits, start, n, fill):
+def _scatter_to_children(pool, bits, start, n, fill, taken):
     """Copy each of pool[start:start + n] to pool[fill[c]], advancing fill[c], for every child
-    c whose bit it has (`_child_bits`) and that is taken (fill[c] >= 0); the children's ids lie
-    after the node's own."""
+    c whose bit it has (`_child_bits`) and that is taken (bit c of `taken`); the children's ids
+    lie after the node's own. Without branches (which children a box meets is unpredictable):
+    every child's next slot is written, and advanced only for those (`_octree_pairs` leaves a
+    spare slot after each run for the writes past its end)."""
     for i in range(start, start + n):
-        b = bits[i]
+        b = np.int64(bits[i]) & taken
+        f = pool[i]
         for child in range(8):
-            if (b >> child) & 1 and fill[child] >= 0:
-                pool[fill[child]] = pool[i]
-                fill[child] += 1
+            pool[fill[child]] = f
+            fill[child] += (b >> child) & 1
 
 
 @leaf
-def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, corner, out, n_out):
-    """A leaf's overlapping pairs whose overlap's lower corner the leaf owns, into out from row
-    n_out (room for all); returns the new row count."""
+def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, out, n_out):
+    """A leaf's overlapping pairs whose overlap's lower corner the leaf owns (a point belongs to
+    the half-open cell [lo, hi), closed at the root's upper faces), into out from row n_out (room for all); returns the new row count. Branch-free: each pair's row is
+    written and kept only when both tests hold, since which pairs overlap is unpredictable and
+    a mispredicted branch per pair cost three times the tests."""
+    lo0, lo1, lo2 = lo[0], lo[1], lo[2]
+    hi0, hi1, hi2 = hi[0], hi[1], hi[2]
+    # on an axis where the leaf reaches the root's upper face, that face is the leaf's too
+    top0, top1, top2 = hi0 == root_hi[0], hi1 == root_hi[1], hi2 == root_hi[2]
     for i in range(len(la)):
         fa = la[i]
+        al0, al1, al2 = alo[fa, 0], alo[fa, 1], alo[fa, 2]
+        ah0, ah1, ah2 = ahi[fa, 0], ahi[fa, 1], ahi[fa, 2]
         for j in range(len(lb)):
             fb = lb[j]
-            overlap = True
-            for k in range(3):
-                if alo[fa, k] > bhi[fb, k] or blo[fb, k] > ahi[fa, k]:
-                    overlap = False
-                    break
-            if not overlap:
-                continue
-            for k in range(3):
-                corner[k] = max(alo[fa, k], blo[fb, k])
-            if not _owned(corner, lo, hi, root_hi):
-                continue
+            bl0, bl1, bl2 = blo[fb, 0], blo[fb, 1], blo[fb, 2]
+            overlap = ((al0 <= bhi[fb, 0]) & (bl0 <= ah0) & (al1 <= bhi[fb, 1]) & (bl1 <= ah1)
+                       & (al2 <= bhi[fb, 2]) & (bl2 <= ah2))
+            c0, c1, c2 = max(al0, bl0), max(al1, bl1), max(al2, bl2)
+            owned = ((c0 >= lo0) & ((c0 < hi0) | top0) & (c1 >= lo1) & ((c1 < hi1) | top1)
+                     & (c2 >= lo2) & ((c2 < hi2) | top2))
             out[n_out, 0] = fa
             out[n_out, 1] = fb
-            n_out += 1
+            n_out += overlap & owned
     return n_out
 
 
