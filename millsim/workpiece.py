@@ -308,21 +308,29 @@ class Workpiece:
     def _commit(self, patch: "_Patch", mesh: Mesh) -> float:
         """Replace the patch's faces by the cut patch `mesh`; returns the volume removed."""
         points = mesh.vertices  # the cleanup may append vertex copies (pinches)
-        cleaned = mesh.faces
-        # map back: patch vertices keep their ids, the others are appended
-        na = len(patch.va)
-        ref = _corners(np.ascontiguousarray(cleaned, dtype=np.int64), np.arange(len(cleaned)), np.int64(len(points)))
-        fresh = ref[ref >= na]
-        global_id = np.empty(len(points), dtype=np.int64)
-        global_id[:na] = patch.used
-        if len(fresh):
-            global_id[fresh] = self.V.extend(points[fresh]) + np.arange(len(fresh))
-            self.refs.extend_with(len(fresh), 0)
-        new_faces = global_id[cleaned]
+        cleaned = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+        k = len(cleaned)
         before = self._signed_volume(patch.faces)
-        self._kill_faces(patch.ids)
-        self._add_faces(new_faces)
-        removed = before - self._signed_volume(new_faces)
+        # room for every new row first: one kernel (`_commit_rows`) writes them in place
+        spare = len(points) - len(patch.va)
+        self.V._room(spare)
+        self.refs._room(spare)
+        for rows in (self.F, self.alive, self.lo, self.hi):
+            rows._room(k)
+        first = self.F.n
+        n_fresh, died, born = _commit_rows(points, cleaned, patch.used, patch.ids, self.V.data, np.int64(self.V.n),
+                                           self.refs.data, self.F.data, np.int64(first), self.alive.data,
+                                           self.lo.data, self.hi.data)
+        self.V.n += n_fresh
+        self.refs.n += n_fresh
+        for rows in (self.F, self.alive, self.lo, self.hi):
+            rows.n += k
+        self.n_live_vertices += born - died
+        self.grid.remove(patch.ids)
+        self.n_faces += k - len(patch.ids)
+        if k:
+            self._insert(np.arange(first, first + k))
+        removed = before - self._signed_volume(self.F.data[first:first + k])
         self.volume -= removed
         return removed
 
@@ -968,6 +976,60 @@ def _merged_boxes(lo, hi, pad):
             out_lo[r, k] = m_lo[keep[r], k]
             out_hi[r, k] = m_hi[keep[r], k]
     return out_lo, out_hi
+
+
+@njit
+def _commit_rows(points, cleaned, used, killed, V, n_v, refs, F, n_f, alive, lo, hi):
+    """`Workpiece._commit`'s array work in one pass, into the arrays' spare rows (room made
+    first): the cut patch's vertices beyond the patch's own (points[len(used):], those its faces
+    use, ascending) appended to V from row n_v with zero references; the faces `killed` dead,
+    their corners' references dropped; the cut patch's faces (`cleaned`, local ids: the patch's
+    vertices are `used`) appended to F from row n_f, alive, with their boxes and references.
+    Returns (vertices appended, vertices that died, vertices that came alive), the reference
+    steps in the order `_kill_faces` then `_add_faces` take them."""
+    na = len(used)
+    n = points.shape[0]
+    global_id = np.full(n, -1, dtype=np.int64)
+    for i in range(na):
+        global_id[i] = used[i]
+    for r in range(cleaned.shape[0]):
+        for c in range(3):
+            v = cleaned[r, c]
+            if v >= na:
+                global_id[v] = -2  # a fresh vertex in use
+    n_fresh = 0
+    for v in range(na, n):
+        if global_id[v] == -2:
+            row = n_v + n_fresh
+            for k in range(3):
+                V[row, k] = points[v, k]
+            refs[row] = 0
+            global_id[v] = row
+            n_fresh += 1
+    died = 0
+    for r in range(len(killed)):
+        f = killed[r]
+        alive[f] = False
+        for c in range(3):
+            v = F[f, c]
+            refs[v] -= 1
+            if refs[v] == 0:
+                died += 1
+    born = 0
+    for r in range(cleaned.shape[0]):
+        row = n_f + r
+        for c in range(3):
+            v = global_id[cleaned[r, c]]
+            F[row, c] = v
+            if refs[v] == 0:
+                born += 1
+            refs[v] += 1
+        alive[row] = True
+        for k in range(3):
+            a, b, c = V[F[row, 0], k], V[F[row, 1], k], V[F[row, 2], k]
+            lo[row, k] = min(a, b, c)
+            hi[row, k] = max(a, b, c)
+    return n_fresh, died, born
 
 
 @njit

@@ -555,6 +555,52 @@ def test_verdict_kernel_matches_its_reference():
             assert passed == (not broken)
 
 
+def test_commit_rows_match_the_numpy_steps():
+    """workpiece._commit_rows (a cut patch written into the workpiece's spare rows) against the
+    numpy steps it fuses: fresh vertices appended ascending, the killed faces' references
+    dropped, the new faces in workpiece ids with their boxes and references."""
+    from millsim.workpiece import _commit_rows
+
+    m = sphere(2)
+    nv, nf = len(m.vertices), len(m.faces)
+    for seed in range(5):
+        r = np.random.default_rng(seed)
+        killed = np.sort(r.choice(nf, size=20, replace=False)).astype(np.int64)
+        used = np.unique(m.faces[killed]).astype(np.int64)
+        # a cut patch: the patch's vertices (local ids first), then new points, one unused
+        points = np.concatenate([m.vertices[used], r.random((6, 3))])
+        local = np.searchsorted(used, m.faces[killed])
+        # faces on the new points but the fourth, which stays unused (and is not appended)
+        extra = len(used) + np.array([[0, 1, 2], [2, 1, 5], [4, 0, 2], [5, 4, 2]])
+        cleaned = np.concatenate([local[3:], extra]).astype(np.int64)
+        refs = np.bincount(m.faces.reshape(-1), minlength=nv).astype(np.int64)
+        V = np.concatenate([m.vertices, np.zeros((10, 3))])
+        R = np.concatenate([refs, np.full(10, 99)])
+        F = np.concatenate([m.faces, np.zeros((len(cleaned), 3), np.int64)])
+        alive = np.concatenate([np.ones(nf, bool), np.zeros(len(cleaned), bool)])
+        lo, hi = np.zeros((nf + len(cleaned), 3)), np.zeros((nf + len(cleaned), 3))
+        n_fresh, died, born = _commit_rows(points, cleaned, used, killed, V, np.int64(nv), R, F, np.int64(nf), alive,
+                                           lo, hi)
+        fresh = np.unique(cleaned[cleaned >= len(used)])
+        gid = np.full(len(points), -1)
+        gid[:len(used)] = used
+        gid[fresh] = nv + np.arange(len(fresh))
+        want_faces = gid[cleaned]
+        want_refs = np.concatenate([refs, np.zeros(len(fresh), np.int64)])
+        np.subtract.at(want_refs, m.faces[killed].reshape(-1), 1)
+        dead_after_kill = want_refs == 0
+        np.add.at(want_refs, want_faces.reshape(-1), 1)
+        assert n_fresh == len(fresh)
+        assert np.array_equal(V[nv:nv + n_fresh], points[fresh])
+        assert np.array_equal(F[nf:], want_faces)
+        assert np.array_equal(R[:nv + n_fresh], want_refs)
+        assert died == np.count_nonzero(dead_after_kill[:nv] & (refs > 0))
+        assert born == np.count_nonzero(dead_after_kill & (want_refs > 0))
+        assert not alive[killed].any() and alive[nf:].all() and alive[np.setdiff1d(np.arange(nf), killed)].all()
+        t = V[want_faces]
+        assert np.array_equal(lo[nf:], t.min(axis=1)) and np.array_equal(hi[nf:], t.max(axis=1))
+
+
 def test_local_rows_are_numpys_unique_with_inverse():
     """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
     against np.unique(F[ids], return_inverse=True); the marks are left as they were."""
