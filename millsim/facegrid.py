@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from millsim.geometry.spatial import _cell_range
-from millsim.jit import njit
+from millsim.jit import leaf, njit
 
 LARGE_FACE_CELLS = 4
 #: Upper bound on the number of cells: a tiny cutter over a large stock gets coarser cells.
@@ -56,12 +56,6 @@ class _Level:
             self.link = np.concatenate([self.link[:self.used], np.empty(size - self.used, dtype=np.int64)])
         self.used, self.free = _insert_at_level(self.head, self.item, self.link, self.used, self.free, ids, a, b,
                                                 self.dims, level, np.int8(k))
-
-    def query(self, los, his, alive, stamp, mark, exact, face_lo, face_hi):
-        """The live faces in the cells the boxes [los[i], his[i]] ((k, 3) each) meet (`_walk`)."""
-        found, self.free = _walk(self.head, self.item, self.link, self.free, alive, self.origin, np.float64(self.cell),
-                                 self.dims, stamp, mark, exact, face_lo, face_hi, los, his)
-        return found
 
 
 class FaceGrid:
@@ -145,18 +139,22 @@ class FaceGrid:
             face_lo = face_hi = np.zeros((0, 3))
         los = np.ascontiguousarray(los, dtype=np.float64)
         his = np.ascontiguousarray(his, dtype=np.float64)
-        found = [level.query(los, his, alive, self.stamp, mark, exact, face_lo, face_hi) for level in self.levels]
-        if self.large:
-            large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
-            large = large[self.stamp[large] != mark]
-            if exact:
-                large_lo, large_hi = face_lo[large], face_hi[large]
-                meets = np.zeros(len(large), dtype=np.bool_)
-                for lo, hi in zip(los, his):
-                    meets |= np.all(large_lo <= hi, axis=1) & np.all(large_hi >= lo, axis=1)
-                large = large[meets]
-            found.append(large)
-        return np.concatenate(found)
+        fine, coarse = self.levels
+        found, fine.free, coarse.free = _walk_levels(
+            fine.head, fine.item, fine.link, fine.free, np.float64(fine.cell), fine.dims,
+            coarse.head, coarse.item, coarse.link, coarse.free, np.float64(coarse.cell), coarse.dims,
+            self.origin, alive, self.stamp, mark, exact, face_lo, face_hi, los, his)
+        if not self.large:
+            return found
+        large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
+        large = large[self.stamp[large] != mark]
+        if exact:
+            large_lo, large_hi = face_lo[large], face_hi[large]
+            meets = np.zeros(len(large), dtype=np.bool_)
+            for lo, hi in zip(los, his):
+                meets |= np.all(large_lo <= hi, axis=1) & np.all(large_hi >= lo, axis=1)
+            large = large[meets]
+        return np.concatenate([found, large])
 
 
 @njit
@@ -215,19 +213,29 @@ def _insert_at_level(head, item, link, used, free, ids, a, b, dims, level, k):
 
 
 @njit
-def _walk(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact, face_lo, face_hi, los, his):
-    """The live faces in the cells of the boxes [los[q], his[q]], each once (stamped `mark`;
-    faces stamped beforehand are left out), unsorted; with `exact`, only those whose box
-    (face_lo, face_hi by id) meets one of the boxes. Dead faces' entries met on the way are
-    unlinked and put on the free list. Returns (the faces, the new free list head)."""
-    n = 0
+def _walk_levels(head0, item0, link0, free0, cell0, dims0, head1, item1, link1, free1, cell1, dims1, origin, alive,
+                 stamp, mark, exact, face_lo, face_hi, los, his):
+    """The live faces in the cells of the boxes [los[q], his[q]] of both levels (the fine one's
+    first), each once (stamped `mark`; faces stamped beforehand are left out), unsorted; with
+    `exact`, only those whose box (face_lo, face_hi by id) meets one of the boxes. Dead faces'
+    entries met on the way are unlinked and put on their level's free list. Returns (the
+    faces, the levels' new free list heads)."""
     # room for every face at once: growing an array inside the loop would make numba reload
     # (and reference count) it at every write; np.empty touches no memory it does not write
     out = np.empty(len(stamp), dtype=np.int64)
     r = np.empty(6, dtype=np.int64)
+    n, free0 = _walk(head0, item0, link0, free0, alive, origin, cell0, dims0, stamp, mark, exact, face_lo, face_hi,
+                     los, his, out, 0, r)
+    n, free1 = _walk(head1, item1, link1, free1, alive, origin, cell1, dims1, stamp, mark, exact, face_lo, face_hi,
+                     los, his, out, n, r)
+    return out[:n].copy(), free0, free1
+
+
+@leaf
+def _walk(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact, face_lo, face_hi, los, his, out, n, r):
+    """One level's part of `_walk_levels`: its faces into out from row n; returns (the new
+    row count, the new free list head). r: (6,) int64 scratch."""
     for q in range(los.shape[0]):
-        lo = los[q]
-        hi = his[q]
         _cell_range(los, his, q, origin, cell, dims, r)
         for i in range(r[0], r[3] + 1):
             for j in range(r[1], r[4] + 1):
@@ -250,12 +258,12 @@ def _walk(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact,
                             # stamped once taken: with several boxes, a face one box misses
                             # stays open for the others
                             if stamp[f] != mark and (not exact or (
-                                    face_lo[f, 0] <= hi[0] and face_lo[f, 1] <= hi[1] and face_lo[f, 2] <= hi[2]
-                                    and face_hi[f, 0] >= lo[0] and face_hi[f, 1] >= lo[1]
-                                    and face_hi[f, 2] >= lo[2])):
+                                    face_lo[f, 0] <= his[q, 0] and face_lo[f, 1] <= his[q, 1]
+                                    and face_lo[f, 2] <= his[q, 2] and face_hi[f, 0] >= los[q, 0]
+                                    and face_hi[f, 1] >= los[q, 1] and face_hi[f, 2] >= los[q, 2])):
                                 stamp[f] = mark
                                 out[n] = f
                                 n += 1
                             prev = e
                         e = following
-    return out[:n].copy(), free
+    return n, free
