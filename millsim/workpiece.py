@@ -243,13 +243,14 @@ class Workpiece:
         lo, hi = -support[_DOP_LOW] - DOP_ROUNDING, support[_DOP_HIGH] + DOP_ROUNDING
         reach = CONTEXT_MARGIN * self.cell
         wide_lo, wide_hi = lo - reach, hi + reach
-        ids, context = _split_by_dop(self.faces_near(wide_lo, wide_hi), self.lo.data, self.hi.data, DOP,
-                                     support + DOP_ROUNDING)
+        near = self.faces_near(wide_lo, wide_hi)
+        if len(self.scratch) < self.V.n:
+            self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
+        ids, context, faces, used, fa, boundary, frozen = _patch_rows(near, self.lo.data, self.hi.data, DOP,
+                                                                      support + DOP_ROUNDING, self.F.data,
+                                                                      self.scratch)
         if len(ids) == 0:
             return None
-        faces, used, fa = self._local(ids)
-        # the patch's open boundary, and its vertices: no edit of the cleanup may move them
-        boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
         return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, support,
                       perturbation_centre(vb), context, wide_lo, wide_hi)
 
@@ -714,6 +715,18 @@ def _local_rows(F, ids, marks):
     for i in range(n):
         marks[used[i]] = -1
     return rows, used, local
+
+
+@njit
+def _patch_rows(near, face_lo, face_hi, directions, support, F, marks):
+    """`Workpiece._gather`'s steps on the faces `near` the sweep in one kernel: the patch's faces
+    and the context (`_split_by_dop`), the patch as rows, distinct vertices and local rows
+    (`_local_rows`), and its open boundary and the vertices on it (`_patch_boundary`: no edit of
+    the cleanup may move them)."""
+    ids, context = _split_by_dop(near, face_lo, face_hi, directions, support)
+    faces, used, fa = _local_rows(F, ids, marks)
+    boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
+    return ids, context, faces, used, fa, boundary, frozen
 
 
 @njit

@@ -601,6 +601,25 @@ def test_commit_rows_match_the_numpy_steps():
         assert np.array_equal(lo[nf:], t.min(axis=1)) and np.array_equal(hi[nf:], t.max(axis=1))
 
 
+def test_patch_rows_are_the_three_steps_it_fuses():
+    """workpiece._patch_rows gives what _split_by_dop, _local_rows and _patch_boundary give."""
+    from millsim.workpiece import DOP, _dop_support, _local_rows, _patch_boundary, _patch_rows, _split_by_dop
+
+    m = sphere(3)
+    lo, hi = candidates.face_boxes(m.vertices, m.faces)
+    near = np.arange(len(m.faces), dtype=np.int64)
+    support = _dop_support(m.vertices[:40], DOP)
+    marks = np.full(len(m.vertices), -1, dtype=np.int64)
+    got = _patch_rows(near, lo, hi, DOP, support, m.faces, marks)
+    ids, context = _split_by_dop(near, lo, hi, DOP, support)
+    faces, used, fa = _local_rows(m.faces, ids, marks)
+    boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
+    assert 0 < len(ids) < len(near)
+    for a, b in zip(got, (ids, context, faces, used, fa, boundary, frozen)):
+        assert np.array_equal(a, b)
+    assert np.all(marks == -1)
+
+
 def test_local_rows_are_numpys_unique_with_inverse():
     """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
     against np.unique(F[ids], return_inverse=True); the marks are left as they were."""
