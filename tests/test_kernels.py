@@ -25,6 +25,17 @@ def test_face_boxes_match_numpy():
     assert np.array_equal(lo, t.min(axis=1)) and np.array_equal(hi, t.max(axis=1))
 
 
+@pytest.mark.parametrize("shift", [(0.3, 0.2, 0.1), (2.5, 0, 0)])
+def test_mesh_pairs_are_the_candidate_pairs_of_the_face_boxes(shift):
+    """candidates.mesh_pairs (boxes, common space and octree in one kernel) = candidate_pairs."""
+    a, b = sphere(2), sphere(2, shift)
+    lo_a, hi_a = candidates.face_boxes(a.vertices, a.faces)
+    lo_b, hi_b = candidates.face_boxes(b.vertices, b.faces)
+    want = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
+    got = candidates.mesh_pairs(a.vertices, a.faces, b.vertices, b.faces, candidates.LEAF_SIZE, candidates.MAX_DEPTH)
+    assert np.array_equal(got, want) and (len(got) > 0) == (shift[0] < 2)
+
+
 @pytest.mark.parametrize("shift", [(0.3, 0.2, 0.1), (1.9, 0, 0), (0, 0, 0)])
 def test_octree_pairs_match_brute_force(shift):
     a, b = sphere(2), sphere(2, shift)

@@ -8,7 +8,8 @@ The octree itself lives in `millsim.geometry.spatial` (the checker uses it too).
 """
 import numpy as np
 
-from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH, _face_boxes, octree_pairs
+from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH, _common_space, _face_boxes, _octree_pairs, octree_pairs
+from millsim.jit import njit
 
 
 def face_boxes(vertices: np.ndarray, faces: np.ndarray):
@@ -25,3 +26,21 @@ def candidate_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size=LEAF_SIZE, max_depth=MAX_D
     lo_a, hi_a : (ma, 3) float64 face boxes of A;  lo_b, hi_b : (mb, 3) of B
     """
     return octree_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size, max_depth)
+
+
+@njit
+def mesh_pairs(va, fa, vb, fb, leaf_size, max_depth):
+    """`candidate_pairs` of two meshes' faces, their boxes computed here: the stages 1-2 in one
+    call. va, vb : (n, 3) float64;  fa, fb : (m, 3) int64. Returns (k, 2) int64 pairs."""
+    lo_a = np.empty((fa.shape[0], 3))
+    hi_a = np.empty((fa.shape[0], 3))
+    lo_b = np.empty((fb.shape[0], 3))
+    hi_b = np.empty((fb.shape[0], 3))
+    _face_boxes(va, fa, lo_a, hi_a)
+    _face_boxes(vb, fb, lo_b, hi_b)
+    pairs = np.zeros((0, 2), dtype=np.int64)
+    if fa.shape[0] > 0 and fb.shape[0] > 0:
+        box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
+        if len(a_ids) > 0 and len(b_ids) > 0:
+            pairs = _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth)
+    return pairs

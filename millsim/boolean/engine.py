@@ -4,7 +4,7 @@ P = A (never perturbed), Q = B (perturbed: grown for union and difference, shrun
 intersection; see geometry/predicates.py). Global vertex ids: A's vertices, then B's, then one
 vertex per crossing; the two sides of the result share the crossing vertices, which welds them.
 
-  1-2  candidates.candidate_pairs   common space, octree, face pairs with overlapping boxes
+  1-2  candidates.mesh_pairs        common space, octree, face pairs with overlapping boxes
   3    crossings.find_crossings     edge-face crossings and face-pair segments
   4    retriangulate.subdivide      intersected faces split along the curves
   5    classify.classify            inside / outside labels by region growing
@@ -22,6 +22,7 @@ from millsim.boolean.topology import EdgeKeys
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
 from millsim.geometry.predicates import orient3d_sos_rows
+from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH
 from millsim.jit import njit
 
 OPS = ("union", "intersection", "difference")
@@ -306,9 +307,9 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
     if centre is None:
         centre = perturbation_centre(vb)
     na, nbv = len(va), len(vb)
-    lo_a, hi_a = candidates.face_boxes(va, fa)
-    lo_b, hi_b = candidates.face_boxes(vb, fb)
-    pairs = candidates.candidate_pairs(lo_a, hi_a, lo_b, hi_b)
+    c = np.ascontiguousarray
+    pairs = candidates.mesh_pairs(c(va, dtype=np.float64), c(fa, dtype=np.int64), c(vb, dtype=np.float64),
+                                  c(fb, dtype=np.int64), LEAF_SIZE, MAX_DEPTH)
     ea = EdgeKeys(fa, na)
     eb = EdgeKeys(fb, nbv)
     cr = find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s)
@@ -337,7 +338,6 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
         b_query)
     keep_a = 1 if op == "intersection" else 0
     keep_b = 0 if op == "union" else 1
-    c = np.ascontiguousarray
     faces, origin = _assemble(c(fa, dtype=np.int64), face_in_a, c(new_a, dtype=np.int64), c(piece_in_a, dtype=np.int8),
                               c(owner_a, dtype=np.int64), c(fb, dtype=np.int64), face_in_b, c(new_b, dtype=np.int64),
                               c(piece_in_b, dtype=np.int8), c(owner_b, dtype=np.int64),
