@@ -417,32 +417,61 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
 
     seqs : the crossed edges' crossing ids in order (edge_sequences). Returns a Pieces.
     """
-    seg_face = np.ascontiguousarray(cr.seg_fa if side == 0 else cr.seg_fb, dtype=np.int64)
-    hit, face_list, seg_start, seg_items = _face_segments(seg_face, np.int64(len(faces)))
     keys, seq_start, seq_items = sequences = flat_sequences(seqs)
-    n_cross = len(cr.point)
-    status, info, row_gid, plane_start, rows, piece_start, piece_face = _trace_faces(
-        np.ascontiguousarray(faces, dtype=np.int64), np.int64(vbase), np.int64(et.n), face_list,
-        seg_start, np.ascontiguousarray(seg_items, dtype=np.int64),
-        np.ascontiguousarray(cr.seg, dtype=np.int64).reshape(-1, 2), keys, seq_start, seq_items,
-        np.int64(cross_base), np.int64(n_cross))
+    c = np.ascontiguousarray
+    faces = c(faces, dtype=np.int64)
+    (hit, face_list, seg_start, seg_items, status, info, row_gid, plane_start, rows, piece_start, piece_face, axes,
+     flips, scales, P, DE, DT, curves) = _subdivide_kernel(
+        c(cr.seg_fa if side == 0 else cr.seg_fb, dtype=np.int64), faces, np.int64(vbase), np.int64(et.n),
+        c(cr.seg, dtype=np.int64).reshape(-1, 2), keys, seq_start, seq_items, np.int64(cross_base),
+        np.int64(len(cr.point)), point_xyz, motion[0], motion[1])
     bad = np.flatnonzero(status >= 2)
     if len(bad):
         i = int(bad[0])
         f = int(face_list[i])
         raise BooleanError(f"face {f} of {'AB'[side]}: " + _TRACE_ERRORS[int(status[i])].format(*info[i]))
-    axes, flips, scales, P, DE, DT = _face_planes(point_xyz, motion[0], motion[1],
-                                                  np.ascontiguousarray(faces, dtype=np.int64),
-                                                  np.ascontiguousarray(face_list, dtype=np.int64), np.int64(vbase),
-                                                  row_gid, plane_start)
-    scale = np.maximum(scales, 1e-300)
-    pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, scale, piece_start, rows, piece_face,
-                    _curve_ends(cr.seg, cross_base), sequences)
+    pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, np.maximum(scales, 1e-300), piece_start, rows,
+                    piece_face, curves, sequences)
     loops = np.flatnonzero(status == 1)
     if len(loops):
         pieces = _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase, cr, cross_base, seqs,
                                   point_xyz, motion, axes, flips, scales)
     return pieces
+
+
+@njit
+def _subdivide_kernel(seg_face, faces, vbase, n_keys, seg, seq_keys, seq_start, seq_items, cross_base, n_cross,
+                      point_xyz, d_eps, d_tau):
+    """`subdivide`'s compiled steps in one call: the faces' segments (`_face_segments`), their
+    pieces (`_trace_faces`), the faces' projections (`_face_planes`, left empty when a face
+    failed to trace: the caller raises) and the curve segments' ends (`_curve_ends`)."""
+    hit, face_list, seg_start, seg_items = _face_segments(seg_face, np.int64(faces.shape[0]))
+    status, info, row_gid, plane_start, rows, piece_start, piece_face = _trace_faces(
+        faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq_keys, seq_start, seq_items, cross_base,
+        n_cross)
+    failed = False
+    for i in range(len(status)):
+        failed |= status[i] >= 2
+    if failed:
+        k, r = 0, 0
+    else:
+        k, r = len(face_list), len(row_gid)
+    axes = np.zeros(k, dtype=np.int64)
+    flips = np.zeros(k, dtype=np.bool_)
+    scales = np.zeros(k)
+    P = np.zeros((r, 2))
+    DE = np.zeros((r, 2))
+    DT = np.zeros((r, 2))
+    if not failed:
+        axes, flips, scales, P, DE, DT = _face_planes(point_xyz, d_eps, d_tau, faces, face_list, vbase, row_gid,
+                                                      plane_start)
+    curves = np.empty((seg.shape[0], 2), dtype=np.int64)
+    for i in range(seg.shape[0]):
+        a, b = seg[i, 0] + cross_base, seg[i, 1] + cross_base
+        curves[i, 0] = min(a, b)
+        curves[i, 1] = max(a, b)
+    return (hit, face_list, seg_start, seg_items, status, info, row_gid, plane_start, rows, piece_start, piece_face,
+            axes, flips, scales, P, DE, DT, curves)
 
 
 @njit
