@@ -167,9 +167,9 @@ def test_compiled_subdivide_is_the_python_reference(monkeypatch):
 
 
 def test_piece_labels_kernel_matches_the_reference(monkeypatch):
-    """label_parts (parts and pieces labelled in the kernels _parts_kernel and _label_pieces)
-    gives label_parts_reference's labels (numpy), face for face and piece for piece, on the
-    demo's cuts and on general Booleans (a part no label reaches, classified by a ray query,
+    """label_parts (parts and pieces labelled in one kernel call, _label_kernel, or in two when a
+    part waits for a ray query) gives label_parts_reference's labels (numpy), face for face and
+    piece for piece, on the demo's cuts and on general Booleans (a part no label reaches, classified by a ray query,
     included: the sphere inside the large box)."""
     import dataclasses
     import os

@@ -17,6 +17,7 @@ from millsim.boolean.topology import join_faces, vertex_components
 from millsim.geometry.check import _find
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import orient3d_sos
+from millsim.geometry.spatial import stable_order
 from millsim.jit import njit
 
 
@@ -172,16 +173,25 @@ def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
     ray_query : function(global vertex id) -> bool, for parts no label reaches
     Returns (face_label (m,) int8 with -1 on hit faces, piece_label (k,) int8).
     """
-    gid = pieces.row_gid[pieces.rows]
-    face_label, root, lut = _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query)
-    if len(pieces) == 0:
-        return face_label, np.full(0, -1, dtype=np.int8)
-    span = np.int64(max(int(gid.max()) + 1, 1))
-    curve_keys = np.sort(pieces.curves[:, 0] * span + pieces.curves[:, 1])
-    status, i, key, count, piece_label = _label_pieces(
-        np.ascontiguousarray(gid, dtype=np.int64), np.ascontiguousarray(pieces.start, dtype=np.int64),
-        np.ascontiguousarray(pieces.face_of, dtype=np.int64), np.int64(len(pieces.faces)), np.int64(own_lo),
-        np.int64(n_own), root, lut, curve_keys, span)
+    c = np.ascontiguousarray
+    seed_gid, seed_label = seeds
+    # one kernel when no part waits for a ray query (the usual case), else the two halves
+    (clash, at, pending, face_label, root, lut, gid, span, status, i, key, count, piece_label) = _label_kernel(
+        faces, np.int64(own_lo), np.int64(n_own), c(hit, dtype=np.int64), c(uncrossed, dtype=np.int64).reshape(-1, 2),
+        c(seed_gid, dtype=np.int64), c(seed_label, dtype=np.int8), c(pieces.row_gid, dtype=np.int64),
+        c(pieces.rows, dtype=np.int64), c(pieces.start, dtype=np.int64), c(pieces.face_of, dtype=np.int64),
+        np.int64(len(pieces.faces)), c(pieces.curves, dtype=np.int64).reshape(-1, 2))
+    if clash:
+        raise BooleanError(f"labels contradict in the part of vertex {int(seed_gid[at])}")
+    if len(pending):
+        face_label, root, lut = _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query)
+        if len(pieces) == 0:
+            return face_label, np.full(0, -1, dtype=np.int8)
+        status, i, key, count, piece_label = _label_pieces(
+            gid, c(pieces.start, dtype=np.int64), c(pieces.face_of, dtype=np.int64), np.int64(len(pieces.faces)),
+            np.int64(own_lo), np.int64(n_own), root, lut, _curve_keys(c(pieces.curves, dtype=np.int64), span), span)
+    elif len(pieces) == 0:
+        return face_label, piece_label
     if status == 1:
         raise BooleanError(f"a piece of face {int(pieces.faces[pieces.face_of[i]])} has vertices inside and outside")
     if status == 2:
@@ -192,6 +202,43 @@ def label_parts(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
     if status == 4:
         raise BooleanError(f"a piece of face {int(pieces.faces[pieces.face_of[i]])} has no label")
     return face_label, piece_label
+
+
+@njit
+def _curve_keys(curves, span):
+    """The curve segments' keys (lower end * span + upper end), ascending."""
+    keys = np.empty(curves.shape[0], dtype=np.int64)
+    for i in range(curves.shape[0]):
+        keys[i] = curves[i, 0] * span + curves[i, 1]
+    order = stable_order(keys)
+    out = np.empty(len(keys), dtype=np.int64)
+    for i in range(len(keys)):
+        out[i] = keys[order[i]]
+    return out
+
+
+@njit
+def _label_kernel(faces, own_lo, n_own, hit, uncrossed, seed_gid, seed_label, row_gid, rows, start, face_of, n_faces,
+                  curves):
+    """`label_parts`' compiled steps in one call: the parts (`_parts_kernel`) and, when no part
+    waits for a ray query and there are pieces, the pieces' labels (`_label_pieces`). Returns
+    (_parts_kernel's status, at, pending; face_label, root, lut; the pieces' rows as global
+    ids and their span; _label_pieces' status, i, key, count, labels: status -1 when it did
+    not run)."""
+    gid = np.empty(len(rows), dtype=np.int64)
+    top = 0
+    for r in range(len(rows)):
+        gid[r] = row_gid[rows[r]]
+        top = max(top, gid[r])
+    span = np.int64(max(top + 1, 1))
+    clash, at, root, lut, face_label, pending = _parts_kernel(faces, own_lo, n_own, hit, uncrossed, seed_gid,
+                                                              seed_label, gid)
+    piece_label = np.full(len(start) - 1, -1, dtype=np.int8)
+    status, i, key, count = -1, 0, 0, 0
+    if clash == 0 and len(pending) == 0 and len(start) > 1:
+        status, i, key, count, piece_label = _label_pieces(gid, start, face_of, n_faces, own_lo, n_own, root, lut,
+                                                           _curve_keys(curves, span), span)
+    return clash, at, pending, face_label, root, lut, gid, span, status, i, key, count, piece_label
 
 
 def label_parts_reference(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
