@@ -466,7 +466,7 @@ def test_segment_keys_match_the_numpy_reference(shift):
 def test_edge_groups_match_the_numpy_reference():
     """retriangulate._edge_groups (crossings ordered along their edges, unsettled groups found)
     against edge_groups_reference (numpy's lexsort), with ties, close and unbounded parameters."""
-    from millsim.boolean.retriangulate import _edge_groups, edge_groups_reference
+    from millsim.boolean.retriangulate import _edge_groups, _side_groups, edge_groups_reference
 
     r = np.random.default_rng(9)
     for _ in range(100):
@@ -479,6 +479,13 @@ def test_edge_groups_match_the_numpy_reference():
         want = edge_groups_reference(mine, edge, t, t_err)
         for g, w in zip(got, want):
             assert np.array_equal(g, w)
+        # the same picked by kind (_side_groups: one side's crossings, sorted by edge in the kernel)
+        kind = np.ones(n, dtype=np.int8)
+        kind[mine] = 0
+        side = _side_groups(kind, np.int8(0), edge, t, t_err)
+        for g, w in zip(side, want):
+            assert np.array_equal(g, w)
+        assert np.array_equal(side[3], edge[want[0][want[1][:-1]]])
 
 
 def test_face_segments_match_the_numpy_reference():

@@ -17,7 +17,7 @@ from millsim import arrays
 from millsim.errors import BooleanError
 from millsim.jit import leaf, njit
 from millsim.boolean.order import order_on_edge
-from millsim.geometry.spatial import copy_into
+from millsim.geometry.spatial import copy_into, stable_order
 from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast, side_registry
 
 
@@ -42,19 +42,16 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
 
     Returns a Sequences (edge key -> crossing ids, indices into cr, in order).
     """
-    mine = np.flatnonzero(cr.kind == side)
-    if len(mine) == 0:
+    # this side's crossings by edge (a stable sort), then by parameter within each edge: the
+    # order of numpy's lexsort((t, edge)), `edge_groups_reference`
+    order, bounds, unsettled, keys = _side_groups(cr.kind, np.int8(side), cr.edge, cr.t, cr.t_err)
+    if len(order) == 0:
         return Sequences(np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
-    # by edge (a stable sort), then by parameter within each edge (`_edge_groups`): the order of
-    # numpy's lexsort((t, edge)), `edge_groups_reference`
-    order, bounds, unsettled = _edge_groups(mine[np.argsort(cr.edge[mine], kind="stable")], cr.edge,
-                                            cr.t, cr.t_err)
-    edges = cr.edge[order]
     items = order.copy()
     for g in unsettled.tolist():
         a, b = int(bounds[g]), int(bounds[g + 1])
         ids = order[a:b].tolist()
-        e = int(edges[a])
+        e = int(cr.edge[order[a]])
         lo, hi = et.ends(e)
         tris = [vertices_other[faces_other[cr.face[c]]] for c in ids]
         try:
@@ -62,7 +59,26 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
                                        vertices[hi], tris, side == 1, centre, s)
         except ValueError as exc:
             raise BooleanError(f"cannot order crossings on edge {e}: {exc}") from exc
-    return Sequences(edges[bounds[:-1]].astype(np.int64), bounds, items)
+    return Sequences(keys, bounds, items)
+
+
+@njit
+def _side_groups(kind, side, edge, t, t_err):
+    """`_edge_groups` of the crossings of one side (kind == side), sorted by edge stably first
+    (as np.argsort(kind="stable") does); also each group's edge key."""
+    mine = np.flatnonzero(kind == side)
+    keys = np.empty(len(mine), dtype=np.int64)
+    for i in range(len(mine)):
+        keys[i] = edge[mine[i]]
+    by_edge = stable_order(keys)
+    order = np.empty(len(mine), dtype=np.int64)
+    for i in range(len(mine)):
+        order[i] = mine[by_edge[i]]
+    order, bounds, unsettled = _edge_groups(order, edge, t, t_err)
+    group_keys = np.empty(len(bounds) - 1, dtype=np.int64)
+    for g in range(len(bounds) - 1):
+        group_keys[g] = edge[order[bounds[g]]]
+    return order, bounds, unsettled, group_keys
 
 
 @njit
@@ -421,18 +437,16 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
     c = np.ascontiguousarray
     faces = c(faces, dtype=np.int64)
     (hit, face_list, seg_start, seg_items, status, info, row_gid, plane_start, rows, piece_start, piece_face, axes,
-     flips, scales, P, DE, DT, curves) = _subdivide_kernel(
+     flips, scales, P, DE, DT, curves, first_bad, loops) = _subdivide_kernel(
         c(cr.seg_fa if side == 0 else cr.seg_fb, dtype=np.int64), faces, np.int64(vbase), np.int64(et.n),
         c(cr.seg, dtype=np.int64).reshape(-1, 2), keys, seq_start, seq_items, np.int64(cross_base),
         np.int64(len(cr.point)), point_xyz, motion[0], motion[1])
-    bad = np.flatnonzero(status >= 2)
-    if len(bad):
-        i = int(bad[0])
+    if first_bad >= 0:
+        i = int(first_bad)
         f = int(face_list[i])
         raise BooleanError(f"face {f} of {'AB'[side]}: " + _TRACE_ERRORS[int(status[i])].format(*info[i]))
     pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, np.maximum(scales, 1e-300), piece_start, rows,
                     piece_face, curves, sequences)
-    loops = np.flatnonzero(status == 1)
     if len(loops):
         pieces = _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase, cr, cross_base, seqs,
                                   point_xyz, motion, axes, flips, scales)
@@ -444,14 +458,17 @@ def _subdivide_kernel(seg_face, faces, vbase, n_keys, seg, seq_keys, seq_start, 
                       point_xyz, d_eps, d_tau):
     """`subdivide`'s compiled steps in one call: the faces' segments (`_face_segments`), their
     pieces (`_trace_faces`), the faces' projections (`_face_planes`, left empty when a face
-    failed to trace: the caller raises) and the curve segments' ends (`_curve_ends`)."""
+    failed to trace: the caller raises) and the curve segments' ends (`_curve_ends`); and the
+    first face that failed (-1 for none) and those with a closed curve (status 1)."""
     hit, face_list, seg_start, seg_items = _face_segments(seg_face, np.int64(faces.shape[0]))
     status, info, row_gid, plane_start, rows, piece_start, piece_face = _trace_faces(
         faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq_keys, seq_start, seq_items, cross_base,
         n_cross)
-    failed = False
-    for i in range(len(status)):
-        failed |= status[i] >= 2
+    first_bad = -1
+    for i in range(len(status) - 1, -1, -1):
+        if status[i] >= 2:
+            first_bad = i
+    failed = first_bad >= 0
     if failed:
         k, r = 0, 0
     else:
@@ -471,7 +488,7 @@ def _subdivide_kernel(seg_face, faces, vbase, n_keys, seg, seq_keys, seq_start, 
         curves[i, 0] = min(a, b)
         curves[i, 1] = max(a, b)
     return (hit, face_list, seg_start, seg_items, status, info, row_gid, plane_start, rows, piece_start, piece_face,
-            axes, flips, scales, P, DE, DT, curves)
+            axes, flips, scales, P, DE, DT, curves, first_bad, np.flatnonzero(status == 1))
 
 
 @njit
