@@ -354,7 +354,7 @@ class Workpiece:
         # the faces outside the patch whose boxes meet an escaping fan's: among those gathered
         # around the patch when the fans stay in their box, else from one grid walk for all the
         # fans (their common box would hold many faces none of them is near)
-        if np.all(t_lo >= patch.wide_lo) and np.all(t_hi <= patch.wide_hi):
+        if _boxes_within(t_lo, t_hi, patch.wide_lo, patch.wide_hi):
             outside = _meeting_any(patch.context, self.lo.data, self.hi.data, t_lo, t_hi)
         else:
             # (fans of one big face have nearly one box: walked once, as their union; the
@@ -365,9 +365,10 @@ class Workpiece:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
         # takes corners at one position as shared, so contact along the patch boundary is fine
-        _, used, local = self._local(outside)
-        V = np.concatenate([mesh.vertices, self.V.view[used]])
-        F = np.concatenate([faces[fresh], local + len(mesh.vertices)])
+        if len(self.scratch) < self.V.n:
+            self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
+        V, F = _with_outside(mesh.vertices, np.ascontiguousarray(faces, dtype=np.int64), fresh, self.V.data, self.F.data,
+                             outside, self.scratch)
         return V, F, len(fresh)
 
     def _simplified(self, mesh: Mesh, fresh: np.ndarray, frozen: np.ndarray):
@@ -727,6 +728,40 @@ def _patch_rows(near, face_lo, face_hi, directions, support, F, marks):
     faces, used, fa = _local_rows(F, ids, marks)
     boundary, frozen = _patch_boundary(fa, np.int64(len(used)))
     return ids, context, faces, used, fa, boundary, frozen
+
+
+@njit
+def _boxes_within(lo, hi, box_lo, box_hi):
+    """Do all the boxes [lo[i], hi[i]] lie in the closed box [box_lo, box_hi]?"""
+    for i in range(lo.shape[0]):
+        for k in range(3):
+            if lo[i, k] < box_lo[k] or hi[i, k] > box_hi[k]:
+                return False
+    return True
+
+
+@njit
+def _with_outside(V, F, fans, WV, WF, outside, marks):
+    """(vertices, faces): the faces `fans` of the cut patch (V, F), then the workpiece's faces
+    `outside` (WV, WF) on vertices of their own appended after V's (their distinct vertices
+    ascending, `_local_rows`)."""
+    _, used, local = _local_rows(WF, outside, marks)
+    n = V.shape[0]
+    out_v = np.empty((n + len(used), 3))
+    for i in range(n):
+        for k in range(3):
+            out_v[i, k] = V[i, k]
+    for i in range(len(used)):
+        for k in range(3):
+            out_v[n + i, k] = WV[used[i], k]
+    out_f = np.empty((len(fans) + len(outside), 3), dtype=np.int64)
+    for r in range(len(fans)):
+        for k in range(3):
+            out_f[r, k] = F[fans[r], k]
+    for r in range(len(outside)):
+        for k in range(3):
+            out_f[len(fans) + r, k] = local[r, k] + n
+    return out_v, out_f
 
 
 @njit

@@ -638,6 +638,26 @@ def test_patch_rows_are_the_three_steps_it_fuses():
     assert np.all(marks == -1)
 
 
+def test_outside_rows_and_box_test_match_numpy():
+    """workpiece._with_outside (the fans, then the outside faces on vertices of their own) and
+    _boxes_within against the numpy steps they replace."""
+    from millsim.workpiece import _boxes_within, _with_outside
+
+    a, w = sphere(2), sphere(3, (0.5, 0, 0))
+    fans = np.array([3, 1, 7], dtype=np.int64)
+    outside = np.array([40, 2, 41, 99], dtype=np.int64)
+    marks = np.full(len(w.vertices), -1, dtype=np.int64)
+    V, F = _with_outside(a.vertices, a.faces, fans, w.vertices, w.faces, outside, marks)
+    used, local = np.unique(w.faces[outside], return_inverse=True)
+    assert np.array_equal(V, np.concatenate([a.vertices, w.vertices[used]]))
+    assert np.array_equal(F, np.concatenate([a.faces[fans], local.reshape(-1, 3) + len(a.vertices)]))
+    assert np.all(marks == -1)
+    lo, hi = candidates.face_boxes(a.vertices, a.faces)
+    for box_lo, box_hi in ((lo.min(axis=0), hi.max(axis=0)), (lo.min(axis=0) + 0.1, hi.max(axis=0))):
+        want = bool(np.all(lo >= box_lo) and np.all(hi <= box_hi))
+        assert _boxes_within(lo, hi, box_lo, box_hi) == want
+
+
 def test_local_rows_are_numpys_unique_with_inverse():
     """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
     against np.unique(F[ids], return_inverse=True); the marks are left as they were."""
