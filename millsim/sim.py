@@ -165,7 +165,8 @@ class Simulation:
             index = summary.cuts + 1
             t0 = time.perf_counter()
             removed = 0.0
-            if not np.array_equal(p0, p1):
+            start_point, end_point = tuple(p0.tolist()), tuple(p1.tolist())
+            if start_point != end_point:
                 solid = self.tool_plan(tool).sweep(p0, p1)
                 if solid is not None:
                     try:
@@ -190,7 +191,7 @@ class Simulation:
             summary.seconds = time.perf_counter() - start  # so that a checkpoint carries the time
             summary.removed += removed
             summary.triangles_peak = max(summary.triangles_peak, wp.n_faces)
-            record = CutRecord(index, line, kind, tuple(p0.tolist()), tuple(p1.tolist()),
+            record = CutRecord(index, line, kind, start_point, end_point,
                                tool, wp.n_faces, wp.n_vertices, wp.volume, removed, ms)
             if on_cut is not None:
                 on_cut(record)

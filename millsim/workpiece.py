@@ -160,7 +160,7 @@ class Workpiece:
         """Ids of the live faces whose closed boxes meet the closed box [lo, hi]."""
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
-        if np.any(lo > self.box_hi) or np.any(hi < self.box_lo):
+        if not _box_meets(lo, hi, self.box_lo, self.box_hi):
             return np.zeros(0, dtype=np.int64)  # every face lies in the stock's box
         ids = self.grid.query(lo, hi, self.alive.data, self.lo.data, self.hi.data)
         ids.sort()
@@ -238,11 +238,8 @@ class Workpiece:
 
     def _gather(self, tool: Mesh):
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
-        vb = tool.vertices
-        support = _dop_support(vb, DOP) + PATCH_REACH
-        lo, hi = -support[_DOP_LOW] - DOP_ROUNDING, support[_DOP_HIGH] + DOP_ROUNDING
-        reach = CONTEXT_MARGIN * self.cell
-        wide_lo, wide_hi = lo - reach, hi + reach
+        support, wide_lo, wide_hi, centre = _sweep_bounds(tool.vertices, DOP, _DOP_LOW, _DOP_HIGH,
+                                                          CONTEXT_MARGIN * self.cell)
         near = self.faces_near(wide_lo, wide_hi)
         if len(self.scratch) < self.V.n:
             self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
@@ -251,8 +248,8 @@ class Workpiece:
                                                                       self.scratch)
         if len(ids) == 0:
             return None
-        return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, support,
-                      perturbation_centre(vb), context, wide_lo, wide_hi)
+        return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, support, centre, context,
+                      wide_lo, wide_hi)
 
     def _subtract_unpatched(self, tool: Mesh) -> float:
         """A cut whose tool meets no face (no face's box reaches inside the patch's planes): in
@@ -731,6 +728,15 @@ def _patch_rows(near, face_lo, face_hi, directions, support, F, marks):
 
 
 @njit
+def _box_meets(lo, hi, box_lo, box_hi):
+    """Do the closed boxes [lo, hi] and [box_lo, box_hi] ((3,) each) meet?"""
+    for k in range(3):
+        if lo[k] > box_hi[k] or hi[k] < box_lo[k]:
+            return False
+    return True
+
+
+@njit
 def _boxes_within(lo, hi, box_lo, box_hi):
     """Do all the boxes [lo[i], hi[i]] lie in the closed box [box_lo, box_hi]?"""
     for i in range(lo.shape[0]):
@@ -772,6 +778,29 @@ def _corners(faces, rows, n):
         for c in range(3):
             seen[faces[rows[r], c]] = True
     return np.flatnonzero(seen)
+
+
+@njit
+def _sweep_bounds(V, directions, low, high, margin):
+    """A sweep's (support planes of its 26-DOP, PATCH_REACH beyond it; the box the patch is
+    gathered from: the DOP's box, DOP_ROUNDING and `margin` beyond; its perturbation centre,
+    perturbation_centre's vertex centroid to the bit). low, high: the rows of `directions`
+    along -x, -y, -z and +x, +y, +z."""
+    support = _dop_support(V, directions)
+    for d in range(len(support)):
+        support[d] += PATCH_REACH
+    wide_lo = np.empty(3)
+    wide_hi = np.empty(3)
+    centre = np.zeros(3)
+    for k in range(3):
+        wide_lo[k] = (-support[low[k]] - DOP_ROUNDING) - margin
+        wide_hi[k] = (support[high[k]] + DOP_ROUNDING) + margin
+    for i in range(V.shape[0]):  # summed row by row and divided, as numpy's mean along axis 0
+        for k in range(3):
+            centre[k] += V[i, k]
+    for k in range(3):
+        centre[k] /= V.shape[0]
+    return support, wide_lo, wide_hi, centre
 
 
 @njit

@@ -658,6 +658,28 @@ def test_outside_rows_and_box_test_match_numpy():
         assert _boxes_within(lo, hi, box_lo, box_hi) == want
 
 
+def test_sweep_bounds_and_box_meets_match_numpy():
+    """workpiece._sweep_bounds (DOP support, the gathering box, the perturbation centre) gives
+    the numpy steps' values to the bit, and _box_meets numpy's closed-box test."""
+    from millsim.boolean.engine import perturbation_centre
+    from millsim.workpiece import (_DOP_HIGH, _DOP_LOW, DOP, DOP_ROUNDING, PATCH_REACH, _box_meets, _dop_support,
+                                   _sweep_bounds)
+
+    r = np.random.default_rng(4)
+    for n in (4, 17, 254, 1000):
+        V = r.normal(size=(n, 3)) * 7.0
+        support, wide_lo, wide_hi, centre = _sweep_bounds(V, DOP, _DOP_LOW, _DOP_HIGH, 0.4)
+        want = _dop_support(V, DOP) + PATCH_REACH
+        assert np.array_equal(support, want)
+        assert np.array_equal(wide_lo, -want[_DOP_LOW] - DOP_ROUNDING - 0.4)
+        assert np.array_equal(wide_hi, want[_DOP_HIGH] + DOP_ROUNDING + 0.4)
+        assert np.array_equal(centre, perturbation_centre(V))
+    for _ in range(200):
+        lo, a = r.uniform(-1, 1, 3), r.uniform(-1, 1, 3)
+        hi, b = lo + r.uniform(0, 1, 3), a + r.uniform(0, 1, 3)
+        assert _box_meets(lo, hi, a, b) == bool(np.all(lo <= b) and np.all(hi >= a))
+
+
 def test_local_rows_are_numpys_unique_with_inverse():
     """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
     against np.unique(F[ids], return_inverse=True); the marks are left as they were."""
