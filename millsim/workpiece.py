@@ -60,6 +60,8 @@ NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
 #: the cut then keeps off earlier cut surfaces that lie within rounding of its own (a repeated
 #: pass along a surface earlier nudges or growth control moved by a nanometre).
 SHRINK_STEPS = (8, 64)
+#: The sweep's moves a cut tries in turn: the nudges, then the shrinks.
+_SHIFTS = NUDGES + tuple(("shrink", k) for k in SHRINK_STEPS)
 FIN_COSINE = 1.0 - 1e-12  # back-to-back faces: dihedral angle below about 1.4e-6 rad
 #: mm, the farthest a nudged or shrunk sweep's surface lies from the sweep (6.1e-5 mm)
 MAX_NUDGE = max(float(np.sqrt(3.0)), float(max(SHRINK_STEPS))) * GRID
@@ -193,7 +195,7 @@ class Workpiece:
         failures = []
         result = None
         finned = None  # a valid patch that leaves a zero-thickness fin: taken only if nothing better
-        for shift in NUDGES + tuple(("shrink", k) for k in SHRINK_STEPS):
+        for shift in _SHIFTS:
             # The exact result of a cut is sometimes not representable: where the sweep meets
             # earlier cut surfaces or stock edges in a degenerate way, rounding the constructed
             # points folds the patch. Either perturbation sign is a valid rule with the same
@@ -286,21 +288,19 @@ class Workpiece:
         # new to the workpiece: all but the patch's faces kept whole; the sweep's faces kept
         # whole are valid among themselves (`tool_faces`; a moved sweep is re-tested)
         if source is not None:
-            came = np.where(source < 0, MADE, origin[np.maximum(source, 0)])
-            made, tool_faces = np.flatnonzero(came != WHOLE_A), (came == WHOLE_B) if shift is None else None
+            made, whole_b = _made_rows(source, origin)
+            tool_faces = whole_b if shift is None else None
         else:
             made, tool_faces = _new_faces(cleaned.faces, fa, len(cleaned.vertices)), None
         options = [_Option(cleaned, made, tool_faces, None, shift)]
         if self.simplify_tolerance > 0:
             simple = self._simplified(cleaned, made, patch.frozen)
             if simple is not None:  # its faces are the cleaned ones that survived, then new ones
-                kept = cleanup_stage.surviving_rows(cleaned.faces, simple.faces)
-                is_made = np.zeros(len(cleaned.faces), dtype=np.bool_)
-                is_made[made] = True
                 # (the fans growth control made, the only faces that can reach past the patch)
-                options.insert(0, _Option(simple, np.flatnonzero((kept < 0) | is_made[np.maximum(kept, 0)]),
-                                          None if tool_faces is None else (kept >= 0) & tool_faces[np.maximum(kept, 0)],
-                                          np.flatnonzero(kept < 0), shift))
+                fresh, alike, fans = _simplified_rows(cleanup_stage.surviving_rows(cleaned.faces, simple.faces), made,
+                                                      _NO_FLAGS if tool_faces is None else tool_faces,
+                                                      np.int64(len(cleaned.faces)))
+                options.insert(0, _Option(simple, fresh, None if tool_faces is None else alike, fans, shift))
         return options
 
     def _commit(self, patch: "_Patch", mesh: Mesh) -> float:
@@ -374,11 +374,10 @@ class Workpiece:
         faces = mesh.faces
         if len(fresh) == 0:
             return None
-        candidates = _corners(np.ascontiguousarray(faces, dtype=np.int64), np.ascontiguousarray(fresh, dtype=np.int64),
-                              np.int64(len(mesh.vertices)))
-        mask = np.zeros(len(mesh.vertices), dtype=np.bool_)
-        mask[frozen] = True
-        simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        candidates, mask = _candidates_and_mask(faces, np.ascontiguousarray(fresh, dtype=np.int64), frozen,
+                                                np.int64(len(mesh.vertices)))
+        simple = simplify_stage._simplify_kernel(mesh.vertices, faces, candidates, mask, float(self.simplify_tolerance))
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
 
     def _kill_faces(self, ids):
@@ -768,6 +767,60 @@ def _with_outside(V, F, fans, WV, WF, outside, marks):
         for k in range(3):
             out_f[len(fans) + r, k] = local[r, k] + n
     return out_v, out_f
+
+
+@njit
+def _made_rows(source, origin):
+    """The cleaned cut patch's faces new to the workpiece (all but the patch's faces kept whole:
+    source -1 is a face the cleanup made) and which are the sweep's kept whole, from each
+    face's source row and the rows' origins (engine.WHOLE_A / WHOLE_B / MADE)."""
+    made = np.empty(len(source), dtype=np.int64)
+    whole_b = np.zeros(len(source), dtype=np.bool_)
+    n = 0
+    for r in range(len(source)):
+        came = MADE if source[r] < 0 else origin[source[r]]
+        if came != WHOLE_A:
+            made[n] = r
+            n += 1
+        whole_b[r] = came == WHOLE_B
+    return made[:n].copy(), whole_b
+
+
+@njit
+def _simplified_rows(kept, made, tool_faces, n_before):
+    """Growth control's result as `_Option` rows, from each face's row before it (`kept`, -1
+    for a face it made): (the faces new to the workpiece: made by it or from a new face; those
+    that are the sweep's kept whole, when `tool_faces` (n_before,) is given, else empty; the
+    faces it made)."""
+    is_made = np.zeros(n_before, dtype=np.bool_)
+    for f in made:
+        is_made[f] = True
+    fresh = np.empty(len(kept), dtype=np.int64)
+    fans = np.empty(len(kept), dtype=np.int64)
+    alike = np.zeros(len(kept) if len(tool_faces) > 0 else 0, dtype=np.bool_)
+    n_fresh = 0
+    n_fans = 0
+    for r in range(len(kept)):
+        k = kept[r]
+        if k < 0:
+            fans[n_fans] = r
+            n_fans += 1
+        if k < 0 or is_made[k]:
+            fresh[n_fresh] = r
+            n_fresh += 1
+        if len(tool_faces) > 0:
+            alike[r] = k >= 0 and tool_faces[k]
+    return fresh[:n_fresh].copy(), alike, fans[:n_fans].copy()
+
+
+@njit
+def _candidates_and_mask(faces, fresh, frozen, n):
+    """Growth control's inputs: the distinct corners of the faces `fresh` (ascending, `_corners`)
+    and the mask of the `frozen` vertices, (n,) bool."""
+    mask = np.zeros(n, dtype=np.bool_)
+    for v in frozen:
+        mask[v] = True
+    return _corners(faces, fresh, n), mask
 
 
 @njit

@@ -680,6 +680,53 @@ def test_sweep_bounds_and_box_meets_match_numpy():
         assert _box_meets(lo, hi, a, b) == bool(np.all(lo <= b) and np.all(hi >= a))
 
 
+def test_perturbation_motion_matches_the_numpy_steps():
+    """engine.perturbation_motion (compiled: _motion_rows) against its rows written in numpy."""
+    from types import SimpleNamespace
+
+    from millsim.boolean.crossings import DELTA
+    from millsim.boolean.engine import perturbation_motion
+
+    r = np.random.default_rng(3)
+    va, vb = r.normal(size=(7, 3)), r.normal(size=(5, 3))
+    cr = SimpleNamespace(d_eps=r.normal(size=(4, 3)), d_tau=r.normal(size=(4, 3)))
+    centre = vb.mean(axis=0)
+    for s in (1, -1):
+        d_eps, d_tau = perturbation_motion(va, vb, cr, centre, s)
+        assert np.array_equal(d_eps, np.concatenate([np.zeros((7, 3)), (vb - centre) * s, cr.d_eps]))
+        assert np.array_equal(d_tau, np.concatenate([np.zeros((7, 3)), np.tile(DELTA, (5, 1)), cr.d_tau]))
+
+
+def test_option_rows_match_the_numpy_steps():
+    """workpiece._made_rows, _simplified_rows and _candidates_and_mask (a cut's option rows)
+    against the numpy expressions they replace."""
+    from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B
+    from millsim.workpiece import _candidates_and_mask, _corners, _made_rows, _simplified_rows
+
+    r = np.random.default_rng(8)
+    for _ in range(20):
+        origin = r.choice([WHOLE_A, WHOLE_B, MADE], 30).astype(np.int8)
+        source = np.where(r.uniform(size=40) < 0.2, -1, r.integers(0, 30, 40)).astype(np.int64)
+        came = np.where(source < 0, MADE, origin[np.maximum(source, 0)])
+        made, whole_b = _made_rows(source, origin)
+        assert np.array_equal(made, np.flatnonzero(came != WHOLE_A)) and np.array_equal(whole_b, came == WHOLE_B)
+        kept = np.where(r.uniform(size=35) < 0.3, -1, r.integers(0, 40, 35)).astype(np.int64)
+        is_made = np.zeros(40, dtype=bool)
+        is_made[made] = True
+        for tool_faces in (whole_b, np.zeros(0, dtype=bool)):
+            fresh, alike, fans = _simplified_rows(kept, made, tool_faces, np.int64(40))
+            assert np.array_equal(fresh, np.flatnonzero((kept < 0) | is_made[np.maximum(kept, 0)]))
+            assert np.array_equal(fans, np.flatnonzero(kept < 0))
+            want = (kept >= 0) & tool_faces[np.maximum(kept, 0)] if len(tool_faces) else np.zeros(0, dtype=bool)
+            assert np.array_equal(alike, want)
+    m = sphere(2)
+    rows = np.array([5, 1, 9], dtype=np.int64)
+    frozen = np.array([0, 7, 3], dtype=np.int64)
+    candidates, mask = _candidates_and_mask(m.faces, rows, frozen, np.int64(len(m.vertices)))
+    assert np.array_equal(candidates, _corners(m.faces, rows, np.int64(len(m.vertices))))
+    assert np.array_equal(np.flatnonzero(mask), np.sort(frozen))
+
+
 def test_local_rows_are_numpys_unique_with_inverse():
     """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
     against np.unique(F[ids], return_inverse=True); the marks are left as they were."""

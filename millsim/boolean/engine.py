@@ -42,15 +42,26 @@ def perturbation_centre(vb: np.ndarray) -> np.ndarray:
 def perturbation_motion(va, vb, cr, centre, s):
     """First-order motion of every global vertex under the perturbation: A's vertices stay,
     B's move by s * (p - centre) per eps and by delta per tau, crossings as crossings.py says."""
-    na, nb = len(va), len(vb)
-    d_eps = np.empty((na + nb + len(cr.d_eps), 3))
-    d_eps[:na] = 0.0
-    np.multiply(vb - centre, s, out=d_eps[na:na + nb])
-    d_eps[na + nb:] = cr.d_eps
-    d_tau = np.empty_like(d_eps)
-    d_tau[:na] = 0.0
-    d_tau[na:na + nb] = DELTA
-    d_tau[na + nb:] = cr.d_tau
+    return _motion_rows(np.int64(len(va)), np.ascontiguousarray(vb, dtype=np.float64), cr.d_eps, cr.d_tau, centre,
+                        np.float64(s), DELTA)
+
+
+@njit
+def _motion_rows(na, vb, cross_eps, cross_tau, centre, s, delta):
+    """`perturbation_motion`'s rows: zero for A's na vertices, (p - centre) * s and delta for
+    B's, the crossings' own after them."""
+    nb = vb.shape[0]
+    n = na + nb + cross_eps.shape[0]
+    d_eps = np.zeros((n, 3))
+    d_tau = np.zeros((n, 3))
+    for i in range(nb):
+        for k in range(3):
+            d_eps[na + i, k] = (vb[i, k] - centre[k]) * s
+            d_tau[na + i, k] = delta[k]
+    for i in range(cross_eps.shape[0]):
+        for k in range(3):
+            d_eps[na + nb + i, k] = cross_eps[i, k]
+            d_tau[na + nb + i, k] = cross_tau[i, k]
     return d_eps, d_tau
 
 

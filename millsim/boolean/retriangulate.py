@@ -802,24 +802,43 @@ def triangulate_pieces(piece_sets, points, motion):
     # (at most one per split and one fan per piece: a split per corner); each piece's polygon
     # as rows
     a, b = piece_sets
-    P, DE, DT, row_id, rows, starts, scales, n_rows, n_corners = _joined_pieces(
+    tris, owners, cut, steiner = _triangulate_kernel(
         a.P, a.DE, a.DT, a.row_gid, a.rows, a.start, a.scale, a.face_of,
-        b.P, b.DE, b.DT, b.row_gid, b.rows, b.start, b.scale, b.face_of)
+        b.P, b.DE, b.DT, b.row_gid, b.rows, b.start, b.scale, b.face_of,
+        np.ascontiguousarray(points, dtype=np.float64))
+    return [(tris[:cut], owners[:cut]), (tris[cut:], owners[cut:] - len(a)), steiner]
+
+
+@njit
+def _triangulate_kernel(a_P, a_DE, a_DT, a_gid, a_rows, a_start, a_scale, a_face_of, b_P, b_DE, b_DT, b_gid, b_rows,
+                        b_start, b_scale, b_face_of, points):
+    """`triangulate_pieces`' compiled steps in one call: (triangles (t, 3) in global ids, the
+    piece each came from (A's pieces first, then B's numbered after them), how many are A's,
+    the Steiner vertices' positions)."""
+    # the planes' rows, concatenated, with a spare row per Steiner vertex the slow path may add
+    # (at most one per split and one fan per piece: a split per corner); each piece's polygon
+    # as rows
+    P, DE, DT, row_id, rows, starts, scales, n_rows, n_corners = _joined_pieces(
+        a_P, a_DE, a_DT, a_gid, a_rows, a_start, a_scale, a_face_of,
+        b_P, b_DE, b_DT, b_gid, b_rows, b_start, b_scale, b_face_of)
     # the registry starts with every piece's sides, with room for what the pieces add: a
     # diagonal per ear, three edges per split and a fan's, at most eight per corner
     taken = side_registry(rows, starts, row_id[:n_rows], np.int64(8 * len(rows)))
     # a piece of n corners has at most n - 2 ears; the slow path adds at most n splits of two
     # triangles and one fan of at most n, each split and the fan a Steiner vertex (a spare row)
     out = np.empty((4 * n_corners, 3), dtype=np.int64)
-    owner = np.empty(len(out), dtype=np.int64)
+    owner = np.empty(out.shape[0], dtype=np.int64)
     steiner = np.empty((len(row_id) - n_rows, 3), dtype=np.float64)
-    m, n_steiner = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, np.int64(n_rows),
-                               np.ascontiguousarray(points, dtype=np.float64), out, owner, steiner)
-    tris = row_id[out[:m]]
-    owners = owner[:m]
-    # the pieces are clipped in order, A's first: B's triangles follow A's
-    cut = int(np.searchsorted(owners, len(a)))
-    return [(tris[:cut], owners[:cut]), (tris[cut:], owners[cut:] - len(a)), steiner[:n_steiner].copy()]
+    m, n_steiner = clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, np.int64(n_rows), points, out, owner,
+                               steiner)
+    tris = np.empty((m, 3), dtype=np.int64)
+    n_a = len(a_start) - 1
+    cut = 0  # the pieces are clipped in order, A's first: B's triangles follow A's
+    for t in range(m):
+        for k in range(3):
+            tris[t, k] = row_id[out[t, k]]
+        cut += owner[t] < n_a
+    return tris, owner[:m].copy(), cut, steiner[:n_steiner].copy()
 
 
 @njit
