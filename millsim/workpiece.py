@@ -48,10 +48,6 @@ _DOP_HIGH = np.array([int(np.flatnonzero((DOP == np.eye(3)[k]).all(axis=1))[0]) 
 #: the rounding of the floating-point plane tests (sums of three coordinates).
 PATCH_REACH = 3 * GRID
 DOP_ROUNDING = 1e-9
-#: How far beyond the patch's box the faces around it are gathered with it, in grid cells: the
-#: fans growth control makes past the box are checked against those, without another grid walk
-#: (a fan reaching farther still is checked against what the grid finds).
-CONTEXT_MARGIN = 0.25
 #: Sweep offsets (in grid steps of GRID mm) tried in turn when a cut's exact result cannot be
 #: rounded to a valid patch with either perturbation sign; None is the sweep as given.
 NUDGES = (None, (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, -1), (1, 1, 1))
@@ -240,8 +236,7 @@ class Workpiece:
 
     def _gather(self, tool: Mesh):
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
-        support, wide_lo, wide_hi, centre = _sweep_bounds(tool.vertices, DOP, _DOP_LOW, _DOP_HIGH,
-                                                          CONTEXT_MARGIN * self.cell)
+        support, wide_lo, wide_hi, centre = _sweep_bounds(tool.vertices, DOP, _DOP_LOW, _DOP_HIGH)
         near = self.faces_near(wide_lo, wide_hi)
         if len(self.scratch) < self.V.n:
             self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
@@ -542,9 +537,11 @@ class _Patch:
     the planes x . DOP[k] <= support[k] (the sweep's 26-DOP, PATCH_REACH beyond it), as rows
     `faces` of workpiece vertex ids `used`, and locally (`va` the vertices, `fa` the faces);
     `boundary` and `frozen` its open edges and their vertices (`_patch_boundary`); `centre` the
-    tool's perturbation centre; `context` the live faces whose boxes meet the wider box
-    [wide_lo, wide_hi] (the DOP's box and CONTEXT_MARGIN cells) and are not in the patch,
-    ascending."""
+    tool's perturbation centre; `context` the live faces whose boxes meet the DOP's box
+    [wide_lo, wide_hi] and are not in the patch, ascending: growth control's fans that stay in
+    that box are checked against those without another grid walk. (A margin around the box
+    gathered no fan in bear.nc's cuts: their fans reach up to dozens of cells past the sweep
+    along the patch's long faces, and the margin doubled the faces the gathering walk met.)"""
 
     tool: Mesh
     ids: np.ndarray
@@ -834,9 +831,9 @@ def _corners(faces, rows, n):
 
 
 @njit
-def _sweep_bounds(V, directions, low, high, margin):
+def _sweep_bounds(V, directions, low, high):
     """A sweep's (support planes of its 26-DOP, PATCH_REACH beyond it; the box the patch is
-    gathered from: the DOP's box, DOP_ROUNDING and `margin` beyond; its perturbation centre,
+    gathered from: the DOP's box and DOP_ROUNDING beyond; its perturbation centre,
     perturbation_centre's vertex centroid to the bit). low, high: the rows of `directions`
     along -x, -y, -z and +x, +y, +z."""
     support = _dop_support(V, directions)
@@ -846,8 +843,8 @@ def _sweep_bounds(V, directions, low, high, margin):
     wide_hi = np.empty(3)
     centre = np.zeros(3)
     for k in range(3):
-        wide_lo[k] = (-support[low[k]] - DOP_ROUNDING) - margin
-        wide_hi[k] = (support[high[k]] + DOP_ROUNDING) + margin
+        wide_lo[k] = -support[low[k]] - DOP_ROUNDING
+        wide_hi[k] = support[high[k]] + DOP_ROUNDING
     for i in range(V.shape[0]):  # summed row by row and divided, as numpy's mean along axis 0
         for k in range(3):
             centre[k] += V[i, k]
