@@ -30,6 +30,7 @@ are still those of the exact hull.
 """
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 
@@ -110,10 +111,14 @@ class SweepPlan:
         p1 = _point(p1, "p1")
         if np.array_equal(p0, p1):
             return None
-        signs = self._signs(p0, p1)
-        vertices, faces = _assemble(
-            self.vertices, p0, p1, self.faces, signs, self.edges, self.group_face,
-            self.group_ptr, self.group_verts, self.group_nbrs, self.max_polygon)
+        # the signs and the solid in one kernel call when the float filter settles every sign
+        ambiguous, vertices, faces = _sweep_kernel(
+            self.normals, self.vertices, p0, p1, self.faces, self.edges, self.group_face, self.group_ptr,
+            self.group_verts, self.group_nbrs, self.max_polygon)
+        if ambiguous:
+            vertices, faces = _assemble(
+                self.vertices, p0, p1, self.faces, self._signs(p0, p1), self.edges, self.group_face,
+                self.group_ptr, self.group_verts, self.group_nbrs, self.max_polygon)
         return Mesh(vertices, faces)
 
 
@@ -159,7 +164,7 @@ def _point(p, name: str) -> np.ndarray:
         p = np.asarray(p, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{name} must be 3 numbers, got {p!r}") from exc
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
+    if p.shape != (3,) or not all(math.isfinite(x) for x in p.tolist()):
         raise InputError(f"{name} must be 3 finite numbers, got {p.tolist()}")
     return p + 0.0  # fold -0.0, own copy
 
@@ -356,6 +361,21 @@ def _face_signs(normals, d, out):
             out[f] = _AMBIGUOUS
             ambiguous += 1
     return ambiguous
+
+
+@njit
+def _sweep_kernel(normals, cv, p0, p1, faces, edges, group_face, group_ptr, group_verts, group_nbrs, max_polygon):
+    """(whether a face's sign is ambiguous, then `_assemble`'s vertices and faces from the signs
+    `_face_signs` certifies, or empty arrays when one is not)."""
+    d = np.empty(3)
+    for k in range(3):
+        d[k] = p1[k] - p0[k]
+    signs = np.empty(faces.shape[0], dtype=np.int8)
+    if _face_signs(normals, d, signs):
+        return True, np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    vertices, out = _assemble(cv, p0, p1, faces, signs, edges, group_face, group_ptr, group_verts, group_nbrs,
+                              max_polygon)
+    return False, vertices, out
 
 
 @njit

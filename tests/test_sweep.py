@@ -333,6 +333,30 @@ def test_face_signs_match_naive_reference(ball):
             assert np.array_equal(plan.face_signs(p0, p1), naive_face_signs(ball, p0, p1))
 
 
+def test_sweep_kernel_is_the_signs_and_the_assembly(ball):
+    """sweep._sweep_kernel (signs and solid in one call) gives _assemble's solid from the exact
+    signs, or says a sign is ambiguous (the sweep then takes the exact path)."""
+    from millsim.sweep import _assemble, _sweep_kernel
+
+    plan = prepare(ball)
+    rng = np.random.default_rng(5)
+    cases = [np.array(v, float) for v in NAMED.values()] + [rng.normal(size=3) for _ in range(5)]
+    cases += list(facet_directions(ball).values())  # parallel to a facet: the filter cannot tell
+    seen = set()
+    for d in cases:
+        p0 = np.array([0.1, -0.7, 2.0])
+        p1 = p0 + d
+        if np.array_equal(p0, p1):
+            continue
+        args = (plan.edges, plan.group_face, plan.group_ptr, plan.group_verts, plan.group_nbrs, plan.max_polygon)
+        ambiguous, vertices, faces = _sweep_kernel(plan.normals, plan.vertices, p0, p1, plan.faces, *args)
+        seen.add(bool(ambiguous))
+        if not ambiguous:
+            want = _assemble(plan.vertices, p0, p1, plan.faces, plan.face_signs(p0, p1), *args)
+            assert np.array_equal(vertices, want[0]) and np.array_equal(faces, want[1])
+    assert seen == {False, True}
+
+
 def test_horizontal_ball_sweep_matches_analytic_volume():
     """Ball-end cutter along a horizontal line of length L: cutter + L * (rectangle + half disk),
     converging as the tessellation refines."""
