@@ -189,9 +189,12 @@ def test_named_directions_are_exact_hulls(cutters, kind, name):
     qhull_volume, qhull_area, manifold_volume = hull_volumes(cutter, p0, p1)
     d = p1 - p0
     assert result.volume == pytest.approx(qhull_volume, rel=1e-9)
-    # manifold3d merges hull points closer than its own epsilon (~1e-6 relative to the extent),
-    # so for grid-sized moves it only sees the cutter
-    assert result.volume == pytest.approx(manifold_volume, rel=1e-9 if np.linalg.norm(d) > 1e-3 else 1e-6)
+    # manifold3d is an oracle only for moves beyond its own epsilon (~1e-6 relative to the
+    # extent): for grid-sized moves 3.x merged the two copies (the cutter's volume) and 4.0.0
+    # returns a hull of about twice the cutter's volume (4486.04 mm^3 for the ball's tiny-z
+    # move, whose exact hull qhull and the shadow formula give as 2211.37 mm^3)
+    if np.linalg.norm(d) > 1e-3:
+        assert result.volume == pytest.approx(manifold_volume, rel=1e-9)
     assert result.area == pytest.approx(qhull_area, rel=1e-9)  # no doubled coplanar faces
     expected = cutter.volume + np.linalg.norm(d) * shadow_area(cutter, d)
     assert result.volume == pytest.approx(expected, rel=1e-11)
