@@ -727,30 +727,6 @@ def test_option_rows_match_the_numpy_steps():
     assert np.array_equal(np.flatnonzero(mask), np.sort(frozen))
 
 
-def test_crossings_kernel_is_the_steps_it_fuses():
-    """crossings._crossings_kernel (find_crossings in one call) gives what _pair_crossings,
-    _crossing_keys and _crossing_geometry give one by one."""
-    from millsim.boolean.crossings import _crossing_geometry, _crossing_keys, _crossings_kernel
-    from millsim.boolean.engine import perturbation_centre
-    from millsim.boolean.topology import EdgeKeys
-
-    a, b = sphere(2), sphere(2, (0.3, 0.2, 0.1))
-    pairs = candidates.mesh_pairs(a.vertices, a.faces, b.vertices, b.faces, candidates.LEAF_SIZE,
-                                  candidates.MAX_DEPTH)
-    centre = perturbation_centre(b.vertices)
-    na, nb = EdgeKeys(a.faces, len(a.vertices)).n, EdgeKeys(b.faces, len(b.vertices)).n
-    for s in (1, -1):
-        got = _crossings_kernel(a.vertices, a.faces, b.vertices, b.faces, pairs, centre, np.int64(s), na, nb)
-        out, _, _ = _pair_crossings(a.vertices, a.faces, b.vertices, b.faces, pairs, centre, s)
-        bad, hit, kind, edge, face, seg = _crossing_keys(out, pairs, a.faces, b.faces, na, nb)
-        geometry = _crossing_geometry(kind, edge, face, a.vertices, a.faces, b.vertices, b.faces, na, nb, centre,
-                                      np.float64(s))
-        assert got[0] == bad == -1 and got[1] and len(kind) > 0
-        want = (kind, edge, face, seg, pairs[hit, 0], pairs[hit, 1]) + tuple(geometry)
-        for g, w in zip(got[2:], want):
-            assert np.array_equal(g, w)
-
-
 def test_local_rows_are_numpys_unique_with_inverse():
     """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
     against np.unique(F[ids], return_inverse=True); the marks are left as they were."""

@@ -415,15 +415,8 @@ def segment_keys_reference(out, pairs, ea, eb):
 
 def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
     """Stage 3 for candidate pairs (k, 2) of (face of A, face of B)."""
-    fa, fb = np.ascontiguousarray(fa), np.ascontiguousarray(fb)
-    # the usual case in one kernel call, `_crossings_kernel`
-    bad, done, kind, edge, face, seg, seg_fa, seg_fb, point, t, t_err, d_eps, d_tau = _crossings_kernel(
-        va, fa, vb, fb, pairs, centre, np.int64(s), ea.n, eb.n)
-    if bad >= 0:
-        raise BooleanError(f"inconsistent crossings for face pair A{pairs[bad, 0]} / B{pairs[bad, 1]}")
-    if done:
-        return Crossings(kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err)
     out, _, _ = _pair_crossings(va, fa, vb, fb, pairs, centre, s)
+    fa, fb = np.ascontiguousarray(fa), np.ascontiguousarray(fb)
     # the distinct keys in lexicographic order (as np.unique(axis=0) gives them, without its
     # structured-dtype sort) and each segment end's index among them: one kernel when
     # (kind, edge, face) fit in one int64 key, which sorts alike
@@ -438,25 +431,6 @@ def find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s) -> Crossings:
                                                        np.float64(s))
     return Crossings(kind, edge, face, point, t, pairs_hit[:, 0].copy(), pairs_hit[:, 1].copy(), seg,
                      d_eps, d_tau, t_err)
-
-
-@njit
-def _crossings_kernel(va, fa, vb, fb, pairs, centre, s, n_a, n_b):
-    """`find_crossings` as one kernel when its keys fit in one int64 (else `done` is False, the
-    crossings are empty and the caller takes the steps one by one): (the first inconsistent
-    pair or -1, done, then the Crossings fields kind, edge, face, seg, seg_fa, seg_fb, point,
-    t, t_err, d_eps, d_tau)."""
-    out, _, _ = _pair_crossings(va, fa, vb, fb, pairs, centre, s)
-    bad, hit, kind, edge, face, seg = _crossing_keys(out, pairs, fa, fb, n_a, n_b)
-    done = bad < 0 and not (len(kind) == 0 and len(hit) > 0)
-    seg_fa = np.empty(len(hit), dtype=np.int64)
-    seg_fb = np.empty(len(hit), dtype=np.int64)
-    for r in range(len(hit)):
-        seg_fa[r] = pairs[hit[r], 0]
-        seg_fb[r] = pairs[hit[r], 1]
-    point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, fa, vb, fb, n_a, n_b, centre,
-                                                       np.float64(s))
-    return bad, done, kind, edge, face, seg, seg_fa, seg_fb, point, t, t_err, d_eps, d_tau
 
 
 def crossing_geometry_reference(kind, edge, face, va, fa, ea, vb, fb, eb, centre, s):
