@@ -143,12 +143,11 @@ class Workpiece:
         self._insert(np.flatnonzero(self.alive.view))
         self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
 
-    def _local(self, ids):
-        """(F[ids], their distinct vertices ascending, F[ids] as positions among those): what
-        np.unique(F[ids], return_inverse=True) gives, by marks instead of a sort of the rows."""
+    def _marks(self) -> np.ndarray:
+        """The scratch marks `_local_rows` takes (-1 for every vertex row), grown with V."""
         if len(self.scratch) < self.V.n:
             self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
-        return _local_rows(self.F.data, np.ascontiguousarray(ids, dtype=np.int64), self.scratch)
+        return self.scratch
 
     def _insert(self, ids):
         ids = np.asarray(ids, dtype=np.int64)
@@ -238,11 +237,9 @@ class Workpiece:
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
         support, wide_lo, wide_hi, centre = _sweep_bounds(tool.vertices, DOP, _DOP_LOW, _DOP_HIGH)
         near = self.faces_near(wide_lo, wide_hi)
-        if len(self.scratch) < self.V.n:
-            self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
         ids, context, faces, used, fa, boundary, frozen = _patch_rows(near, self.lo.data, self.hi.data, DOP,
                                                                       support + DOP_ROUNDING, self.F.data,
-                                                                      self.scratch)
+                                                                      self._marks())
         if len(ids) == 0:
             return None
         return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, support, centre, context,
@@ -357,10 +354,8 @@ class Workpiece:
             return None
         # the outside faces' corners are appended as vertices of their own: the exact test
         # takes corners at one position as shared, so contact along the patch boundary is fine
-        if len(self.scratch) < self.V.n:
-            self.scratch = np.full(len(self.V.data), -1, dtype=np.int64)
         V, F = _with_outside(mesh.vertices, np.ascontiguousarray(faces, dtype=np.int64), fresh, self.V.data, self.F.data,
-                             outside, self.scratch)
+                             outside, self._marks())
         return V, F, len(fresh)
 
     def _simplified(self, mesh: Mesh, fresh: np.ndarray, frozen: np.ndarray):
@@ -374,12 +369,6 @@ class Workpiece:
                                                 np.int64(len(mesh.vertices)))
         simple = simplify_stage._simplify_kernel(mesh.vertices, faces, candidates, mask, float(self.simplify_tolerance))
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
-
-    def _kill_faces(self, ids):
-        self.n_live_vertices -= _count_references(self.refs.data, self.F.view[ids].reshape(-1), -1)
-        self.alive.view[ids] = False
-        self.grid.remove(ids)
-        self.n_faces -= len(ids)
 
     def _add_faces(self, faces):
         if len(faces) == 0:
@@ -680,10 +669,11 @@ def _attempt_text(how) -> str:
 
 @njit
 def _local_rows(F, ids, marks):
-    """`Workpiece._local`'s kernel: (F[ids], the distinct vertices of those rows ascending, the
-    rows as positions among them). marks: (n,) int64 over the vertex rows, -1 everywhere on
-    entry and again on return; only the rows' vertices are touched, so the cost follows the
-    patch, not the workpiece."""
+    """Faces `ids` locally (`_patch_rows`, `_with_outside`): (F[ids], the distinct vertices of
+    those rows ascending, the rows as positions among them), what np.unique(F[ids],
+    return_inverse=True) gives. marks: (n,) int64 over the vertex rows, -1 everywhere on entry
+    and again on return; only the rows' vertices are touched, so the cost follows the patch,
+    not the workpiece."""
     k = len(ids)
     rows = np.empty((k, 3), dtype=np.int64)
     found = np.empty(3 * k, dtype=np.int64)
@@ -1112,8 +1102,9 @@ def _commit_rows(points, cleaned, used, killed, V, n_v, refs, F, n_f, alive, lo,
     use, ascending) appended to V from row n_v with zero references; the faces `killed` dead,
     their corners' references dropped; the cut patch's faces (`cleaned`, local ids: the patch's
     vertices are `used`) appended to F from row n_f, alive, with their boxes and references.
-    Returns (vertices appended, vertices that died, vertices that came alive), the reference
-    steps in the order `_kill_faces` then `_add_faces` take them."""
+    Returns (vertices appended, vertices that died, vertices that came alive): the killed faces'
+    references are dropped before the new faces' are added, so a vertex both use is counted
+    once in each."""
     na = len(used)
     n = points.shape[0]
     global_id = np.full(n, -1, dtype=np.int64)
