@@ -27,7 +27,7 @@ from millsim.errors import BooleanError
 from millsim.facegrid import FaceGrid
 from millsim.geometry.check import _signed_volumes, new_face_counts, new_face_problems
 from millsim.geometry.mesh import Mesh
-from millsim.geometry.spatial import stable_order
+from millsim.geometry.spatial import _face_boxes, stable_order
 from millsim.jit import inner, leaf, njit
 
 
@@ -235,15 +235,15 @@ class Workpiece:
 
     def _gather(self, tool: Mesh):
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
-        support, wide_lo, wide_hi, centre = _sweep_bounds(tool.vertices, DOP, _DOP_LOW, _DOP_HIGH)
-        near = self.faces_near(wide_lo, wide_hi)
+        support, gather_lo, gather_hi, centre = _sweep_bounds(tool.vertices, DOP, _DOP_LOW, _DOP_HIGH)
+        near = self.faces_near(gather_lo, gather_hi)
         ids, context, faces, used, fa, boundary, frozen = _patch_rows(near, self.lo.data, self.hi.data, DOP,
                                                                       support + DOP_ROUNDING, self.F.data,
                                                                       self._marks())
         if len(ids) == 0:
             return None
         return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, support, centre, context,
-                      wide_lo, wide_hi)
+                      gather_lo, gather_hi)
 
     def _subtract_unpatched(self, tool: Mesh) -> float:
         """A cut whose tool meets no face (no face's box reaches inside the patch's planes): in
@@ -343,7 +343,7 @@ class Workpiece:
         # the faces outside the patch whose boxes meet an escaping fan's: among those gathered
         # around the patch when the fans stay in their box, else from one grid walk for all the
         # fans (their common box would hold many faces none of them is near)
-        if _boxes_within(t_lo, t_hi, patch.wide_lo, patch.wide_hi):
+        if _boxes_within(t_lo, t_hi, patch.gather_lo, patch.gather_hi):
             outside = _meeting_any(patch.context, self.lo.data, self.hi.data, t_lo, t_hi)
         else:
             # (fans of one big face have nearly one box: walked once, as their union; the
@@ -367,7 +367,7 @@ class Workpiece:
         faces = np.ascontiguousarray(faces, dtype=np.int64)
         candidates, mask = _candidates_and_mask(faces, np.ascontiguousarray(fresh, dtype=np.int64), frozen,
                                                 np.int64(len(mesh.vertices)))
-        simple = simplify_stage._simplify_kernel(mesh.vertices, faces, candidates, mask, float(self.simplify_tolerance))
+        simple = simplify_stage.simplify_fast(mesh.vertices, faces, candidates, self.simplify_tolerance, mask)
         return None if len(simple) == len(faces) else Mesh(mesh.vertices, simple)
 
     def _add_faces(self, faces):
@@ -527,7 +527,7 @@ class _Patch:
     `faces` of workpiece vertex ids `used`, and locally (`va` the vertices, `fa` the faces);
     `boundary` and `frozen` its open edges and their vertices (`_patch_boundary`); `centre` the
     tool's perturbation centre; `context` the live faces whose boxes meet the DOP's box
-    [wide_lo, wide_hi] and are not in the patch, ascending: growth control's fans that stay in
+    [gather_lo, gather_hi] and are not in the patch, ascending: growth control's fans that stay in
     that box are checked against those without another grid walk. (A margin around the box
     gathered no fan in bear.nc's cuts: their fans reach up to dozens of cells past the sweep
     along the patch's long faces, and the margin doubled the faces the gathering walk met.)"""
@@ -543,8 +543,8 @@ class _Patch:
     support: np.ndarray
     centre: np.ndarray
     context: np.ndarray
-    wide_lo: np.ndarray
-    wide_hi: np.ndarray
+    gather_lo: np.ndarray
+    gather_hi: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -829,18 +829,18 @@ def _sweep_bounds(V, directions, low, high):
     support = _dop_support(V, directions)
     for d in range(len(support)):
         support[d] += PATCH_REACH
-    wide_lo = np.empty(3)
-    wide_hi = np.empty(3)
+    gather_lo = np.empty(3)
+    gather_hi = np.empty(3)
     centre = np.zeros(3)
     for k in range(3):
-        wide_lo[k] = -support[low[k]] - DOP_ROUNDING
-        wide_hi[k] = support[high[k]] + DOP_ROUNDING
+        gather_lo[k] = -support[low[k]] - DOP_ROUNDING
+        gather_hi[k] = support[high[k]] + DOP_ROUNDING
     for i in range(V.shape[0]):  # summed row by row and divided, as numpy's mean along axis 0
         for k in range(3):
             centre[k] += V[i, k]
     for k in range(3):
         centre[k] /= V.shape[0]
-    return support, wide_lo, wide_hi, centre
+    return support, gather_lo, gather_hi, centre
 
 
 @njit
@@ -1143,10 +1143,8 @@ def _commit_rows(points, cleaned, used, killed, V, n_v, refs, F, n_f, alive, lo,
                 born += 1
             refs[v] += 1
         alive[row] = True
-        for k in range(3):
-            a, b, c = V[F[row, 0], k], V[F[row, 1], k], V[F[row, 2], k]
-            lo[row, k] = min(a, b, c)
-            hi[row, k] = max(a, b, c)
+    end = n_f + cleaned.shape[0]
+    _face_boxes(V, F[n_f:end], lo[n_f:end], hi[n_f:end])
     return n_fresh, died, born
 
 

@@ -668,11 +668,11 @@ def test_sweep_bounds_and_box_meets_match_numpy():
     r = np.random.default_rng(4)
     for n in (4, 17, 254, 1000):
         V = r.normal(size=(n, 3)) * 7.0
-        support, wide_lo, wide_hi, centre = _sweep_bounds(V, DOP, _DOP_LOW, _DOP_HIGH)
+        support, gather_lo, gather_hi, centre = _sweep_bounds(V, DOP, _DOP_LOW, _DOP_HIGH)
         want = _dop_support(V, DOP) + PATCH_REACH
         assert np.array_equal(support, want)
-        assert np.array_equal(wide_lo, -want[_DOP_LOW] - DOP_ROUNDING)
-        assert np.array_equal(wide_hi, want[_DOP_HIGH] + DOP_ROUNDING)
+        assert np.array_equal(gather_lo, -want[_DOP_LOW] - DOP_ROUNDING)
+        assert np.array_equal(gather_hi, want[_DOP_HIGH] + DOP_ROUNDING)
         assert np.array_equal(centre, perturbation_centre(V))
     for _ in range(200):
         lo, a = r.uniform(-1, 1, 3), r.uniform(-1, 1, 3)

@@ -8,7 +8,7 @@ The octree itself lives in `millsim.geometry.spatial` (the checker uses it too).
 """
 import numpy as np
 
-from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH, _common_space, _face_boxes, _octree_pairs, octree_pairs
+from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH, _face_boxes, common_space_pairs, octree_pairs
 from millsim.jit import njit
 
 
@@ -38,9 +38,4 @@ def mesh_pairs(va, fa, vb, fb, leaf_size, max_depth):
     hi_b = np.empty((fb.shape[0], 3))
     _face_boxes(va, fa, lo_a, hi_a)
     _face_boxes(vb, fb, lo_b, hi_b)
-    pairs = np.zeros((0, 2), dtype=np.int64)
-    if fa.shape[0] > 0 and fb.shape[0] > 0:
-        box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
-        if len(a_ids) > 0 and len(b_ids) > 0:
-            pairs = _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth)
-    return pairs
+    return common_space_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size, max_depth)

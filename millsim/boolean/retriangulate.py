@@ -468,20 +468,10 @@ def _subdivide_kernel(seg_face, faces, vbase, n_keys, seg, seq_keys, seq_start, 
     for i in range(len(status) - 1, -1, -1):
         if status[i] >= 2:
             first_bad = i
-    failed = first_bad >= 0
-    if failed:
-        k, r = 0, 0
-    else:
-        k, r = len(face_list), len(row_gid)
-    axes = np.zeros(k, dtype=np.int64)
-    flips = np.zeros(k, dtype=np.bool_)
-    scales = np.zeros(k)
-    P = np.zeros((r, 2))
-    DE = np.zeros((r, 2))
-    DT = np.zeros((r, 2))
-    if not failed:
-        axes, flips, scales, P, DE, DT = _face_planes(point_xyz, d_eps, d_tau, faces, face_list, vbase, row_gid,
-                                                      plane_start)
+    # (none when a face failed: its rows are not whole)
+    k, r = (len(face_list), len(row_gid)) if first_bad < 0 else (0, 0)
+    axes, flips, scales, P, DE, DT = _face_planes(point_xyz, d_eps, d_tau, faces, face_list[:k], vbase, row_gid[:r],
+                                                  plane_start[:k + 1])
     curves = np.empty((seg.shape[0], 2), dtype=np.int64)
     for i in range(seg.shape[0]):
         a, b = seg[i, 0] + cross_base, seg[i, 1] + cross_base

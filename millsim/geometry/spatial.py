@@ -89,7 +89,14 @@ def octree_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size: int, max_depth: int) -> np.n
 
     lo_a, hi_a : (ma, 3) float64;  lo_b, hi_b : (mb, 3) float64 (not validated here)
     """
-    if len(lo_a) == 0 or len(lo_b) == 0:
+    return common_space_pairs(lo_a, hi_a, lo_b, hi_b, np.int64(leaf_size), np.int64(max_depth))
+
+
+@njit
+def common_space_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size, max_depth):
+    """`octree_pairs`' kernel: the octree over the common box of the two sets, on the boxes
+    that meet it (none when a set is empty or the box is)."""
+    if lo_a.shape[0] == 0 or lo_b.shape[0] == 0:
         return np.zeros((0, 2), dtype=np.int64)
     box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
     if len(a_ids) == 0 or len(b_ids) == 0:
