@@ -11,7 +11,7 @@ import numpy as np
 
 from millsim.errors import BooleanError
 from millsim.geometry.check import _face_planes
-from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d, orient3d_expansion,
+from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d_expansion, orient3d_leaf,
                                         orient3d_sos_rows)
 from millsim.geometry.spatial import stable_order
 from millsim.jit import leaf, njit
@@ -67,7 +67,9 @@ def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
         sb0, sb1, sb2 = side_b[r, 0], side_b[r, 1], side_b[r, 2]
         if sb0 == sb1 and sb1 == sb2:
             continue
-        ee[:, :] = 0
+        for i in range(3):
+            for j in range(3):
+                ee[i, j] = 0
         n = 0
         for i in range(3):
             pi = fa_all[fa, i]
@@ -189,10 +191,10 @@ def _edge_parameter(a, b, c, p, q):
     eq = O3D_ERRBOUND * (ax_ * abs(q[0] - a[0]) + ay_ * abs(q[1] - a[1]) + az_ * abs(q[2] - a[2]))
     denom = dp - dq
     err = np.inf
-    if orient3d(a, b, c, p) == 0:
+    if orient3d_leaf(a, b, c, p) == 0:
         t = 0.0
         err = 0.0
-    elif orient3d(a, b, c, q) == 0:
+    elif orient3d_leaf(a, b, c, q) == 0:
         t = 1.0
         err = 0.0
     else:
@@ -226,46 +228,56 @@ def _crossing_geometry(kind, edge, face, va, fa, vb, fb, n_a, n_b, centre, s):
     d_eps = np.empty((c, 3))
     d_tau = np.empty((c, 3))
     for r in range(c):
+        e, f = edge[r], face[r]
         if kind[r] == 0:
-            p, q = va[edge[r] // n_a], va[edge[r] % n_a]
-            t0, t1, t2 = vb[fb[face[r], 0]], vb[fb[face[r], 1]], vb[fb[face[r], 2]]
+            _crossing_row(r, True, va, e // n_a, e % n_a, vb, fb[f, 0], fb[f, 1], fb[f, 2], centre, s,
+                          point, ts, terr, d_eps, d_tau)
         else:
-            p, q = vb[edge[r] // n_b], vb[edge[r] % n_b]
-            t0, t1, t2 = va[fa[face[r], 0]], va[fa[face[r], 1]], va[fa[face[r], 2]]
-        t, err = _edge_parameter(t0, t1, t2, p, q)
-        ts[r] = t
-        terr[r] = err
-        for k in range(3):
-            point[r, k] = p[k] + t * (q[k] - p[k])
-        if t == 0.0:
-            point[r, 0], point[r, 1], point[r, 2] = p[0], p[1], p[2]
-        elif t == 1.0:
-            point[r, 0], point[r, 1], point[r, 2] = q[0], q[1], q[2]
-        for k in range(3):  # an axis-normal plane holds the crossing exactly (_crossing_points)
-            if t0[k] == t1[k] and t1[k] == t2[k]:
-                point[r, k] = t0[k]
-        # crossing_motion
-        ax, ay, az = t1[0] - t0[0], t1[1] - t0[1], t1[2] - t0[2]
-        bx, by, bz = t2[0] - t0[0], t2[1] - t0[1], t2[2] - t0[2]
-        nx = ay * bz - az * by
-        ny = az * bx - ax * bz
-        nz = ax * by - ay * bx
-        ou = nx * (p[0] - t0[0]) + ny * (p[1] - t0[1]) + nz * (p[2] - t0[2])
-        ov = nx * (q[0] - t0[0]) + ny * (q[1] - t0[1]) + nz * (q[2] - t0[2])
-        oc = nx * (centre[0] - t0[0]) + ny * (centre[1] - t0[1]) + nz * (centre[2] - t0[2])
-        nd = nx * DELTA[0] + ny * DELTA[1] + nz * DELTA[2]
-        denom = ou - ov
-        if denom == 0.0:
-            denom = 1.0
-        rate = s * oc / denom
-        for k in range(3):
-            if kind[r] == 0:
-                d_eps[r, k] = rate * (q[k] - p[k])
-                d_tau[r, k] = (-nd / denom) * (q[k] - p[k])
-            else:
-                d_eps[r, k] = s * (point[r, k] - centre[k]) - rate * (q[k] - p[k])
-                d_tau[r, k] = DELTA[k]
+            _crossing_row(r, False, vb, e // n_b, e % n_b, va, fa[f, 0], fa[f, 1], fa[f, 2], centre, s,
+                          point, ts, terr, d_eps, d_tau)
     return point, ts, terr, d_eps, d_tau
+
+
+@leaf
+def _crossing_row(r, of_a, E, ip, iq, T, i0, i1, i2, centre, s, point, ts, terr, d_eps, d_tau):
+    """Row r of `_crossing_geometry`: the crossing of edge E[ip] -> E[iq] of A's mesh (of_a)
+    or B's with face T[i0] T[i1] T[i2] of the other. A leaf: the row views it takes cost no
+    reference counts (in the kernel's loop they were most of its time)."""
+    p, q = E[ip], E[iq]
+    t0, t1, t2 = T[i0], T[i1], T[i2]
+    t, err = _edge_parameter(t0, t1, t2, p, q)
+    ts[r] = t
+    terr[r] = err
+    for k in range(3):
+        point[r, k] = p[k] + t * (q[k] - p[k])
+    if t == 0.0:
+        point[r, 0], point[r, 1], point[r, 2] = p[0], p[1], p[2]
+    elif t == 1.0:
+        point[r, 0], point[r, 1], point[r, 2] = q[0], q[1], q[2]
+    for k in range(3):  # an axis-normal plane holds the crossing exactly (_crossing_points)
+        if t0[k] == t1[k] and t1[k] == t2[k]:
+            point[r, k] = t0[k]
+    # crossing_motion
+    ax, ay, az = t1[0] - t0[0], t1[1] - t0[1], t1[2] - t0[2]
+    bx, by, bz = t2[0] - t0[0], t2[1] - t0[1], t2[2] - t0[2]
+    nx = ay * bz - az * by
+    ny = az * bx - ax * bz
+    nz = ax * by - ay * bx
+    ou = nx * (p[0] - t0[0]) + ny * (p[1] - t0[1]) + nz * (p[2] - t0[2])
+    ov = nx * (q[0] - t0[0]) + ny * (q[1] - t0[1]) + nz * (q[2] - t0[2])
+    oc = nx * (centre[0] - t0[0]) + ny * (centre[1] - t0[1]) + nz * (centre[2] - t0[2])
+    nd = nx * DELTA[0] + ny * DELTA[1] + nz * DELTA[2]
+    denom = ou - ov
+    if denom == 0.0:
+        denom = 1.0
+    rate = s * oc / denom
+    for k in range(3):
+        if of_a:
+            d_eps[r, k] = rate * (q[k] - p[k])
+            d_tau[r, k] = (-nd / denom) * (q[k] - p[k])
+        else:
+            d_eps[r, k] = s * (point[r, k] - centre[k]) - rate * (q[k] - p[k])
+            d_tau[r, k] = DELTA[k]
 
 
 @dataclass

@@ -573,6 +573,19 @@ def _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase
 
 
 @leaf
+def _rank(a, lo, hi, x):
+    """The first position in a[lo:hi] (ascending) whose value is at least x, from lo (what
+    lo + np.searchsorted(a[lo:hi], x) gives, without the view's reference counts)."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@leaf
 def _insertion_sort(a, lo, hi):
     """Sort a[lo:hi] in place (a face's few plane rows; numba's np.sort costs a second to compile)."""
     for i in range(lo + 1, hi):
@@ -614,10 +627,15 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
     n_rows = 0
     n_out = 0
     n_pieces = 0
+    most = 0  # the most segments on one face: the per-face scratch is sized for it
+    for i in range(h):
+        most = max(most, seg_start[i + 1] - seg_start[i])
+    boundary = np.empty(3 + 2 * most, dtype=np.int64)
+    points = np.empty(2 * most, dtype=np.int64)
+    used = np.zeros(len(boundary), dtype=np.bool_)
     for i in range(h):
         f = face_list[i]
         n_here = seg_start[i + 1] - seg_start[i]
-        boundary = np.empty(3 + 2 * n_here, dtype=np.int64)
         nb = 0
         for c in range(3):
             boundary[nb] = vbase + faces[f, c]
@@ -627,7 +645,7 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
             lo = min(u, w)
             hi = max(u, w)
             key = lo * n_keys + hi
-            e = np.searchsorted(seq_keys, key)
+            e = _rank(seq_keys, 0, len(seq_keys), key)
             if e < len(seq_keys) and seq_keys[e] == key:
                 a = seq_start[e]
                 b = seq_start[e + 1]
@@ -643,7 +661,6 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
                     for t in range(b - 1, a - 1, -1):
                         boundary[nb] = cross_base + seq_items[t]
                         nb += 1
-        points = np.empty(2 * n_here, dtype=np.int64)
         n_pts = 0
         for t in range(seg_start[i], seg_start[i + 1]):
             k = seg_items[t]
@@ -685,7 +702,10 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
         _insertion_sort(row_gid, row0, n_rows)
         plane_start[i + 1] = n_rows
         if status[i] == 0:
-            used = np.zeros(nb, dtype=np.bool_)
+            if len(used) < nb:
+                used = np.zeros(len(boundary), dtype=np.bool_)
+            for idx in range(nb):
+                used[idx] = False
             first_piece = n_pieces
             out0 = n_out
             for s0 in range(nb):
@@ -753,7 +773,7 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
             else:
                 # global ids to plane rows of this face
                 for t in range(out0, n_out):
-                    rows[t] = row0 + np.searchsorted(row_gid[row0:n_rows], rows[t])
+                    rows[t] = _rank(row_gid, row0, n_rows, rows[t])
         for t in range(n_pts):
             x = points[t]
             count[x] = 0

@@ -271,13 +271,13 @@ def _clip_side(V, v, ring, n, closed):
 MAX_RING = 48  # vertices with more faces than this are left alone
 
 
-@inner
-def _fan_normal_k(V, v, ring, lo, hi, closed):
-    """Unit area-weighted normal of the fan v-ring[lo..hi] (closed: all of ring), or zeros."""
+@leaf
+def _fan_normal_k(V, v, ring, lo, hi, closed, k):
+    """Unit area-weighted normal (a 3-tuple) of the fan v-ring[lo..hi] (closed: all of
+    ring[:k]), or zeros."""
     n0 = 0.0
     n1 = 0.0
     n2 = 0.0
-    k = len(ring)
     count = k if closed else hi - lo
     for t in range(count):
         i = (lo + t) % k
@@ -294,28 +294,27 @@ def _fan_normal_k(V, v, ring, lo, hi, closed):
         n1 += uz * wx - ux * wz
         n2 += ux * wy - uy * wx
     length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    out = np.zeros(3)
     if length > 0.0 and math.isfinite(length):
-        out[0] = n0 / length
-        out[1] = n1 / length
-        out[2] = n2 / length
-    return out
+        return n0 / length, n1 / length, n2 / length
+    return 0.0, 0.0, 0.0
 
 
 @leaf
-def _deviation_k(V, v, ids, n):
+def _deviation_k(V, v, ids, k, n):
+    """The largest distance of the vertices ids[:k] from the plane through v normal to n."""
     d = 0.0
-    for x in ids:
+    for i in range(k):
+        x = ids[i]
         e = abs((V[x, 0] - V[v, 0]) * n[0] + (V[x, 1] - V[v, 1]) * n[1] + (V[x, 2] - V[v, 2]) * n[2])
         if e > d:
             d = e
     return d
 
 
-@inner
-def _clip_k(V, v, poly, n, closed, out, n_out):
-    """Ear-clip `poly` in the projection along n (see _clip_side); appends triangles to out
-    from row n_out. Returns the new row count, or -1."""
+@leaf
+def _clip_k(V, v, poly, k, n, closed, out, n_out, work):
+    """Ear-clip poly[:k] in the projection along n (see _clip_side); appends triangles to out
+    from row n_out. Returns the new row count, or -1. work: scratch of k rows at least."""
     axis = 0
     if abs(n[1]) > abs(n[axis]):
         axis = 1
@@ -325,14 +324,14 @@ def _clip_k(V, v, poly, n, closed, out, n_out):
         kx, ky = (axis + 1) % 3, (axis + 2) % 3
     else:
         kx, ky = (axis + 2) % 3, (axis + 1) % 3
-    k = len(poly)
     m = k if closed else k - 1
     for i in range(m):
         a = poly[i]
         b = poly[(i + 1) % k]
         if orient2d(V[v, kx], V[v, ky], V[a, kx], V[a, ky], V[b, kx], V[b, ky]) <= 0:
             return -1
-    work = poly.copy()
+    for i in range(k):
+        work[i] = poly[i]
     size = k
     while size > 3:
         cut = -1
@@ -376,13 +375,21 @@ def _clip_k(V, v, poly, n, closed, out, n_out):
 @njit
 def _removal_k(V, v, ring, band, out):
     """Flat, then crease removal of v (see _flat_removal, _crease_removal): the number of new
-    triangles written to out and the deviation, or (-1, 0)."""
+    triangles written to out and the deviation, or (-1, 0). (`_removal_in` with its scratch.)"""
     k = len(ring)
-    n = _fan_normal_k(V, v, ring, 0, k, True)
+    return _removal_in(V, v, ring, k, band, out, np.empty(k + 2, dtype=np.int64), np.empty(k + 2, dtype=np.int64),
+                       np.empty(k + 2, dtype=np.int64))
+
+
+@leaf
+def _removal_in(V, v, ring, k, band, out, work, side1, side2):
+    """`_removal_k` on ring[:k], with scratch work, side1, side2 of k + 2 rows at least: a leaf,
+    for the kernel's loop over the candidates (no allocation, no reference counts)."""
+    n = _fan_normal_k(V, v, ring, 0, k, True, k)
     if n[0] != 0.0 or n[1] != 0.0 or n[2] != 0.0:
-        dev = _deviation_k(V, v, ring, n)
+        dev = _deviation_k(V, v, ring, k, n)
         if dev <= band:
-            count = _clip_k(V, v, ring, n, True, out, 0)
+            count = _clip_k(V, v, ring, k, n, True, out, 0, work)
             if count > 0:
                 return count, dev
     for i in range(k):
@@ -408,19 +415,28 @@ def _removal_k(V, v, ring, band, out):
             dev = math.sqrt(cx * cx + cy * cy + cz * cz) / el
             if not dev <= band:
                 continue
-            side1 = ring[i:j + 1].copy()
-            side2 = np.concatenate((ring[j:], ring[:i + 1]))
-            n1 = _fan_normal_k(V, v, side1, 0, len(side1) - 1, False)
-            n2 = _fan_normal_k(V, v, side2, 0, len(side2) - 1, False)
+            # side1 = ring[i..j], side2 = ring[j..] then ring[..i]
+            k1 = j + 1 - i
+            for t in range(k1):
+                side1[t] = ring[i + t]
+            k2 = 0
+            for t in range(j, k):
+                side2[k2] = ring[t]
+                k2 += 1
+            for t in range(i + 1):
+                side2[k2] = ring[t]
+                k2 += 1
+            n1 = _fan_normal_k(V, v, side1, 0, k1 - 1, False, k1)
+            n2 = _fan_normal_k(V, v, side2, 0, k2 - 1, False, k2)
             if (n1[0] == 0.0 and n1[1] == 0.0 and n1[2] == 0.0) or (n2[0] == 0.0 and n2[1] == 0.0 and n2[2] == 0.0):
                 continue
-            dev = max(dev, _deviation_k(V, v, side1, n1), _deviation_k(V, v, side2, n2))
+            dev = max(dev, _deviation_k(V, v, side1, k1, n1), _deviation_k(V, v, side2, k2, n2))
             if dev > band:
                 continue
-            c1 = _clip_k(V, v, side1, n1, False, out, 0)
+            c1 = _clip_k(V, v, side1, k1, n1, False, out, 0, work)
             if c1 < 0:
                 continue
-            c2 = _clip_k(V, v, side2, n2, False, out, c1)
+            c2 = _clip_k(V, v, side2, k2, n2, False, out, c1, work)
             if c2 < 0:
                 continue
             return c2, dev
@@ -459,6 +475,10 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
     first = np.empty(MAX_RING + 1, dtype=np.int64)
     second = np.empty(MAX_RING + 1, dtype=np.int64)
     new = np.empty((2 * MAX_RING, 3), dtype=np.int64)
+    ring = np.empty(MAX_RING + 2, dtype=np.int64)  # v's ring, and `_removal_in`'s scratch
+    work = np.empty(MAX_RING + 2, dtype=np.int64)
+    side1 = np.empty(MAX_RING + 2, dtype=np.int64)
+    side2 = np.empty(MAX_RING + 2, dtype=np.int64)
     while top > 0:
         top -= 1
         v = stack[top]
@@ -481,7 +501,6 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
             s = nxt[s]
         if not ok or deg < 3:
             continue
-        ring = np.empty(deg, dtype=np.int64)
         ring[0] = first[0]
         cur = 0
         for t in range(1, deg + 1):
@@ -509,7 +528,7 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
                 budget = moved[fan[q]]
         if budget >= tol:
             continue
-        count, dev = _removal_k(V, v, ring, 0.5 * (tol - budget), new)
+        count, dev = _removal_in(V, v, ring, deg, 0.5 * (tol - budget), new, work, side1, side2)
         if count < 0:
             continue
         # new interior edges must not exist already, nor join two frozen vertices

@@ -422,7 +422,13 @@ def _clip_one(P, DE, DT, scale, poly, row_id, taken, out, m0):
     `poly` (rows, consumed in place) and writes the triangles (rows) into out from row m0.
     Returns (their number, 0) when done, or (their number, n) when no ear is left: then
     poly[:n] is what remains (n > 3) and its diagonals stay registered, as in `ear_clip`."""
-    n = len(poly)
+    return _clip_in(P, DE, DT, scale, poly, len(poly), row_id, taken, out, m0)
+
+
+@leaf
+def _clip_in(P, DE, DT, scale, poly, n, row_id, taken, out, m0):
+    """`_clip_one` on poly[:n]: a leaf, for `clip_pieces`' loop over the pieces (a call of the
+    njit function cost two atomic reference counts for each of its seven arrays)."""
     m = m0
     while n > 3:
         best = -1
@@ -670,12 +676,18 @@ def clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, n_rows, X, out, 
     """
     m = 0
     n_steiner = 0
+    longest = 0
     for k in range(len(starts) - 1):
-        poly = rows[starts[k]:starts[k + 1]].copy()
-        count, left = _clip_one(P, DE, DT, scales[k], poly, row_id, taken, out, m)
+        longest = max(longest, starts[k + 1] - starts[k])
+    poly = np.empty(longest, dtype=np.int64)  # each piece's polygon in turn, consumed
+    for k in range(len(starts) - 1):
+        size = starts[k + 1] - starts[k]
+        for i in range(size):
+            poly[i] = rows[starts[k] + i]
+        count, left = _clip_in(P, DE, DT, scales[k], poly, size, row_id, taken, out, m)
         if left > 0:
-            more, used, n_steiner = _finish_piece(P, DE, DT, scales[k], poly, left, row_id, taken, out, m + count,
-                                                  n_rows, X, steiner, n_steiner)
+            more, used, n_steiner = _finish_piece(P, DE, DT, scales[k], poly[:size], left, row_id, taken, out,
+                                                  m + count, n_rows, X, steiner, n_steiner)
             count += more
             n_rows += used
         for t in range(m, m + count):

@@ -287,6 +287,13 @@ def orient3d(a, b, c, d):
 
     a, b, c, d : (3,) float64
     """
+    return orient3d_leaf(a, b, c, d)
+
+
+@leaf
+def orient3d_leaf(a, b, c, d):
+    """`orient3d` for kernels' loops: the same sign, with no reference counts for its four
+    arguments (the calls of the njit function cost two atomic operations for each)."""
     det, bound = orient3d_filter(a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2], d[0], d[1], d[2])
     if det > bound:
         return 1
