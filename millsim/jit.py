@@ -5,7 +5,9 @@ fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of
 import itertools
 
 import numba
-from numba.core import types
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 try:  # POSIX file locks; elsewhere the cache is written as numba writes it, and no warm-up runs
     import fcntl
@@ -43,6 +45,28 @@ def leaf(function=None, *, literal=False):
     pruning cannot remove once the helper is inlined into a loop: in the predicate-heavy loops
     (the exact checks, the crossings) that was ten times the arithmetic."""
     return inner(function, literal=literal, _nrt=False)
+
+
+@intrinsic
+def stack_doubles(typingctx, count):
+    """A (count,) float64 scratch array on the calling kernel's stack (an alloca in its entry
+    block, one per call however often the code runs), for the exact predicates' expansions: no
+    allocation and no reference count, so leaves may take it. count must be a constant (a
+    literal or a module-level int); the contents start undefined."""
+    if not isinstance(count, types.IntegerLiteral):
+        return None
+    size = count.literal_value
+    array = types.Array(types.float64, 1, "C")
+
+    def codegen(context, builder, signature, args):
+        intp = context.get_value_type(types.intp)
+        data = cgutils.alloca_once(builder, context.get_value_type(types.float64), size=ir.Constant(intp, size))
+        out = context.make_array(array)(context, builder)
+        context.populate_array(out, data=data, shape=[ir.Constant(intp, size)], strides=[ir.Constant(intp, 8)],
+                               itemsize=ir.Constant(intp, 8), meminfo=None)
+        return out._getvalue()
+
+    return array(count), codegen
 
 
 def _prepared(dispatcher, literal):

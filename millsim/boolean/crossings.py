@@ -11,10 +11,10 @@ import numpy as np
 
 from millsim.errors import BooleanError
 from millsim.geometry.check import _face_planes
-from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d_expansion, orient3d_leaf,
+from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d_expansion_in, orient3d_leaf,
                                         orient3d_sos_rows)
 from millsim.geometry.spatial import stable_order
-from millsim.jit import leaf, njit
+from millsim.jit import leaf, njit, stack_doubles
 
 
 @leaf(literal=True)  # nb stays a constant: orient3d_sos_rows folds its branches on it
@@ -129,14 +129,15 @@ def _expansion_value(e, n):
     return total
 
 
-@njit
+@leaf
 def _exact_parameter(a, b, c, p, q):
-    """t = O(p) / (O(p) - O(q)) from exact orientations, rounded once."""
-    ep = np.empty(96)
-    eq = np.empty(96)
-    diff = np.empty(192)
-    n_p = orient3d_expansion(a, b, c, p, ep)
-    n_q = orient3d_expansion(a, b, c, q, eq)
+    """t = O(p) / (O(p) - O(q)) from exact orientations, rounded once (the expansions on the
+    stack)."""
+    ep = stack_doubles(96)
+    eq = stack_doubles(96)
+    diff = stack_doubles(192)
+    n_p = orient3d_expansion_in(a, b, c, p, ep)
+    n_q = orient3d_expansion_in(a, b, c, q, eq)
     for i in range(n_q):
         eq[i] = -eq[i]
     n_d = _expansion_sum(ep, n_p, eq, n_q, diff)

@@ -648,6 +648,8 @@ def _side(V, F, planes, f, d):
         return 1
     if det < -bound:
         return -1
+    if bound == 0.0:
+        return 0  # every product exactly zero (d on an axis-aligned face's plane), as in `_o3`
     return _o3(V, a, F[f, 1], F[f, 2], d)
 
 
@@ -731,10 +733,37 @@ def _segment_meets_triangle(V, a, b, oa, ob, t0, t1, t2, ax):
         return _point_in_triangle_2d(V, ax, b, t0, t1, t2)
     # a and b strictly on both sides: the line ab crosses the closed triangle iff it passes on no
     # two edges from opposite sides
-    s0 = _o3(V, a, b, t0, t1)
-    s1 = _o3(V, a, b, t1, t2)
-    s2 = _o3(V, a, b, t2, t0)
+    s0, s1, s2 = _line_sides(V, a, b, t0, t1, t2)
     return not ((s0 > 0 or s1 > 0 or s2 > 0) and (s0 < 0 or s1 < 0 or s2 < 0))
+
+
+@leaf
+def _line_sides(V, a, b, t0, t1, t2):
+    """(_o3(a, b, t0, t1), _o3(a, b, t1, t2), _o3(a, b, t2, t0)): the filter of each as
+    `orient3d_filter` computes it, bit for bit, from the differences t - a taken once; a sign it
+    cannot certify comes from `_o3`."""
+    ux, uy, uz = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
+    x0, y0, z0 = V[t0, 0] - V[a, 0], V[t0, 1] - V[a, 1], V[t0, 2] - V[a, 2]
+    x1, y1, z1 = V[t1, 0] - V[a, 0], V[t1, 1] - V[a, 1], V[t1, 2] - V[a, 2]
+    x2, y2, z2 = V[t2, 0] - V[a, 0], V[t2, 1] - V[a, 1], V[t2, 2] - V[a, 2]
+    return (_filtered_o3(V, a, b, t0, t1, ux, uy, uz, x0, y0, z0, x1, y1, z1),
+            _filtered_o3(V, a, b, t1, t2, ux, uy, uz, x1, y1, z1, x2, y2, z2),
+            _filtered_o3(V, a, b, t2, t0, ux, uy, uz, x2, y2, z2, x0, y0, z0))
+
+
+@leaf
+def _filtered_o3(V, a, b, c, d, ux, uy, uz, vx, vy, vz, wx, wy, wz):
+    """_o3(V, a, b, c, d) given u = b - a, v = c - a, w = d - a: `orient3d_filter`'s det and
+    bound from them, then `_o3` for what they cannot certify."""
+    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
+    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
+            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
+    bound = O3D_ERRBOUND * perm
+    if det > bound:
+        return 1
+    if det < -bound:
+        return -1
+    return _o3(V, a, b, c, d)
 
 
 @leaf

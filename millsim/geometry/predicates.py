@@ -33,7 +33,7 @@ import numpy as np
 MIN_MAGNITUDE = 2.0 ** -200
 MAX_MAGNITUDE = 2.0 ** 200
 
-from millsim.jit import inner, leaf, njit
+from millsim.jit import inner, leaf, njit, stack_doubles
 
 EPS = 2.0 ** -53
 SPLITTER = 2.0 ** 27 + 1.0
@@ -187,6 +187,8 @@ def _minor_expansion(px, py, qx, qy, out, scratch):
 
 #: Doubles of scratch space `_det3_expansion` needs.
 DET3_SCRATCH = 64
+#: Doubles of `_orient3d_exact`'s buffer: a 24-component expansion and the scratch.
+_DET3_BUFFER = 24 + DET3_SCRATCH
 
 
 @leaf
@@ -233,7 +235,17 @@ def orient3d_expansion(a, b, c, d, out):
 
     = det[b,c,d] - det[a,c,d] + det[a,b,d] - det[a,b,c], each term a sum of exact products.
     """
-    scratch = np.empty(24 + 96 + 96 + DET3_SCRATCH)
+    return orient3d_expansion_in(a, b, c, d, out)
+
+
+#: Doubles of scratch `orient3d_expansion_in` takes on the stack.
+_EXPANSION_SCRATCH = 24 + 96 + 96 + DET3_SCRATCH
+
+
+@leaf
+def orient3d_expansion_in(a, b, c, d, out):
+    """`orient3d_expansion` with its scratch on the kernel's stack (`stack_doubles`): a leaf."""
+    scratch = stack_doubles(_EXPANSION_SCRATCH)
     t = scratch[0:24]
     s1 = scratch[24:120]
     s2 = scratch[120:216]
@@ -311,25 +323,25 @@ def _same(p, q):
     return p[0] == q[0] and p[1] == q[1] and p[2] == q[2]
 
 
-@njit
+@leaf
 def _orient3d_exact(a, b, c, d):
     """The exact stage of `orient3d`. When the nine coordinate differences u = b - a, v = c - a,
     w = d - a are exact (the usual case for nearby points: Sterbenz), the determinant of the
     differences is the answer, 24 components at most; otherwise the full expansion of the four
-    3x3 determinants decides."""
-    u = b - a
-    v = c - a
-    w = d - a
-    if (_difference_is_exact(b[0], a[0], u[0]) and _difference_is_exact(b[1], a[1], u[1])
-            and _difference_is_exact(b[2], a[2], u[2]) and _difference_is_exact(c[0], a[0], v[0])
-            and _difference_is_exact(c[1], a[1], v[1]) and _difference_is_exact(c[2], a[2], v[2])
-            and _difference_is_exact(d[0], a[0], w[0]) and _difference_is_exact(d[1], a[1], w[1])
-            and _difference_is_exact(d[2], a[2], w[2])):
-        buf = np.empty(24 + DET3_SCRATCH)
-        n = _det3_expansion(u[0], u[1], u[2], v[0], v[1], v[2], w[0], w[1], w[2], buf[0:24], buf[24:])
+    3x3 determinants decides. Its expansions live on the stack (`stack_doubles`): a leaf."""
+    ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    vx, vy, vz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    wx, wy, wz = d[0] - a[0], d[1] - a[1], d[2] - a[2]
+    if (_difference_is_exact(b[0], a[0], ux) and _difference_is_exact(b[1], a[1], uy)
+            and _difference_is_exact(b[2], a[2], uz) and _difference_is_exact(c[0], a[0], vx)
+            and _difference_is_exact(c[1], a[1], vy) and _difference_is_exact(c[2], a[2], vz)
+            and _difference_is_exact(d[0], a[0], wx) and _difference_is_exact(d[1], a[1], wy)
+            and _difference_is_exact(d[2], a[2], wz)):
+        buf = stack_doubles(_DET3_BUFFER)
+        n = _det3_expansion(ux, uy, uz, vx, vy, vz, wx, wy, wz, buf[0:24], buf[24:])
         return _expansion_sign(buf, n)
-    e = np.empty(96)
-    n = orient3d_expansion(a, b, c, d, e)
+    e = stack_doubles(96)
+    n = orient3d_expansion_in(a, b, c, d, e)
     return _expansion_sign(e, n)
 
 
@@ -349,12 +361,13 @@ def orient2d(ax, ay, bx, by, cx, cy):
     return _cross_diff_sign(bx, ax, cy, ay, by, ay, cx, ax)
 
 
-@inner
+@leaf
 def _cross_diff_sign(p1, p0, q1, q0, r1, r0, s1, s0):
-    """Exact sign of (p1 - p0) * (q1 - q0) - (r1 - r0) * (s1 - s0), all doubles."""
-    e = np.empty(32)
-    h = np.empty(32)
-    t = np.empty(4)
+    """Exact sign of (p1 - p0) * (q1 - q0) - (r1 - r0) * (s1 - s0), all doubles (its expansions
+    on the stack)."""
+    e = stack_doubles(32)
+    h = stack_doubles(32)
+    t = stack_doubles(4)
     n = 0
     # expand the products of differences into 8 exact two-products
     for k in range(8):
@@ -409,11 +422,11 @@ def _orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1):
         return 1
     if total * (1.0 - 2.0 * EPS) < -bound:
         return -1
-    e = np.empty(96)
-    f = np.empty(96)
-    h = np.empty(192)
-    n = orient3d_expansion(a0, b0, c0, d0, e)
-    m = orient3d_expansion(a1, b1, c1, d1, f)
+    e = stack_doubles(96)
+    f = stack_doubles(96)
+    h = stack_doubles(192)
+    n = orient3d_expansion_in(a0, b0, c0, d0, e)
+    m = orient3d_expansion_in(a1, b1, c1, d1, f)
     k = _expansion_sum(e, n, f, m, h)
     return _expansion_sign(h, k)
 
@@ -426,15 +439,15 @@ def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
 
     p0..p3 : (3,) float64;  nb : int;  centre : (3,) float64 homothety centre;  s : +1 grow, -1 shrink
     """
-    o = orient3d(p0, p1, p2, p3)
+    o = orient3d_leaf(p0, p1, p2, p3)
     if o != 0:
         return o
     # eps: homothety about the centre. dO/deps = s * sum_{i in B} (O - O[p_i -> centre]).
     if nb == 1:
-        o = -orient3d(p0, p1, p2, centre)
+        o = -orient3d_leaf(p0, p1, p2, centre)
     elif nb == 3:
         # sum over the three B points equals O - O[A point -> centre]
-        o = orient3d(p0, p1, p2, centre)
+        o = orient3d_leaf(p0, p1, p2, centre)
     else:
         e = _orient3d_sum_sign(p0, p1, centre, p3, p0, p1, p2, centre)
         o = -e
