@@ -52,6 +52,9 @@ _GROWN = ("V", "F", "alive", "lo", "hi", "refs")
 _FACE_ROWS = ("F", "lo", "hi")
 _VERTEX_ROWS = ("V", "refs")
 _REBUILT = ("grid", "scratch")
+#: Attributes that hold a pipelined cut between `Workpiece.finish` and `settle`: empty (None)
+#: whenever a record is out, which is when checkpoints are written; a pending cut is refused.
+_BETWEEN_CUTS = ("_pending",)
 _SCALAR_TYPES = {"bool": bool, "int": int, "float": float}
 
 
@@ -127,6 +130,10 @@ def _split_state(workpiece) -> tuple[dict, dict]:
     arrays, scalars, unknown = {}, {}, []
     for name, value in vars(workpiece).items():
         if name in _GROWN or name in _REBUILT:
+            continue
+        if name in _BETWEEN_CUTS:
+            if value is not None:
+                raise RuntimeError("a checkpoint was asked for while a pipelined cut is pending")
             continue
         if isinstance(value, _Grow):
             arrays[name] = value.view

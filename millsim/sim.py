@@ -12,6 +12,7 @@ most 2**-21 mm.
 from __future__ import annotations
 
 import itertools
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -26,8 +27,10 @@ from millsim.limits import Limits
 from millsim.sweep import prepare
 from millsim.tolerance import is_strict
 from millsim.toolpath import linearize, parse_program
-from millsim.workpiece import MAX_NUDGE, Workpiece
+from millsim.workpiece import MAX_NUDGE, PENDING, Workpiece
 
+#: The environment variable that turns pipelined cutting off when "0" (`Simulation.run`).
+PIPELINE_ENV = "MILLSIM_PIPELINE"
 #: Removals up to this volume (mm^3, a cube of 1 um side) are rounding, not material (see
 #: `_noise_volume`); they still change the mesh but raise no warning.
 MATERIAL_VOLUME = 1e-9
@@ -81,11 +84,20 @@ class CutError(BooleanError):
         self.line = line
 
 
+def _cut_error(exc: Exception, cut: int, line: int) -> CutError:
+    """The CutError for an exception the engine raised in a cut: an internal bug's names its type."""
+    if isinstance(exc, MillsimError):
+        return CutError(str(exc), cut, line)
+    return CutError(f"{type(exc).__name__}: {exc}", cut, line)
+
+
 class Simulation:
     """A milling job: the stock, the program's linear cuts and the workpiece they cut."""
 
-    def __init__(self, job):
+    def __init__(self, job, pipelined: bool | None = None):
         self.job = job
+        # `run` checks each cut on a second thread (see there); MILLSIM_PIPELINE=0 turns it off
+        self.pipelined = os.environ.get(PIPELINE_ENV, "1") != "0" if pipelined is None else bool(pipelined)
         self.program = parse_program(job.toolpath, **job.program_options())
         check_program(job, self.program)
         warmup.start("simulate")  # on a cold numba cache, a second process compiles the later kernels
@@ -147,6 +159,12 @@ class Simulation:
         Raises CutError (the engine failed) and LimitError (too many triangles, or too little
         memory for the workpiece to grow); a LimitError comes after `on_cut` of its cut, so the
         workpiece and the summary are those of a complete cut, fit for a checkpoint.
+
+        The cuts are pipelined (`Workpiece.prepare`, `settle`, `finish`; not in strict mode): a
+        cut's check runs on a second thread while the next cut is prepared, and its record comes
+        once the check has passed, before the next cut changes the workpiece. The results are
+        those of one cut after the other; a record's `ms` is the time the main thread spent on
+        its cut.
         """
         job = self.job
         wp = self.workpiece
@@ -159,23 +177,12 @@ class Simulation:
         max_cuts = job.simulation.max_cuts
         strict = job.simulation.strict or is_strict()
         limits = Limits(job.simulation.max_triangles)
-        for line, kind, p0, p1, tool in itertools.islice(self.linear_cuts(), summary.cuts, None):
-            if max_cuts is not None and summary.cuts >= max_cuts:
-                break
-            index = summary.cuts + 1
-            t0 = time.perf_counter()
-            removed = 0.0
-            start_point, end_point = tuple(p0.tolist()), tuple(p1.tolist())
-            if start_point != end_point:
-                solid = self.tool_plan(tool).sweep(p0, p1)
-                if solid is not None:
-                    try:
-                        removed = wp.subtract(solid)
-                    except MillsimError as exc:
-                        raise CutError(str(exc), index, line) from exc
-                    except Exception as exc:  # an internal bug: say where it happened
-                        raise CutError(f"{type(exc).__name__}: {exc}", index, line) from exc
-            ms = 1000.0 * (time.perf_counter() - t0)
+        pipelined = self.pipelined and not strict
+        pending = None  # [index, line, kind, start, end, tool, solid, seconds]: committed, its check running
+
+        def complete(cut, removed):
+            """The record of a finished cut: the summary's counts, the warnings, `on_cut`."""
+            index, line, kind, start_point, end_point, tool_number, solid, seconds = cut
             if removed == 0.0:
                 summary.air_moves += 1
             elif kind == "rapid" and removed > MATERIAL_VOLUME and removed > _noise_volume(solid, wp):
@@ -192,12 +199,59 @@ class Simulation:
             summary.removed += removed
             summary.triangles_peak = max(summary.triangles_peak, wp.n_faces)
             record = CutRecord(index, line, kind, start_point, end_point,
-                               tool, wp.n_faces, wp.n_vertices, wp.volume, removed, ms)
+                               tool_number, wp.n_faces, wp.n_vertices, wp.volume, removed, 1000.0 * seconds)
             if on_cut is not None:
                 on_cut(record)
             problem = limits.problem(wp)
             if problem is not None:
                 raise LimitError(problem, index, line)
+
+        def settle():
+            """Settle the pending cut: (the cut, the volume it removed)."""
+            t = time.perf_counter()
+            try:
+                removed = wp.settle()
+            except Exception as exc:
+                raise _cut_error(exc, pending[0], pending[1]) from exc
+            pending[7] += time.perf_counter() - t
+            return pending, removed
+
+        try:
+            for line, kind, p0, p1, tool in itertools.islice(self.linear_cuts(), summary.cuts, None):
+                index = summary.cuts + 1 + (pending is not None)
+                if max_cuts is not None and index > max_cuts:
+                    break
+                t0 = time.perf_counter()
+                solid = prepared = None
+                start_point, end_point = tuple(p0.tolist()), tuple(p1.tolist())
+                if start_point != end_point:
+                    solid = self.tool_plan(tool).sweep(p0, p1)
+                    if solid is not None and pipelined:
+                        try:
+                            prepared = wp.prepare(solid)
+                        except Exception as exc:
+                            raise _cut_error(exc, index, line) from exc
+                seconds = time.perf_counter() - t0
+                if pending is not None:  # its record before this cut changes the workpiece
+                    complete(*settle())
+                    pending = None
+                t1 = time.perf_counter()
+                result = 0.0
+                if solid is not None:
+                    try:
+                        result = wp.finish(prepared, solid) if pipelined else wp.subtract(solid)
+                    except Exception as exc:
+                        raise _cut_error(exc, index, line) from exc
+                cut = [index, line, kind, start_point, end_point, tool, solid, seconds + time.perf_counter() - t1]
+                if result is PENDING:
+                    pending = cut
+                else:
+                    complete(cut, result)
+            if pending is not None:
+                complete(*settle())
+                pending = None
+        finally:
+            wp.cancel()  # stopped by an error: the workpiece as the last record has it
         if summary.cuts and summary.removed <= MATERIAL_VOLUME:
             summary.warnings.append((0, "the program never touches the stock"))
         summary.triangles_final = wp.n_faces

@@ -133,6 +133,9 @@ class Workpiece:
         self.volume = mesh.volume
         self.refs = _Grow(np.bincount(mesh.faces.reshape(-1), minlength=len(mesh.vertices)).astype(np.int64))
         self.n_live_vertices = int(np.count_nonzero(self.refs.view))
+        self._pending = None  # the pipelined cut whose check runs (`finish`)
+        self._generation = 0  # counts undone cuts: a cut prepared before one is stale
+        self.overlapped = 0  # cuts committed with their check on the worker thread (`finish`)
         self._rebuild_grid()
 
     # ------------------------------------------------------------------ grid
@@ -184,6 +187,8 @@ class Workpiece:
 
     def subtract(self, tool: Mesh) -> float:
         """Remove the closed convex solid `tool` from the workpiece; returns the volume removed."""
+        if self._pending is not None:
+            raise RuntimeError("a pipelined cut is pending: settle it first")
         patch = self._gather(tool)
         if patch is None:
             return self._subtract_unpatched(tool)
@@ -232,6 +237,100 @@ class Workpiece:
         removed = self._commit(patch, result.mesh)
         self._compact_if_mostly_dead()
         return removed
+
+    # ------------------------------------------------------------------ pipelined cutting
+    # A cut's check (`_verdict`) takes a fifth of its time and almost always passes. The
+    # pipelined cut commits the first option the check would take as soon as it is made and
+    # runs the check on a second thread while the next cut is prepared; the next cut commits
+    # only after the check settled, and a cut whose check fails is undone and cut again the
+    # plain way. Every result is the one `subtract` gives, bit for bit.
+    #
+    #     prepared = wp.prepare(tool_2)   # on the workpiece as if cut 1 passes
+    #     removed_1 = wp.settle()         # cut 1 confirmed (or undone and redone)
+    #     result = wp.finish(prepared, tool_2)   # PENDING, or the volume removed
+
+    def prepare(self, tool: Mesh):
+        """The first attempt at cutting `tool` (its patch and first option) on the workpiece as
+        it stands, or None when the cut needs `subtract`'s full path: for `finish`."""
+        patch = self._gather(tool)
+        if patch is None:
+            return None
+        try:
+            options = self._options(patch, None, MILLING_GROWTH)
+        except BooleanError:
+            return None
+        if len(options[0].mesh.faces) == 0:
+            return None
+        return _Prepared(tool, patch, options[0], self._generation)
+
+    def settle(self):
+        """Wait for the pending cut's check (`finish`); keep the cut when it passes as
+        `subtract` would take it, else undo it and cut it again with `subtract`. Returns the
+        volume the cut removed, or None when no cut is pending."""
+        pending = self._pending
+        if pending is None:
+            return None
+        self._pending = None
+        try:
+            status, fins = pending.check.result()
+        except BaseException:
+            self._undo(pending)
+            raise
+        if status == 0 and fins == 0:  # `_verdict_counts` passed, no fin: `subtract` takes it
+            return pending.removed
+        self._undo(pending)
+        return self.subtract(pending.tool)
+
+    def finish(self, prepared, tool: Mesh):
+        """Cut `tool`, with no cut pending (`settle` first). When `prepared` (from `prepare`)
+        still holds, its option is committed now and checked on the worker thread: returns
+        PENDING, and `settle` confirms it. Otherwise cuts with `subtract` and returns the
+        volume removed."""
+        if self._pending is not None:
+            raise RuntimeError("a pipelined cut is pending: settle it first")
+        if prepared is None or prepared.generation != self._generation:
+            return self.subtract(tool)
+        patch, option = prepared.patch, prepared.option
+        k = len(option.mesh.faces)
+        if self.F.n + k > 2 * (self.n_faces + k - len(patch.ids)) + COMPACT_SLACK:
+            return self.subtract(tool)  # a compaction follows this cut: renumbering is not undone
+        outside = self._outside_faces(patch, option)
+        undo = (self.V.n, self.F.n, self.n_faces, self.n_live_vertices, self.volume,
+                self.refs.data[patch.used].copy())
+        removed = self._commit(patch, option.mesh)
+        # the arguments made here: the worker holds the GIL only to call the kernel (nogil)
+        check = _check_later(_verdict_kernel, *_verdict_arguments(patch, option, outside))
+        self._pending = _Pending(tool, patch, undo, removed, check)
+        self.overlapped += 1
+        return PENDING
+
+    def cancel(self):
+        """Undo the pending cut, if any (after its check has finished)."""
+        pending = self._pending
+        if pending is None:
+            return
+        self._pending = None
+        try:
+            pending.check.result()  # waits; the check's own failure does not matter here
+        except Exception:
+            pass
+        self._undo(pending)
+
+    def _undo(self, pending: "_Pending"):
+        """Take back the pending cut's commit: its rows dropped, the patch's faces alive again."""
+        n_v, n_f, n_faces, n_live, volume, refs = pending.undo
+        patch = pending.patch
+        made = np.arange(n_f, self.F.n)
+        self.grid.remove(made)
+        self.alive.data[made] = False
+        for rows in (self.F, self.alive, self.lo, self.hi):
+            rows.n = n_f
+        self.V.n = self.refs.n = n_v
+        self.refs.data[patch.used] = refs
+        self.alive.data[patch.ids] = True
+        self._insert(patch.ids)  # entries the grid dropped since (dead faces go lazily); repeats are listed once
+        self.n_faces, self.n_live_vertices, self.volume = n_faces, n_live, volume
+        self._generation += 1
 
     def _gather(self, tool: Mesh):
         """The patch a cut of `tool` works on (`_Patch`), or None when no face is near the tool."""
@@ -547,6 +646,77 @@ class _Patch:
     gather_hi: np.ndarray
 
 
+#: `Workpiece.finish`'s answer for a cut committed with its check still running.
+PENDING = object()
+_CHECKS = []  # the queue of the thread pipelined cuts are checked on (made on first use)
+
+
+class _Check:
+    """A call run on the check thread (`_check_later`); `result()` waits for it and returns its
+    value or raises its exception."""
+
+    def __init__(self, reply):
+        self._reply = reply
+        self._outcome = None
+
+    def result(self):
+        if self._outcome is None:
+            self._outcome = self._reply.get()
+        ok, value = self._outcome
+        if not ok:
+            raise value
+        return value
+
+
+def _check_later(function, *args) -> _Check:
+    """Run function(*args) on the check thread, one call after the other. A bare thread and
+    queues: a thread pool's futures cost twice the time to hand a call over."""
+    if not _CHECKS:
+        import queue
+        import threading
+
+        _CHECKS.append(queue.SimpleQueue())
+        threading.Thread(target=_check_thread, args=(_CHECKS[0],), name="millsim-check", daemon=True).start()
+    import queue
+
+    reply = queue.SimpleQueue()
+    _CHECKS[0].put((function, args, reply))
+    return _Check(reply)
+
+
+def _check_thread(tasks):
+    while True:
+        function, args, reply = tasks.get()
+        try:
+            reply.put((True, function(*args)))
+        except BaseException as exc:  # handed to the waiting thread
+            reply.put((False, exc))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Prepared:
+    """`Workpiece.prepare`'s first attempt at a cut: the patch, the option the check would take
+    first, and the workpiece's `_generation` it was made in."""
+
+    tool: Mesh
+    patch: "_Patch"
+    option: "_Option"
+    generation: int
+
+
+@dataclasses.dataclass(frozen=True)
+class _Pending:
+    """A cut committed before its check finished (`Workpiece.finish`): what `_undo` restores
+    (vertex and face row counts, face count, live vertices, volume, the patch vertices'
+    references), the volume it removed and the check's future."""
+
+    tool: Mesh
+    patch: "_Patch"
+    undo: tuple
+    removed: float
+    check: object
+
+
 @dataclasses.dataclass(frozen=True)
 class _Option:
     """A cut patch on offer: `mesh` in the patch's local ids, `fresh` the faces new to the
@@ -592,14 +762,19 @@ def _verdict_reference(patch: _Patch, option: _Option, outside):
 def _verdict_counts(patch: _Patch, option: _Option, outside):
     """(whether the non-empty cut patch passes every check of `_verdict_reference`, its fin
     count when it does), from `_verdict_kernel`."""
+    status, fins = _verdict_kernel(*_verdict_arguments(patch, option, outside))
+    return status == 0, int(fins)
+
+
+def _verdict_arguments(patch: _Patch, option: _Option, outside) -> tuple:
+    """`_verdict_kernel`'s arguments for the cut patch `option` (`_verdict_counts`)."""
     mesh = option.mesh
     ov, of, k = outside if outside is not None else (_NO_POINTS, _NO_FACES, 0)
     alike = _NO_FLAGS if option.alike is None else np.ascontiguousarray(option.alike, dtype=np.bool_)
     c = np.ascontiguousarray
-    status, fins = _verdict_kernel(c(mesh.vertices, dtype=np.float64), c(mesh.faces, dtype=np.int64), patch.boundary,
-                                   np.int64(max(len(patch.va), 1)), np.int64(len(patch.va)),
-                                   c(option.fresh, dtype=np.int64), alike, ov, of, np.int64(k), FIN_COSINE)
-    return status == 0, int(fins)
+    return (c(mesh.vertices, dtype=np.float64), c(mesh.faces, dtype=np.int64), patch.boundary,
+            np.int64(max(len(patch.va), 1)), np.int64(len(patch.va)), c(option.fresh, dtype=np.int64), alike, ov, of,
+            np.int64(k), FIN_COSINE)
 
 
 @njit

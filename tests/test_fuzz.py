@@ -295,20 +295,28 @@ STRICT_PROGRAM = "G21 G90\nG0 Z5\nG0 X5 Y5\nG1 Z-1 F300\nG1 X10\nG1 X15\nG1 X20\
 
 
 def _breaking_subtract(monkeypatch, broken_at):
-    """Make the `broken_at`-th call of Workpiece.subtract flip one live face afterwards: a cut
-    that leaves the workpiece unoriented, as an engine bug would."""
-    real = Workpiece.subtract
-    calls = {"n": 0}
+    """Make the `broken_at`-th cut (a call of Workpiece.subtract, or of Workpiece.finish when the
+    cuts are pipelined) flip one live face afterwards: a cut that leaves the workpiece
+    unoriented, as an engine bug would."""
+    calls = {"n": 0, "depth": 0}
 
-    def subtract(self, tool):
-        removed = real(self, tool)
-        calls["n"] += 1
-        if calls["n"] == broken_at:
-            face = int(np.flatnonzero(self.alive.view)[0])
-            self.F.view[face] = self.F.view[face][::-1]
-        return removed
+    def breaking(real):
+        def cut(self, *args):
+            calls["depth"] += 1
+            try:
+                removed = real(self, *args)
+            finally:
+                calls["depth"] -= 1
+            if calls["depth"] == 0:  # finish may cut with subtract: one cut
+                calls["n"] += 1
+                if calls["n"] == broken_at:
+                    face = int(np.flatnonzero(self.alive.view)[0])
+                    self.F.view[face] = self.F.view[face][::-1]
+            return removed
+        return cut
 
-    monkeypatch.setattr(Workpiece, "subtract", subtract)
+    monkeypatch.setattr(Workpiece, "subtract", breaking(Workpiece.subtract))
+    monkeypatch.setattr(Workpiece, "finish", breaking(Workpiece.finish))
 
 
 @pytest.mark.parametrize("strict", [True, False])

@@ -1,0 +1,120 @@
+"""Pipelined cutting (Workpiece.prepare / settle / finish, Simulation.run): each cut's check runs
+on a second thread while the next cut is prepared. The results must be those of one cut after
+the other, bit for bit, whether the checks pass, fail or leave a fin, and an error must leave
+the workpiece as the last record has it."""
+import dataclasses
+import os
+import threading
+
+import numpy as np
+import pytest
+
+import millsim.workpiece as W
+from millsim.config import load_job
+from millsim.sim import Simulation
+
+CUTS = 300
+
+
+def _job(max_cuts=CUTS):
+    job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "finish_1200.yaml"))
+    return dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=max_cuts))
+
+
+def _run(pipelined, job=None, on_cut=None):
+    sim = Simulation(job or _job(), pipelined=pipelined)
+    records = []
+
+    def record(r):
+        records.append(r)
+        if on_cut is not None:
+            on_cut(r)
+
+    sim.run(on_cut=record)
+    return sim, records
+
+
+def _same(a, b):
+    ma, mb = a[0].workpiece_mesh(), b[0].workpiece_mesh()
+    assert np.array_equal(ma.vertices, mb.vertices) and np.array_equal(ma.faces, mb.faces)
+    fields = [(r.index, r.line, r.start, r.end, r.triangles, r.vertices, r.volume, r.removed) for r in a[1]]
+    assert fields == [(r.index, r.line, r.start, r.end, r.triangles, r.vertices, r.volume, r.removed) for r in b[1]]
+    assert a[0].workpiece.nudged == b[0].workpiece.nudged
+
+
+@pytest.fixture(scope="module")
+def sequential():
+    return _run(False)
+
+
+def test_pipelined_cuts_are_the_sequential_cuts(sequential):
+    piped = _run(True)
+    _same(piped, sequential)
+    assert len(piped[1]) == CUTS
+    wp = piped[0].workpiece
+    assert wp.overlapped > 0.9 * CUTS  # almost every cut was checked on the worker thread
+    assert wp._generation < 0.05 * CUTS  # and passed (an undone cut is cut again: the same result)
+    assert wp._pending is None
+
+
+@pytest.mark.parametrize("verdict", [(False, 0), (True, 1)], ids=["failed", "finned"])
+def test_a_check_that_fails_undoes_the_cut_and_cuts_it_again(sequential, monkeypatch, verdict):
+    """Every fifth check on the worker thread says the cut failed (or left a fin): the cut is
+    undone (its rows dropped, the patch alive again, the next cut's preparation stale) and cut
+    again by `subtract`, whose own checks are the real ones."""
+    real = W._verdict_kernel
+    calls = []
+
+    def flaky(*args):
+        if threading.current_thread().name.startswith("millsim-check"):
+            calls.append(1)
+            if len(calls) % 5 == 0:
+                return (0 if verdict[0] else 1), verdict[1]
+        return real(*args)
+
+    monkeypatch.setattr(W, "_verdict_kernel", flaky)
+    piped = _run(True)
+    _same(piped, sequential)
+    assert piped[0].workpiece._generation >= len(calls) // 5 > 10
+    mesh = piped[0].workpiece_mesh()
+    from millsim import check
+
+    assert check(mesh).is_valid
+
+
+def test_an_error_leaves_the_workpiece_of_the_last_record():
+    """on_cut failing at cut 40 (a checkpoint's disk full, a user's interrupt): the workpiece is
+    the one after cut 40, with nothing pending, as in a run of 40 cuts."""
+
+    class Stop(Exception):
+        pass
+
+    def stop(r):
+        if r.index == 40:
+            raise Stop
+
+    sim = Simulation(_job(), pipelined=True)
+    with pytest.raises(Stop):
+        sim.run(on_cut=stop)
+    assert sim.workpiece._pending is None
+    reference = _run(False, job=_job(40))
+    a, b = sim.workpiece_mesh(), reference[0].workpiece_mesh()
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert sim.workpiece.volume == reference[0].workpiece.volume
+
+
+def test_subtract_refuses_while_a_cut_is_pending():
+    sim = Simulation(_job(), pipelined=True)
+    wp = sim.workpiece
+    cuts = [c for c in sim.linear_cuts() if not np.array_equal(c[2], c[3])]
+    plan = sim.tool_plan(cuts[0][4])
+    for line, kind, p0, p1, tool in cuts:
+        solid = plan.sweep(p0, p1)
+        if solid is not None and wp.finish(wp.prepare(solid), solid) is W.PENDING:
+            break
+    else:
+        pytest.fail("no cut of the program was pipelined")
+    with pytest.raises(RuntimeError, match="pending"):
+        wp.subtract(solid)
+    assert wp.settle() >= 0.0  # the volume it removed, now confirmed
+    assert wp.settle() is None
