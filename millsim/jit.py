@@ -3,6 +3,7 @@
 fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of every operation.
 """
 import itertools
+import platform
 
 import numba
 from llvmlite import ir
@@ -67,6 +68,58 @@ def stack_doubles(typingctx, count):
         return out._getvalue()
 
     return array(count), codegen
+
+
+@intrinsic
+def load_acquire(typingctx, array, index):
+    """array[index] read with acquire ordering, for an int64 1-D array another thread writes: the
+    read is never hoisted out of a loop, and what the writer stored before its release store is
+    seen after it (a flag between two threads' kernels, millsim.checker)."""
+    if not (isinstance(array, types.Array) and array.dtype == types.int64 and array.ndim == 1):
+        return None
+
+    def codegen(context, builder, signature, args):
+        pointer = _item_pointer(context, builder, signature, args)
+        return builder.load_atomic(pointer, ordering="acquire", align=8)
+
+    return types.int64(array, index), codegen
+
+
+@intrinsic
+def store_release(typingctx, array, index, value):
+    """array[index] = value with release ordering (see `load_acquire`), for an int64 1-D array."""
+    if not (isinstance(array, types.Array) and array.dtype == types.int64 and array.ndim == 1):
+        return None
+
+    def codegen(context, builder, signature, args):
+        pointer = _item_pointer(context, builder, signature, args)
+        item = context.cast(builder, args[2], signature.args[2], types.int64)
+        builder.store_atomic(item, pointer, ordering="release", align=8)
+        return context.get_dummy_value()
+
+    return types.none(array, index, value), codegen
+
+
+def _item_pointer(context, builder, signature, args):
+    array = context.make_array(signature.args[0])(context, builder, args[0])
+    index = context.cast(builder, args[1], signature.args[1], types.intp)
+    return cgutils.get_item_pointer(context, builder, signature.args[0], array, [index])
+
+
+_PAUSES = platform.machine().lower() in ("x86_64", "amd64", "i686", "x86")
+
+
+@intrinsic
+def spin_pause(typingctx):
+    """The processor's spin-wait hint (x86 `pause`; nothing elsewhere), for busy-wait loops."""
+
+    def codegen(context, builder, signature, args):
+        if _PAUSES:
+            pause = builder.module.declare_intrinsic("llvm.x86.sse2.pause", fnty=ir.FunctionType(ir.VoidType(), []))
+            builder.call(pause, [])
+        return context.get_dummy_value()
+
+    return types.none(), codegen
 
 
 def _prepared(dispatcher, literal):

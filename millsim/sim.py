@@ -31,6 +31,10 @@ from millsim.workpiece import MAX_NUDGE, PENDING, Workpiece
 
 #: The environment variable that turns pipelined cutting off when "0" (`Simulation.run`).
 PIPELINE_ENV = "MILLSIM_PIPELINE"
+#: The cuts of a run cut one after the other before the rest are pipelined: a short job (the
+#: demo) gains little from pipelining, and on a cold numba cache it would first compile the
+#: check thread's kernel (the cut check again, a few seconds).
+PIPELINE_AFTER = 100
 #: Removals up to this volume (mm^3, a cube of 1 um side) are rounding, not material (see
 #: `_noise_volume`); they still change the mesh but raise no warning.
 MATERIAL_VOLUME = 1e-9
@@ -160,7 +164,8 @@ class Simulation:
         memory for the workpiece to grow); a LimitError comes after `on_cut` of its cut, so the
         workpiece and the summary are those of a complete cut, fit for a checkpoint.
 
-        The cuts are pipelined (`Workpiece.prepare`, `settle`, `finish`; not in strict mode): a
+        The cuts after the first PIPELINE_AFTER are pipelined (`Workpiece.prepare`, `settle`,
+        `finish`; not in strict mode, not on one core): a
         cut's check runs on a second thread while the next cut is prepared, and its record comes
         once the check has passed, before the next cut changes the workpiece. The results are
         those of one cut after the other; a record's `ms` is the time the main thread spent on
@@ -177,7 +182,7 @@ class Simulation:
         max_cuts = job.simulation.max_cuts
         strict = job.simulation.strict or is_strict()
         limits = Limits(job.simulation.max_triangles)
-        pipelined = self.pipelined and not strict
+        pipelined = self.pipelined and not strict and warmup.cores() > 1  # the check thread spins
         pending = None  # [index, line, kind, start, end, tool, solid, seconds]: committed, its check running
 
         def complete(cut, removed):
@@ -223,10 +228,11 @@ class Simulation:
                     break
                 t0 = time.perf_counter()
                 solid = prepared = None
+                piped = pipelined and index > PIPELINE_AFTER
                 start_point, end_point = tuple(p0.tolist()), tuple(p1.tolist())
                 if start_point != end_point:
                     solid = self.tool_plan(tool).sweep(p0, p1)
-                    if solid is not None and pipelined:
+                    if solid is not None and piped:
                         try:
                             prepared = wp.prepare(solid)
                         except Exception as exc:
@@ -239,7 +245,7 @@ class Simulation:
                 result = 0.0
                 if solid is not None:
                     try:
-                        result = wp.finish(prepared, solid) if pipelined else wp.subtract(solid)
+                        result = wp.finish(prepared, solid) if piped else wp.subtract(solid)
                     except Exception as exc:
                         raise _cut_error(exc, index, line) from exc
                 cut = [index, line, kind, start_point, end_point, tool, solid, seconds + time.perf_counter() - t1]
@@ -252,6 +258,7 @@ class Simulation:
                 pending = None
         finally:
             wp.cancel()  # stopped by an error: the workpiece as the last record has it
+            wp.rest()
         if summary.cuts and summary.removed <= MATERIAL_VOLUME:
             summary.warnings.append((0, "the program never touches the stock"))
         summary.triangles_final = wp.n_faces

@@ -106,7 +106,7 @@ def start(name: str) -> subprocess.Popen | None:
         import numba
         from millsim import jit
 
-        if jit.fcntl is None or numba.config.DISABLE_JIT or _cores() < 2:
+        if jit.fcntl is None or numba.config.DISABLE_JIT or cores() < 2:
             return None  # one core: a second compiling process would only take turns with this one
         kernels, order = load_plan(name)
         first = [kernels[k] for k in order[:len(order) // 2]]
@@ -124,7 +124,7 @@ def start(name: str) -> subprocess.Popen | None:
         return None
 
 
-def _cores() -> int:
+def cores() -> int:
     """The cores this process may run on."""
     try:
         return len(os.sched_getaffinity(0))

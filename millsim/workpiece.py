@@ -290,16 +290,20 @@ class Workpiece:
             raise RuntimeError("a pipelined cut is pending: settle it first")
         if prepared is None or prepared.generation != self._generation:
             return self.subtract(tool)
+        from millsim.checker import checker
+
+        check = checker()
         patch, option = prepared.patch, prepared.option
         k = len(option.mesh.faces)
-        if self.F.n + k > 2 * (self.n_faces + k - len(patch.ids)) + COMPACT_SLACK:
-            return self.subtract(tool)  # a compaction follows this cut: renumbering is not undone
+        if self.F.n + k > 2 * (self.n_faces + k - len(patch.ids)) + COMPACT_SLACK or check.in_flight:
+            # a compaction follows this cut (renumbering is not undone), or another workpiece's
+            # cut is being checked
+            return self.subtract(tool)
         outside = self._outside_faces(patch, option)
         undo = (self.V.n, self.F.n, self.n_faces, self.n_live_vertices, self.volume,
                 self.refs.data[patch.used].copy())
         removed = self._commit(patch, option.mesh)
-        # the arguments made here: the worker holds the GIL only to call the kernel (nogil)
-        check = _check_later(_verdict_kernel, *_verdict_arguments(patch, option, outside))
+        check.submit(*_verdict_arguments(patch, option, outside))
         self._pending = _Pending(tool, patch, undo, removed, check)
         self.overlapped += 1
         return PENDING
@@ -315,6 +319,14 @@ class Workpiece:
         except Exception:
             pass
         self._undo(pending)
+
+    def rest(self):
+        """Let the check thread (millsim.checker), which spins while cuts are pipelined, stop,
+        when no cut of this workpiece is pending. Simulation.run calls it at its end."""
+        if self._pending is None:
+            from millsim.checker import checker
+
+            checker().stop()
 
     def _undo(self, pending: "_Pending"):
         """Take back the pending cut's commit: its rows dropped, the patch's faces alive again."""
@@ -648,51 +660,6 @@ class _Patch:
 
 #: `Workpiece.finish`'s answer for a cut committed with its check still running.
 PENDING = object()
-_CHECKS = []  # the queue of the thread pipelined cuts are checked on (made on first use)
-
-
-class _Check:
-    """A call run on the check thread (`_check_later`); `result()` waits for it and returns its
-    value or raises its exception."""
-
-    def __init__(self, reply):
-        self._reply = reply
-        self._outcome = None
-
-    def result(self):
-        if self._outcome is None:
-            self._outcome = self._reply.get()
-        ok, value = self._outcome
-        if not ok:
-            raise value
-        return value
-
-
-def _check_later(function, *args) -> _Check:
-    """Run function(*args) on the check thread, one call after the other. A bare thread and
-    queues: a thread pool's futures cost twice the time to hand a call over."""
-    if not _CHECKS:
-        import queue
-        import threading
-
-        _CHECKS.append(queue.SimpleQueue())
-        threading.Thread(target=_check_thread, args=(_CHECKS[0],), name="millsim-check", daemon=True).start()
-    import queue
-
-    reply = queue.SimpleQueue()
-    _CHECKS[0].put((function, args, reply))
-    return _Check(reply)
-
-
-def _check_thread(tasks):
-    while True:
-        function, args, reply = tasks.get()
-        try:
-            reply.put((True, function(*args)))
-        except BaseException as exc:  # handed to the waiting thread
-            reply.put((False, exc))
-
-
 @dataclasses.dataclass(frozen=True)
 class _Prepared:
     """`Workpiece.prepare`'s first attempt at a cut: the patch, the option the check would take
@@ -708,7 +675,7 @@ class _Prepared:
 class _Pending:
     """A cut committed before its check finished (`Workpiece.finish`): what `_undo` restores
     (vertex and face row counts, face count, live vertices, volume, the patch vertices'
-    references), the volume it removed and the check's future."""
+    references), the volume it removed and the checker its check is in (millsim.checker)."""
 
     tool: Mesh
     patch: "_Patch"

@@ -4,14 +4,12 @@ the other, bit for bit, whether the checks pass, fail or leave a fin, and an err
 the workpiece as the last record has it."""
 import dataclasses
 import os
-import threading
-
 import numpy as np
 import pytest
 
 import millsim.workpiece as W
 from millsim.config import load_job
-from millsim.sim import Simulation
+from millsim.sim import PIPELINE_AFTER, Simulation
 
 CUTS = 300
 
@@ -52,27 +50,29 @@ def test_pipelined_cuts_are_the_sequential_cuts(sequential):
     _same(piped, sequential)
     assert len(piped[1]) == CUTS
     wp = piped[0].workpiece
-    assert wp.overlapped > 0.9 * CUTS  # almost every cut was checked on the worker thread
+    assert wp.overlapped > 0.9 * (CUTS - PIPELINE_AFTER)  # almost every cut after those was checked on the thread
     assert wp._generation < 0.05 * CUTS  # and passed (an undone cut is cut again: the same result)
     assert wp._pending is None
 
 
 @pytest.mark.parametrize("verdict", [(False, 0), (True, 1)], ids=["failed", "finned"])
 def test_a_check_that_fails_undoes_the_cut_and_cuts_it_again(sequential, monkeypatch, verdict):
-    """Every fifth check on the worker thread says the cut failed (or left a fin): the cut is
+    """Every fifth check of the check thread says the cut failed (or left a fin): the cut is
     undone (its rows dropped, the patch alive again, the next cut's preparation stale) and cut
     again by `subtract`, whose own checks are the real ones."""
-    real = W._verdict_kernel
+    from millsim.checker import Checker
+
+    real = Checker.result
     calls = []
 
-    def flaky(*args):
-        if threading.current_thread().name.startswith("millsim-check"):
-            calls.append(1)
-            if len(calls) % 5 == 0:
-                return (0 if verdict[0] else 1), verdict[1]
-        return real(*args)
+    def flaky(self):
+        status, fins = real(self)
+        calls.append(1)
+        if len(calls) % 5 == 0:
+            return (0 if verdict[0] else 1), verdict[1]
+        return status, fins
 
-    monkeypatch.setattr(W, "_verdict_kernel", flaky)
+    monkeypatch.setattr(Checker, "result", flaky)
     piped = _run(True)
     _same(piped, sequential)
     assert piped[0].workpiece._generation >= len(calls) // 5 > 10
@@ -83,21 +83,22 @@ def test_a_check_that_fails_undoes_the_cut_and_cuts_it_again(sequential, monkeyp
 
 
 def test_an_error_leaves_the_workpiece_of_the_last_record():
-    """on_cut failing at cut 40 (a checkpoint's disk full, a user's interrupt): the workpiece is
-    the one after cut 40, with nothing pending, as in a run of 40 cuts."""
+    """on_cut failing at a pipelined cut (a checkpoint's disk full, a user's interrupt): the
+    workpiece is the one after that cut, with nothing pending, as in a run that stops there."""
 
     class Stop(Exception):
         pass
 
     def stop(r):
-        if r.index == 40:
+        if r.index == PIPELINE_AFTER + 40:
             raise Stop
 
     sim = Simulation(_job(), pipelined=True)
     with pytest.raises(Stop):
         sim.run(on_cut=stop)
     assert sim.workpiece._pending is None
-    reference = _run(False, job=_job(40))
+    assert sim.workpiece.overlapped > 0
+    reference = _run(False, job=_job(PIPELINE_AFTER + 40))
     a, b = sim.workpiece_mesh(), reference[0].workpiece_mesh()
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert sim.workpiece.volume == reference[0].workpiece.volume
@@ -118,3 +119,37 @@ def test_subtract_refuses_while_a_cut_is_pending():
         wp.subtract(solid)
     assert wp.settle() >= 0.0  # the volume it removed, now confirmed
     assert wp.settle() is None
+
+
+def test_the_check_thread_stops_after_a_run_and_on_one_core(monkeypatch):
+    from millsim import warmup
+    from millsim.checker import checker
+
+    sim, _ = _run(True, job=_job(PIPELINE_AFTER))
+    assert sim.workpiece.overlapped == 0  # a short job is not pipelined
+    sim, _ = _run(True, job=_job(PIPELINE_AFTER + 30))
+    assert sim.workpiece.overlapped > 0 and checker().thread is None  # it spins only while a run lasts
+    monkeypatch.setattr(warmup, "cores", lambda: 1)  # one core: a spinning thread would take it
+    sim, _ = _run(True, job=_job(PIPELINE_AFTER + 30))
+    assert sim.workpiece.overlapped == 0
+
+
+def test_a_failing_check_thread_is_a_cut_error(monkeypatch):
+    """An exception in the check thread's kernel reaches the main thread as the CutError of the
+    pending cut; the workpiece is left as the last record has it."""
+    from millsim import checker as C
+    from millsim.sim import CutError
+
+    def broken(header, floats, ints, flags, cosine):
+        raise ValueError("broken check")
+
+    monkeypatch.setattr(C, "_serve", broken)
+    sim = Simulation(_job(), pipelined=True)
+    records = []
+    with pytest.raises(CutError, match="ValueError: broken check") as failure:
+        sim.run(on_cut=records.append)
+    assert failure.value.cut == len(records) + 1
+    assert sim.workpiece._pending is None and C.checker().thread is None
+    reference = _run(False, job=_job(len(records)))
+    a, b = sim.workpiece_mesh(), reference[0].workpiece_mesh()
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)

@@ -156,7 +156,7 @@ def test_one_warmup_per_cache_at_a_time(monkeypatch):
 
 def test_no_warmup_on_one_core(monkeypatch):
     """With one core the two processes would only take turns: no second process."""
-    monkeypatch.setattr(warmup, "_cores", lambda: 1)
+    monkeypatch.setattr(warmup, "cores", lambda: 1)
     monkeypatch.setattr(warmup, "_started", set())
     monkeypatch.setattr(warmup, "is_cached", lambda *args: False)  # as if cold
 
@@ -168,7 +168,7 @@ def test_no_warmup_on_one_core(monkeypatch):
     monkeypatch.delenv(warmup.CHILD_ENV, raising=False)
     assert warmup.start("boolean") is None
     # and with two it would start one (Popen replaced: its call is the proof)
-    monkeypatch.setattr(warmup, "_cores", lambda: 2)
+    monkeypatch.setattr(warmup, "cores", lambda: 2)
     started = []
     monkeypatch.setattr(warmup.subprocess, "Popen", lambda *a, **k: started.append(a) or "process")
     assert warmup.start("simulate") == "process" and started
