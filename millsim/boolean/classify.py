@@ -17,7 +17,7 @@ from millsim.boolean.topology import join_faces, vertex_components
 from millsim.geometry.check import _find
 from millsim.errors import BooleanError
 from millsim.geometry.predicates import orient3d_sos
-from millsim.geometry.spatial import stable_order
+from millsim.geometry.spatial import lower_bound, stable_order
 from millsim.jit import njit
 
 
@@ -322,14 +322,7 @@ def _label_pieces(gid, start, face_of, n_faces, own_lo, n_own, root, lut, curve_
             a = gid[r]
             b = gid[r + 1] if r + 1 < start[j + 1] else gid[start[j]]
             key = min(a, b) * span + max(a, b)
-            lo = 0
-            hi = len(curve_keys)
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if curve_keys[mid] < key:
-                    lo = mid + 1
-                else:
-                    hi = mid
+            lo = lower_bound(curve_keys, 0, len(curve_keys), key)
             if lo < len(curve_keys) and curve_keys[lo] == key:
                 ent_key[n_ent] = key
                 ent_piece[n_ent] = j

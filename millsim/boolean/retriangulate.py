@@ -17,7 +17,7 @@ from millsim import arrays
 from millsim.errors import BooleanError
 from millsim.jit import leaf, njit
 from millsim.boolean.order import order_on_edge
-from millsim.geometry.spatial import copy_into, stable_order
+from millsim.geometry.spatial import copy_into, lower_bound, stable_order
 from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast, side_registry
 
 
@@ -573,19 +573,6 @@ def _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase
 
 
 @leaf
-def _rank(a, lo, hi, x):
-    """The first position in a[lo:hi] (ascending) whose value is at least x, from lo (what
-    lo + np.searchsorted(a[lo:hi], x) gives, without the view's reference counts)."""
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if a[mid] < x:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@leaf
 def _insertion_sort(a, lo, hi):
     """Sort a[lo:hi] in place (a face's few plane rows; numba's np.sort costs a second to compile)."""
     for i in range(lo + 1, hi):
@@ -645,7 +632,7 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
             lo = min(u, w)
             hi = max(u, w)
             key = lo * n_keys + hi
-            e = _rank(seq_keys, 0, len(seq_keys), key)
+            e = lower_bound(seq_keys, 0, len(seq_keys), key)
             if e < len(seq_keys) and seq_keys[e] == key:
                 a = seq_start[e]
                 b = seq_start[e + 1]
@@ -773,7 +760,7 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
             else:
                 # global ids to plane rows of this face
                 for t in range(out0, n_out):
-                    rows[t] = _rank(row_gid, row0, n_rows, rows[t])
+                    rows[t] = lower_bound(row_gid, row0, n_rows, rows[t])
         for t in range(n_pts):
             x = points[t]
             count[x] = 0

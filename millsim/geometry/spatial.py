@@ -148,6 +148,19 @@ def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
                         np.argsort(lo_b[:, 0], kind="stable"), 0)
 
 
+@leaf
+def lower_bound(a, lo, hi, x):
+    """The first index i in [lo, hi) with a[i] >= x, or hi (a[lo:hi] ascending): what
+    lo + np.searchsorted(a[lo:hi], x) gives, without the view's reference counts."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] < x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
 @njit
 def stable_order(keys):
     """np.argsort(keys, kind="stable") for (n,) int64 or float64 keys without NaN, as a bottom-up
