@@ -283,7 +283,7 @@ class Workpiece:
 
     def finish(self, prepared, tool: Mesh):
         """Cut `tool`, with no cut pending (`settle` first). When `prepared` (from `prepare`)
-        still holds, its option is committed now and checked on the worker thread: returns
+        still holds, its option is committed now and checked on the check thread: returns
         PENDING, and `settle` confirms it. Otherwise cuts with `subtract` and returns the
         volume removed."""
         if self._pending is not None:
@@ -303,8 +303,8 @@ class Workpiece:
         undo = (self.V.n, self.F.n, self.n_faces, self.n_live_vertices, self.volume,
                 self.refs.data[patch.used].copy())
         removed = self._commit(patch, option.mesh)
+        self._pending = _Pending(tool, patch, undo, removed, check)  # first: `cancel` undoes a failed hand-over
         check.submit(*_verdict_arguments(patch, option, outside))
-        self._pending = _Pending(tool, patch, undo, removed, check)
         self.overlapped += 1
         return PENDING
 
