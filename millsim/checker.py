@@ -41,7 +41,6 @@ class Checker:
         self.thread = None
         self.error = None
         self.in_flight = False
-        self.held = None  # a result `stop` waited for, until `result` takes it
 
     def submit(self, V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, fin_cosine) -> None:
         """Hand `_verdict_kernel`'s arguments to the thread."""
@@ -69,8 +68,7 @@ class Checker:
         if not self.in_flight:
             raise RuntimeError("no check is in flight")
         self.in_flight = False
-        held, self.held = self.held, None
-        state, status, fins = held if held is not None else _await(self.header)
+        state, status, fins = _await(self.header)
         if state == FAILED:
             error, self.error = self.error, None
             self.stop()
@@ -78,12 +76,10 @@ class Checker:
         return int(status), int(fins)
 
     def stop(self) -> None:
-        """Let the thread finish; a check in flight is finished first and its result kept for
-        `result`."""
-        if self.thread is None:
+        """Let the thread finish, unless a check is in flight (its workpiece's `settle` or
+        `cancel` takes it; the thread is a daemon, so an exit does not wait for it)."""
+        if self.thread is None or self.in_flight:
             return
-        if self.in_flight and self.held is None:
-            self.held = _await(self.header)
         _stop(self.header)
         self.thread.join()
         self.thread = None

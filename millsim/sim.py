@@ -79,6 +79,21 @@ class Summary:
     nudged_cuts: int = 0  # cuts made with the sweep moved by a few grid steps (workpiece.NUDGES)
 
 
+@dataclass
+class _Cut:
+    """A cut between its start and its record (`Simulation.run`); seconds: the main thread's time
+    on it so far."""
+
+    index: int
+    line: int
+    kind: str
+    start: tuple
+    end: tuple
+    tool: int
+    solid: object
+    seconds: float
+
+
 class CutError(BooleanError):
     """An internal failure during one cut; says which cut and which line."""
 
@@ -183,11 +198,11 @@ class Simulation:
         strict = job.simulation.strict or is_strict()
         limits = Limits(job.simulation.max_triangles)
         pipelined = self.pipelined and not strict and warmup.cores() > 1  # the check thread spins
-        pending = None  # [index, line, kind, start, end, tool, solid, seconds]: committed, its check running
+        pending = None  # the _Cut committed with its check running
 
         def complete(cut, removed):
             """The record of a finished cut: the summary's counts, the warnings, `on_cut`."""
-            index, line, kind, start_point, end_point, tool_number, solid, seconds = cut
+            index, line, kind, solid = cut.index, cut.line, cut.kind, cut.solid
             if removed == 0.0:
                 summary.air_moves += 1
             elif kind == "rapid" and removed > MATERIAL_VOLUME and removed > _noise_volume(solid, wp):
@@ -203,23 +218,23 @@ class Simulation:
             summary.seconds = time.perf_counter() - start  # so that a checkpoint carries the time
             summary.removed += removed
             summary.triangles_peak = max(summary.triangles_peak, wp.n_faces)
-            record = CutRecord(index, line, kind, start_point, end_point,
-                               tool_number, wp.n_faces, wp.n_vertices, wp.volume, removed, 1000.0 * seconds)
+            record = CutRecord(index, line, kind, cut.start, cut.end,
+                               cut.tool, wp.n_faces, wp.n_vertices, wp.volume, removed, 1000.0 * cut.seconds)
             if on_cut is not None:
                 on_cut(record)
             problem = limits.problem(wp)
             if problem is not None:
                 raise LimitError(problem, index, line)
 
-        def settle():
-            """Settle the pending cut: (the cut, the volume it removed)."""
+        def complete_pending():
+            """Settle the pending cut (its check, or its redo) and complete it."""
             t = time.perf_counter()
             try:
                 removed = wp.settle()
             except Exception as exc:
-                raise _cut_error(exc, pending[0], pending[1]) from exc
-            pending[7] += time.perf_counter() - t
-            return pending, removed
+                raise _cut_error(exc, pending.index, pending.line) from exc
+            pending.seconds += time.perf_counter() - t
+            complete(pending, removed)
 
         try:
             for line, kind, p0, p1, tool in itertools.islice(self.linear_cuts(), summary.cuts, None):
@@ -239,7 +254,7 @@ class Simulation:
                             raise _cut_error(exc, index, line) from exc
                 seconds = time.perf_counter() - t0
                 if pending is not None:  # its record before this cut changes the workpiece
-                    complete(*settle())
+                    complete_pending()
                     pending = None
                 t1 = time.perf_counter()
                 result = 0.0
@@ -248,13 +263,13 @@ class Simulation:
                         result = wp.finish(prepared, solid) if piped else wp.subtract(solid)
                     except Exception as exc:
                         raise _cut_error(exc, index, line) from exc
-                cut = [index, line, kind, start_point, end_point, tool, solid, seconds + time.perf_counter() - t1]
+                cut = _Cut(index, line, kind, start_point, end_point, tool, solid, seconds + time.perf_counter() - t1)
                 if result is PENDING:
                     pending = cut
                 else:
                     complete(cut, result)
             if pending is not None:
-                complete(*settle())
+                complete_pending()
                 pending = None
         finally:
             wp.cancel()  # stopped by an error: the workpiece as the last record has it

@@ -295,7 +295,7 @@ class Workpiece:
         check = checker()
         patch, option = prepared.patch, prepared.option
         k = len(option.mesh.faces)
-        if self.F.n + k > 2 * (self.n_faces + k - len(patch.ids)) + COMPACT_SLACK or check.in_flight:
+        if self._compaction_due(k, k - len(patch.ids)) or check.in_flight:
             # a compaction follows this cut (renumbering is not undone), or another workpiece's
             # cut is being checked
             return self.subtract(tool)
@@ -321,12 +321,11 @@ class Workpiece:
         self._undo(pending)
 
     def rest(self):
-        """Let the check thread (millsim.checker), which spins while cuts are pipelined, stop,
-        when no cut of this workpiece is pending. Simulation.run calls it at its end."""
-        if self._pending is None:
-            from millsim.checker import checker
+        """Let the check thread (millsim.checker), which spins while cuts are pipelined, stop
+        once no check is in flight. Simulation.run calls it at its end."""
+        from millsim.checker import checker
 
-            checker().stop()
+        checker().stop()
 
     def _undo(self, pending: "_Pending"):
         """Take back the pending cut's commit: its rows dropped, the patch's faces alive again."""
@@ -494,6 +493,11 @@ class Workpiece:
         self.n_faces += len(faces)
         self._insert(ids)
 
+    def _compaction_due(self, rows: int = 0, faces: int = 0) -> bool:
+        """Do the face rows outnumber twice the live faces by more than COMPACT_SLACK (with
+        `rows` more rows and `faces` more live faces: after a commit still to come)?"""
+        return self.F.n + rows > 2 * (self.n_faces + faces) + COMPACT_SLACK
+
     def _compact_if_mostly_dead(self):
         """Drop the rows of dead faces and unreferenced vertices once they outnumber the live
         ones (by COMPACT_SLACK rows at least), renumbering both in order, and rebuild the grid:
@@ -503,7 +507,7 @@ class Workpiece:
         keeps the order of the ids, so every later cut sees its patch in the same order and
         makes the same result; the moment depends only on row counts, which a checkpoint
         restores, so a resumed run compacts at the same cuts."""
-        if self.F.n <= 2 * self.n_faces + COMPACT_SLACK:
+        if not self._compaction_due():
             return
         live_faces = np.flatnonzero(self.alive.view)
         live_vertices = np.flatnonzero(self.refs.view)
@@ -660,6 +664,8 @@ class _Patch:
 
 #: `Workpiece.finish`'s answer for a cut committed with its check still running.
 PENDING = object()
+
+
 @dataclasses.dataclass(frozen=True)
 class _Prepared:
     """`Workpiece.prepare`'s first attempt at a cut: the patch, the option the check would take

@@ -35,7 +35,8 @@ import numpy as np
 from numba import prange
 
 from millsim.errors import BooleanError, InputError
-from millsim.geometry.predicates import O3D_ERRBOUND, _orient3d_exact, _rows_equal, orient2d, orient3d_filter
+from millsim.geometry.predicates import (O3D_ERRBOUND, _orient3d_exact, _rows_equal, orient2d, orient3d_filter,
+                                        orient3d_filter_of)
 from millsim.geometry.spatial import (_face_boxes, near_boxes, stable_order, sweep_axis, sweep_pairs, sweep_pairs_sorting,
                                      triangle_pairs)
 from millsim.jit import inner, leaf, njit
@@ -753,12 +754,9 @@ def _line_sides(V, a, b, t0, t1, t2):
 
 @leaf
 def _filtered_o3(V, a, b, c, d, ux, uy, uz, vx, vy, vz, wx, wy, wz):
-    """_o3(V, a, b, c, d) given u = b - a, v = c - a, w = d - a: `orient3d_filter`'s det and
-    bound from them, then `_o3` for what they cannot certify."""
-    det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
-    perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
-            + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
-    bound = O3D_ERRBOUND * perm
+    """_o3(V, a, b, c, d) given u = b - a, v = c - a, w = d - a: `orient3d_filter_of` on them,
+    then `_o3` for what it cannot certify."""
+    det, bound = orient3d_filter_of(ux, uy, uz, vx, vy, vz, wx, wy, wz)
     if det > bound:
         return 1
     if det < -bound:

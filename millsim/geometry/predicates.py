@@ -278,15 +278,13 @@ def orient3d_filter(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
     """The static filter of `orient3d` on coordinates: (the rounded det[b - a, c - a, d - a],
     a bound on its error, Shewchuk's). |det| > bound certifies the sign; bound == 0 means every
     product is exactly zero (an axis-aligned plane), so the determinant is 0."""
-    ux = bx - ax
-    uy = by - ay
-    uz = bz - az
-    vx = cx - ax
-    vy = cy - ay
-    vz = cz - az
-    wx = dx - ax
-    wy = dy - ay
-    wz = dz - az
+    return orient3d_filter_of(bx - ax, by - ay, bz - az, cx - ax, cy - ay, cz - az, dx - ax, dy - ay, dz - az)
+
+
+@njit(inline="always")
+def orient3d_filter_of(ux, uy, uz, vx, vy, vz, wx, wy, wz):
+    """`orient3d_filter` given the differences u = b - a, v = c - a, w = d - a (for callers that
+    share them between several determinants): the same det and bound, bit for bit."""
     det = ux * (vy * wz - vz * wy) + uy * (vz * wx - vx * wz) + uz * (vx * wy - vy * wx)
     perm = (abs(ux) * (abs(vy * wz) + abs(vz * wy)) + abs(uy) * (abs(vz * wx) + abs(vx * wz))
             + abs(uz) * (abs(vx * wy) + abs(vy * wx)))
