@@ -15,7 +15,10 @@ try:  # POSIX file locks; elsewhere the cache is written as numba writes it, and
 except ImportError:  # pragma: no cover - Windows
     fcntl = None
 
-NUMBA_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False, _nrt=True)
+# forceinline is set (off) on every kernel: numba would otherwise pass a caller's `inlined` on to
+# the callees it compiles for it
+NUMBA_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False, _nrt=True,
+                     forceinline=False)
 
 
 def njit(*args, literal=False, **kwargs):
@@ -39,13 +42,21 @@ def inner(function=None, *, literal=False, **options):
     return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, literal=literal, **options)
 
 
-def leaf(function=None, *, literal=False):
+def leaf(function=None, *, literal=False, inlined=False):
     """`inner` with numba's reference counting off, for helpers that take arrays but neither
     allocate nor return one (they may call kernels that do). Every array argument of a call
     otherwise costs an atomic increment and decrement of its reference count, which numba's
     pruning cannot remove once the helper is inlined into a loop: in the predicate-heavy loops
-    (the exact checks, the crossings) that was ten times the arithmetic."""
-    return inner(function, literal=literal, _nrt=False)
+    (the exact checks, the crossings) that was ten times the arithmetic.
+
+    inlined : always inline the helper into its callers (LLVM's alwaysinline), for small helpers
+              called in hot loops. A call that is not inlined passes every array as its whole
+              structure on the stack (about eight words each): the crossings' loop spent more on
+              pushing a plane test's arguments than on the test. Keep such a helper small, its
+              rare paths in helpers of their own, since each call site gets a copy."""
+    if function is None:
+        return lambda f: leaf(f, literal=literal, inlined=inlined)
+    return inner(function, literal=literal, _nrt=False, forceinline=inlined)
 
 
 @intrinsic

@@ -89,14 +89,14 @@ def _opposite(faces, f, a, b):
     return -1
 
 
-@_leaf
+@_leaf(inlined=True)
 def _length(V, p, q):
     """|V[q] - V[p]|."""
     dx, dy, dz = V[q, 0] - V[p, 0], V[q, 1] - V[p, 1], V[q, 2] - V[p, 2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@_leaf
+@_leaf(inlined=True)
 def _height(V, a, b, c):
     """Height of triangle (a, b, c) over its longest edge, 0 if that has no length: the
     reference's _height, operation for operation."""
@@ -127,10 +127,11 @@ def _turns_over(V, old, new, slack):
     return ox * nx + oy * ny + oz * nz <= 0.0
 
 
-@njit
+@njit(forceinline=True)
 def is_degenerate(V, F, f, slack):
     """degenerate_mask for face f of F (m, 3) int64 (the same formula: height over the longest
-    edge, or the longest edge, within slack)."""
+    edge, or the longest edge, within slack). Inlined into the kernels' loops (see
+    millsim.jit.leaf's `inlined`)."""
     longest = 0.0
     for k in range(3):
         a = F[f, k]

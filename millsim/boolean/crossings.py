@@ -12,18 +12,19 @@ import numpy as np
 from millsim.errors import BooleanError
 from millsim.geometry.check import _face_planes
 from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d_expansion_in, orient3d_leaf,
-                                        orient3d_sos_rows)
+                                        orient3d_sos_rows, orient3d_sos_rows_tie)
 from millsim.geometry.spatial import stable_order
 from millsim.jit import leaf, njit, stack_doubles
 
 
-@leaf(literal=True)  # nb stays a constant: orient3d_sos_rows folds its branches on it
+@leaf(literal=True, inlined=True)  # nb stays a constant: orient3d_sos_rows_tie folds its branches on it
 def _plane_sides(T, planes, f, t0, t1, t2, W, p0, p1, p2, nb, centre, s, out, r):
     """out[r, k] = orient3d_sos_rows(T, t0, T, t1, T, t2, W, pk, nb, centre, s) for the three
     points pk of W against triangle f = t0 t1 t2 of T: the static filter with the triangle's
     minors computed once per face (`check._face_planes`; the determinant expanded along the
     point's row: the same kind of sum of three products of a difference and a 2x2 minor, so the
-    same error bound), and orient3d_sos_rows itself for a sign the filter cannot certify."""
+    same error bound), and orient3d_sos_rows_tie for a sign the filter cannot certify. Inlined
+    into the pairs' loop."""
     ax, ay, az = T[t0, 0], T[t0, 1], T[t0, 2]
     mx, my, mz = planes[f, 0], planes[f, 1], planes[f, 2]
     px, py, pz = planes[f, 3], planes[f, 4], planes[f, 5]
@@ -37,7 +38,7 @@ def _plane_sides(T, planes, f, t0, t1, t2, W, p0, p1, p2, nb, centre, s, out, r)
         elif det < -bound:
             out[r, k] = -1
         else:
-            out[r, k] = orient3d_sos_rows(T, t0, T, t1, T, t2, W, q, nb, centre, s)
+            out[r, k] = orient3d_sos_rows_tie(T, t0, T, t1, T, t2, W, q, nb, centre, s)
 
 
 @njit

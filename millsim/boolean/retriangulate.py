@@ -17,7 +17,7 @@ from millsim import arrays
 from millsim.errors import BooleanError
 from millsim.jit import leaf, njit
 from millsim.boolean.order import order_on_edge
-from millsim.geometry.spatial import copy_into, lower_bound, stable_order
+from millsim.geometry.spatial import lower_bound, stable_order
 from millsim.boolean.triangulate import PerturbedPlane, bridge_holes, clip_pieces, ear_clip_fast, side_registry
 
 
@@ -617,7 +617,9 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
     most = 0  # the most segments on one face: the per-face scratch is sized for it
     for i in range(h):
         most = max(most, seg_start[i + 1] - seg_start[i])
-    boundary = np.empty(3 + 2 * most, dtype=np.int64)
+    # a face's boundary: its corners and its edges' crossings, fewer than all the crossings on
+    # edges. Sized once: an array a loop may rebind costs reference counting at every turn
+    boundary = np.empty(3 + 2 * most + len(seq_items), dtype=np.int64)
     points = np.empty(2 * most, dtype=np.int64)
     used = np.zeros(len(boundary), dtype=np.bool_)
     for i in range(h):
@@ -636,10 +638,6 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
             if e < len(seq_keys) and seq_keys[e] == key:
                 a = seq_start[e]
                 b = seq_start[e + 1]
-                if nb + (b - a) > len(boundary):  # more edge crossings than segments: an error below
-                    grown = np.empty(nb + (b - a) + len(boundary), dtype=np.int64)
-                    copy_into(grown, 0, boundary, nb)
-                    boundary = grown
                 if lo == u:
                     for t in range(a, b):
                         boundary[nb] = cross_base + seq_items[t]
@@ -689,8 +687,6 @@ def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq
         _insertion_sort(row_gid, row0, n_rows)
         plane_start[i + 1] = n_rows
         if status[i] == 0:
-            if len(used) < nb:
-                used = np.zeros(len(boundary), dtype=np.bool_)
             for idx in range(nb):
                 used[idx] = False
             first_piece = n_pieces

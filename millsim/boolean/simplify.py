@@ -279,11 +279,12 @@ def _fan_normal_k(V, v, ring, lo, hi, closed, k):
     n1 = 0.0
     n2 = 0.0
     count = k if closed else hi - lo
+    i = lo % k if k > 0 else 0
     for t in range(count):
-        i = (lo + t) % k
-        j = (lo + t + 1) % k
+        j = i + 1 if i + 1 < k else 0  # (lo + t + 1) % k, without a division per triangle
         a = ring[i]
         b = ring[j]
+        i = j
         ux = V[a, 0] - V[v, 0]
         uy = V[a, 1] - V[v, 1]
         uz = V[a, 2] - V[v, 2]

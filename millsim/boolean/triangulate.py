@@ -292,9 +292,10 @@ def bridge_holes(outer, holes, plane: PerturbedPlane):
 
 # ------------------------------------------------------------------ compiled fast path
 
-@leaf
+@leaf(inlined=True)
 def _orient_rows(P, DE, DT, scale, a, b, c):
-    """PerturbedPlane.orient on row indices (the same rule, compiled)."""
+    """PerturbedPlane.orient on row indices (the same rule, compiled): the plain sign inlined
+    into the caller's loop, a tie decided by `_orient_rows_tie`."""
     ux = P[b, 0] - P[a, 0]
     uy = P[b, 1] - P[a, 1]
     wx = P[c, 0] - P[a, 0]
@@ -303,6 +304,17 @@ def _orient_rows(P, DE, DT, scale, a, b, c):
     size = abs(ux) + abs(uy) + abs(wx) + abs(wy)
     if abs(det) > TIE_SLACK * scale * size:
         return 1 if det > 0 else -1
+    return _orient_rows_tie(P, DE, DT, scale, a, b, c)
+
+
+@leaf
+def _orient_rows_tie(P, DE, DT, scale, a, b, c):
+    """_orient_rows past its plain sign: the perturbation's terms, in order."""
+    ux = P[b, 0] - P[a, 0]
+    uy = P[b, 1] - P[a, 1]
+    wx = P[c, 0] - P[a, 0]
+    wy = P[c, 1] - P[a, 1]
+    size = abs(ux) + abs(uy) + abs(wx) + abs(wy)
     for level in range(2):
         D = DE if level == 0 else DT
         dux = D[b, 0] - D[a, 0]

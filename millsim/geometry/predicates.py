@@ -459,17 +459,25 @@ def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
     return _lex_sign_of_cross(p1, p0, p2, p3)
 
 
-@leaf(literal=True)  # nb is a constant in the crossings' loops: its branches fold
+@leaf(literal=True, inlined=True)  # nb is a constant in the crossings' loops: its branches fold
 def orient3d_sos_rows(P, i, Q, j, R, k, S, m, nb, centre, s):
     """orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s), the same sign: the filter runs on the
-    coordinates in place and only a tie builds the row views (each view costs a reference count
-    update, which in the engine's inner loops cost more than the filter)."""
+    coordinates in place, inlined into the caller's loop, and only a tie calls out
+    (`orient3d_sos_rows_tie`)."""
     det, bound = orient3d_filter(P[i, 0], P[i, 1], P[i, 2], Q[j, 0], Q[j, 1], Q[j, 2],
                                  R[k, 0], R[k, 1], R[k, 2], S[m, 0], S[m, 1], S[m, 2])
     if det > bound:
         return 1
     if det < -bound:
         return -1
+    return orient3d_sos_rows_tie(P, i, Q, j, R, k, S, m, nb, centre, s)
+
+
+@leaf(literal=True)
+def orient3d_sos_rows_tie(P, i, Q, j, R, k, S, m, nb, centre, s):
+    """orient3d_sos_rows's sign when its filter cannot certify one (any filter: the sign is
+    exact either way). Only this path builds the row views (each costs a reference count
+    update, which in the engine's inner loops cost more than the filter)."""
     if (_rows_equal(P, i, S, m) or _rows_equal(Q, j, S, m) or _rows_equal(R, k, S, m)
             or _rows_equal(P, i, Q, j) or _rows_equal(P, i, R, k) or _rows_equal(Q, j, R, k)):
         # The common tie: a repeated point (meshes that share vertices) makes the determinant
