@@ -1001,7 +1001,7 @@ def _dop_support(V, directions):
     return out
 
 
-@leaf
+@leaf(inlined=True)
 def _beyond_a_plane(lo, hi, f, directions, support, nearest):
     """Does box f lie beyond one of the planes x . directions[d] <= support[d]: its nearest
     corner along some direction (nearest True: the box misses the planes' region), or its

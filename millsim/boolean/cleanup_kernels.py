@@ -46,7 +46,7 @@ FIRST, LAST, MARK, FROZEN = 0, 1, 2, 3  # columns of vert
 MADE, STAMP, FULL = 0, 1, 2  # entries of meta
 
 
-@_leaf
+@_leaf(inlined=True)
 def _link(faces, nxt, vert, f):
     """Append face f to the lists of its three corners."""
     for k in range(3):
@@ -75,12 +75,12 @@ def _add(faces, alive, nxt, vert, meta, a, b, c):
     meta[MADE] = f + 1
 
 
-@_leaf
+@_leaf(inlined=True)
 def _has(faces, f, v):
     return faces[f, 0] == v or faces[f, 1] == v or faces[f, 2] == v
 
 
-@_leaf
+@_leaf(inlined=True)
 def _opposite(faces, f, a, b):
     """The first corner of face f that is neither a nor b, or -1."""
     for k in range(3):
@@ -367,8 +367,9 @@ def _find_folds(V, faces, alive, nxt, vert, scan, slack):
     n_found = 0  # candidates, repeats included, as the reference's cap counts them
     n = 0
     for f in scan:
-        if not alive[f] or is_degenerate(V, faces, f, slack):
+        if not alive[f]:
             continue
+        flat = -1  # is f degenerate (1) or not (0): asked only once a close face is found
         for k in range(3):
             a = faces[f, k]
             b = faces[f, (k + 1) % 3]
@@ -387,6 +388,10 @@ def _find_folds(V, faces, alive, nxt, vert, scan, slack):
                     continue
                 close = abs(V[c, 0] - V[d, 0]) <= slack and abs(V[c, 1] - V[d, 1]) <= slack \
                     and abs(V[c, 2] - V[d, 2]) <= slack
+                if close and flat < 0:
+                    flat = 1 if is_degenerate(V, faces, f, slack) else 0
+                if flat == 1:
+                    break  # a degenerate f has no fold
                 if close and n_found < len(out) and not is_degenerate(V, faces, g, slack):
                     n_found += 1
                     repeat = False  # folds are rare and few: a linear search costs nothing
@@ -397,6 +402,8 @@ def _find_folds(V, faces, alive, nxt, vert, scan, slack):
                         out[n, 0] = f
                         out[n, 1] = g
                         n += 1
+            if flat == 1:
+                break
     return out[:n]
 
 

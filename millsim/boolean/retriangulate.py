@@ -572,7 +572,7 @@ def _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase
     return pieces
 
 
-@leaf
+@leaf(inlined=True)
 def _insertion_sort(a, lo, hi):
     """Sort a[lo:hi] in place (a face's few plane rows; numba's np.sort costs a second to compile)."""
     for i in range(lo + 1, hi):

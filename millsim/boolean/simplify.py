@@ -300,7 +300,7 @@ def _fan_normal_k(V, v, ring, lo, hi, closed, k):
     return 0.0, 0.0, 0.0
 
 
-@leaf
+@leaf(inlined=True)
 def _deviation_k(V, v, ids, k, n):
     """The largest distance of the vertices ids[:k] from the plane through v normal to n."""
     d = 0.0

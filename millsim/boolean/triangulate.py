@@ -406,7 +406,7 @@ def side_registry(rows, starts, row_id, room):
     return table
 
 
-@leaf
+@leaf(inlined=True)
 def _slot(table, key):
     """The slot of `key` in the registry, or of the empty entry where it would go."""
     mask = len(table) - 1
@@ -417,12 +417,12 @@ def _slot(table, key):
     return i
 
 
-@leaf
+@leaf(inlined=True)
 def _registered(table, key):
     return table[_slot(table, key)] == key
 
 
-@leaf
+@leaf(inlined=True)
 def _register(table, key):
     table[_slot(table, key)] = key
 
@@ -571,7 +571,7 @@ def _limit_valid_fan(P, scale, poly, r):
     return True
 
 
-@leaf
+@leaf(inlined=True)
 def _same_rows(P, DE, DT, u, v):
     return (P[u, 0] == P[v, 0] and P[u, 1] == P[v, 1] and DE[u, 0] == DE[v, 0] and DE[u, 1] == DE[v, 1]
             and DT[u, 0] == DT[v, 0] and DT[u, 1] == DT[v, 1])

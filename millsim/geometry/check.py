@@ -384,7 +384,7 @@ def _intersecting_pairs(vertices, faces, axis):
 # ------------------------------------------------------------------ topology kernels
 
 
-@leaf
+@leaf(inlined=True)
 def _slot_ends(faces, s):
     """Directed edge slot s = 3 f + k runs from corner k of face f to corner k + 1."""
     f = s // 3
@@ -424,7 +424,7 @@ def _edge_slots_by_key(faces, n):
     return order
 
 
-@leaf
+@leaf(inlined=True)
 def _find(parent, i):
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -588,7 +588,7 @@ def _projection_axes(vertices, faces):
     return axis
 
 
-@leaf
+@leaf(inlined=True)
 def _o2(V, ax, a, b, c):
     """orient2d of vertices a, b, c projected along axis ax (cyclic axes, so the sign is that of
     the normal's component ax)."""
@@ -654,7 +654,7 @@ def _side(V, F, planes, f, d):
     return _o3(V, a, F[f, 1], F[f, 2], d)
 
 
-@leaf
+@leaf(inlined=True)
 def _same_position(V, a, b):
     return a == b or _rows_equal(V, a, V, b)
 
@@ -764,7 +764,7 @@ def _filtered_o3(V, a, b, c, d, ux, uy, uz, vx, vy, vz, wx, wy, wz):
     return _o3(V, a, b, c, d)
 
 
-@leaf
+@leaf(inlined=True)
 def _in_angle(V, ax, v, t1, t2, b):
     """Coplanar point b lies in the closed angle of triangle v t1 t2 at corner v."""
     s = _o2(V, ax, v, t1, t2)

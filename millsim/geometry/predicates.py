@@ -504,7 +504,7 @@ def orient3d_sos_rows_tie(P, i, Q, j, R, k, S, m, nb, centre, s):
     return orient3d_sos(P[i], Q[j], R[k], S[m], nb, centre, s)
 
 
-@leaf
+@leaf(inlined=True)
 def _rows_equal(P, i, Q, j):
     return P[i, 0] == Q[j, 0] and P[i, 1] == Q[j, 1] and P[i, 2] == Q[j, 2]
 

@@ -20,7 +20,7 @@ from millsim.errors import InputError
 from millsim.jit import inner, leaf, njit
 
 
-@leaf
+@leaf(inlined=True)
 def copy_into(dst, start, src, n):
     """dst[start:start + n] = src[:n] for 1-D or (k, 2) int64 arrays, as a loop: numba's slice
     assignment brings in its shape-error message code, seconds of the first run's compile."""
@@ -148,7 +148,7 @@ def sweep_pairs(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
                         np.argsort(lo_b[:, 0], kind="stable"), 0)
 
 
-@leaf
+@leaf(inlined=True)
 def lower_bound(a, lo, hi, x):
     """The first index i in [lo, hi) with a[i] >= x, or hi (a[lo:hi] ascending): what
     lo + np.searchsorted(a[lo:hi], x) gives, without the view's reference counts."""
@@ -491,7 +491,7 @@ def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, out, n_out):
     return n_out
 
 
-@leaf
+@leaf(inlined=True)
 def _cell_range(lo, hi, f, origin, cell, dims, out):
     """The cells box f covers, clamped to the grid: out[0:3] low, out[3:6] high indices. The same
     formula for every coordinate keeps it monotone, so boxes that meet share a cell."""
