@@ -304,17 +304,13 @@ def _orient_rows(P, DE, DT, scale, a, b, c):
     size = abs(ux) + abs(uy) + abs(wx) + abs(wy)
     if abs(det) > TIE_SLACK * scale * size:
         return 1 if det > 0 else -1
-    return _orient_rows_tie(P, DE, DT, scale, a, b, c)
+    return _orient_rows_tie(DE, DT, scale, a, b, c, ux, uy, wx, wy, size)
 
 
 @leaf
-def _orient_rows_tie(P, DE, DT, scale, a, b, c):
-    """_orient_rows past its plain sign: the perturbation's terms, in order."""
-    ux = P[b, 0] - P[a, 0]
-    uy = P[b, 1] - P[a, 1]
-    wx = P[c, 0] - P[a, 0]
-    wy = P[c, 1] - P[a, 1]
-    size = abs(ux) + abs(uy) + abs(wx) + abs(wy)
+def _orient_rows_tie(DE, DT, scale, a, b, c, ux, uy, wx, wy, size):
+    """_orient_rows past its plain sign, given its differences u = b - a, w = c - a and their
+    size: the perturbation's terms, in order."""
     for level in range(2):
         D = DE if level == 0 else DT
         dux = D[b, 0] - D[a, 0]
