@@ -12,7 +12,14 @@ grid on each side, written to a temporary PLY and used as `stock.mesh`); the rat
 cuts shows how a cut's cost depends on the stock's triangles (issue 3 asks for less than 1.5
 at 500,000).
 
-    python benchmarks/bench_mill.py [JOB.yaml] [--max-cuts N] [--growth-off] [--tessellated N]
+With --rounds R (default 3) millsim's runs are repeated R times, interleaved (box, tessellated,
+box, ...), and a column's median cut is the median over the cuts of each cut's fastest time in
+the R rounds, its wall time the median round's: this machine's speed drifts by tens of percent
+within minutes, and runs one after the other compared the drift more than the stocks (the ratio
+came out anywhere from 0.95 to 1.67 in single runs of the same code). The results of every
+round are the same; manifold3d runs once.
+
+    python benchmarks/bench_mill.py [JOB.yaml] [--max-cuts N] [--growth-off] [--tessellated N] [--rounds R]
 
 A run that millsim cannot finish is reported with the cut and the reason, not hidden.
 """
@@ -120,6 +127,18 @@ def tessellated_box(lo, hi, triangles):
     return Mesh(vertices, faces)
 
 
+def fastest(results):
+    """One column from its rounds (`run_millsim`'s results, the same cuts in each): the first
+    round's simulation and summary, each record with its fastest round's time, the median
+    round's wall time, the first error."""
+    sim, records, summary, _, _ = results[0]
+    if all(len(r[1]) == len(records) for r in results):
+        records = [dataclasses.replace(rec, ms=min(r[1][i].ms for r in results)) for i, rec in enumerate(records)]
+    walls = sorted(r[3] for r in results)
+    error = next((r[4] for r in results if r[4]), None)
+    return sim, records, summary, walls[len(walls) // 2], error
+
+
 def with_simulation(job, **changes):
     return dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, **changes))
 
@@ -132,24 +151,30 @@ def main(argv=None):
                     help="also run millsim with simulation.simplify_tolerance 0")
     ap.add_argument("--tessellated", type=int, default=None, metavar="N",
                     help="also run millsim on the stock box tessellated into about N triangles")
+    ap.add_argument("--rounds", type=int, default=3, metavar="R",
+                    help="run millsim's columns R times, interleaved; each cut's fastest round counts")
     args = ap.parse_args(argv)
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     job = load_job(args.job)
     if args.max_cuts is not None:
         job = with_simulation(job, max_cuts=args.max_cuts)
-    runs = [(f"millsim tol {job.simulation.simplify_tolerance:g}", run_millsim(job))]
+    jobs = [(f"millsim tol {job.simulation.simplify_tolerance:g}", job)]
     if args.growth_off:
-        runs.append(("millsim tol 0", run_millsim(with_simulation(job, simplify_tolerance=0.0))))
-    if args.tessellated:
-        import tempfile
+        jobs.append(("millsim tol 0", with_simulation(job, simplify_tolerance=0.0)))
+    import tempfile
 
-        if not job.stock.is_box:
-            ap.error("--tessellated needs a job with a box stock")
-        mesh = tessellated_box(job.stock.box_min, job.stock.box_max, args.tessellated)
-        with tempfile.TemporaryDirectory() as folder:
+    with tempfile.TemporaryDirectory() as folder:
+        if args.tessellated:
+            if not job.stock.is_box:
+                ap.error("--tessellated needs a job with a box stock")
+            mesh = tessellated_box(job.stock.box_min, job.stock.box_max, args.tessellated)
             path = os.path.join(folder, "stock.ply")
             mesh.save(path)
             stock = dataclasses.replace(job.stock, box_min=None, box_max=None, mesh=path)
-            runs.append((f"millsim {len(mesh.faces):,} tris", run_millsim(dataclasses.replace(job, stock=stock))))
+            jobs.append((f"millsim {len(mesh.faces):,} tris", dataclasses.replace(job, stock=stock)))
+        rounds = [[run_millsim(j) for _, j in jobs] for _ in range(args.rounds)]
+    runs = [(label, fastest([r[i] for r in rounds])) for i, (label, _) in enumerate(jobs)]
     sim, records = runs[0][1][0], runs[0][1][1]
     t_cli = run_cli(args.job, args.max_cuts)
     stock, t_mf, mf_cuts, mf_tris = run_manifold(sim, records)
