@@ -4,7 +4,8 @@ import pytest
 
 import trimesh
 
-from millsim.boolean.triangulate import PerturbedPlane, ear_clip, ear_clip_fast
+from millsim.boolean.triangulate import (PerturbedPlane, _bridge_crosses, _segments_cross, bridge_holes, ear_clip,
+                                         ear_clip_fast)
 from millsim.geometry.mesh import Mesh
 
 rng = np.random.default_rng(3)
@@ -50,6 +51,37 @@ def test_fast_ear_clip_matches_reference(degenerate):
             x, y = pts[:, 0], pts[:, 1]
             want = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
             assert area(fast, plane) == pytest.approx(want)
+
+
+@pytest.mark.parametrize("degenerate", [False, True])
+def test_bridge_crossing_kernel_is_the_segment_test(degenerate):
+    """`_bridge_crosses` (bridge_holes' compiled test) against `_segments_cross` edge by edge,
+    with coincident and collinear limit points when degenerate; both answers occur."""
+    seen = set()
+    for _ in range(300):
+        n = int(rng.integers(4, 14))
+        ids, plane = star_polygon(n, degenerate)
+        edges = [(ids[int(i)], ids[int(j)]) for i, j in rng.integers(0, n, size=(int(rng.integers(1, 9)), 2)) if i != j]
+        x, y = (ids[int(i)] for i in rng.choice(n, size=2, replace=False))
+        want = any(_segments_cross(plane, x, y, e0, e1) for e0, e1 in edges if x not in (e0, e1) and y not in (e0, e1))
+        edge_ids = np.array(edges, dtype=np.int64).reshape(-1, 2)
+        rows = np.array([plane.index[v] for v in edge_ids.reshape(-1).tolist()], dtype=np.int64).reshape(-1, 2)
+        got = _bridge_crosses(plane.pos, plane.d_eps, plane.d_tau, plane.scale, np.int64(plane.index[x]),
+                              np.int64(plane.index[y]), rows, edge_ids, np.int64(x), np.int64(y))
+        assert got == want
+        seen.add(bool(got))
+    assert seen == {False, True}
+
+
+def test_bridged_polygon_visits_every_vertex_once_per_side():
+    """A square with a square hole: one polygon, every vertex of both, the bridge's two ends twice."""
+    pos = np.array([[0, 0], [4, 0], [4, 4], [0, 4], [1, 1], [1, 3], [3, 3], [3, 1]], dtype=np.float64)
+    ids = list(range(10, 18))
+    plane = PerturbedPlane(ids, pos, rng.normal(size=(8, 2)), rng.normal(size=(8, 2)), 1.0)
+    poly = bridge_holes([10, 11, 12, 13], [[14, 15, 16, 17]], plane)
+    assert sorted(set(poly)) == ids and len(poly) == 10
+    hole_start = poly.index(16)  # the hole's vertex of largest x, first of its two largest
+    assert poly[hole_start - 1] in (11, 12) and poly[hole_start + 4] == 16
 
 
 def test_registered_diagonal_is_never_repeated():

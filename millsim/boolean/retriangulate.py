@@ -554,21 +554,25 @@ def _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase
         a, b = pieces.plane_start[i], pieces.plane_start[i + 1]
         ids = pieces.row_gid[a:b]
         extra[i] = [a + np.searchsorted(ids, np.array(poly, dtype=np.int64)) for poly, _, _ in made]
-    polys, owners = [], []
-    j = 0
-    for i in range(len(pieces.faces)):
-        if i in extra:
-            polys.extend(extra[i])
-            owners.extend([i] * len(extra[i]))
-            continue
-        while j < len(pieces) and pieces.face_of[j] == i:
-            polys.append(pieces.rows[pieces.start[j]:pieces.start[j + 1]])
-            owners.append(i)
-            j += 1
-    sizes = [len(x) for x in polys]
-    pieces.rows = np.concatenate(polys).astype(np.int64) if polys else np.zeros(0, dtype=np.int64)
-    pieces.start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    pieces.face_of = np.array(owners, dtype=np.int64)
+    # the compiled pieces are in face order and hold none of these faces: each face's new
+    # pieces go in where its index falls among them
+    rows, sizes, owners = [], [], []
+    done = 0  # compiled pieces placed
+    for i in sorted(extra):
+        upto = int(np.searchsorted(pieces.face_of, i))
+        rows.append(pieces.rows[pieces.start[done]:pieces.start[upto]])
+        sizes.append(np.diff(pieces.start[done:upto + 1]))
+        owners.append(pieces.face_of[done:upto])
+        rows.extend(extra[i])
+        sizes.append([len(poly) for poly in extra[i]])
+        owners.append([i] * len(extra[i]))
+        done = upto
+    rows.append(pieces.rows[pieces.start[done]:pieces.start[len(pieces)]])
+    sizes.append(np.diff(pieces.start[done:]))
+    owners.append(pieces.face_of[done:])
+    pieces.rows = np.concatenate(rows).astype(np.int64)
+    pieces.start = np.concatenate([[0], np.cumsum(np.concatenate(sizes))]).astype(np.int64)
+    pieces.face_of = np.concatenate(owners).astype(np.int64)
     return pieces
 
 

@@ -264,6 +264,24 @@ def _segments_cross(plane, p1, p2, q1, q2):
     return d1 * d2 < 0 and d3 * d4 < 0
 
 
+@njit
+def _bridge_crosses(P, DE, DT, scale, a, b, rows, ids, x, y):
+    """Does the segment between rows a and b (vertices x and y) cross properly one of the edges
+    rows (k, 2) (vertices ids (k, 2)) that has neither x nor y among its ends, in the perturbed
+    plane (P, DE, DT, scale as `_orient_rows` takes them)? `_segments_cross` over the edges."""
+    for e in range(rows.shape[0]):
+        if ids[e, 0] == x or ids[e, 1] == x or ids[e, 0] == y or ids[e, 1] == y:
+            continue
+        q1, q2 = rows[e, 0], rows[e, 1]
+        d1 = _orient_rows(P, DE, DT, scale, q1, q2, a)
+        d2 = _orient_rows(P, DE, DT, scale, q1, q2, b)
+        d3 = _orient_rows(P, DE, DT, scale, a, b, q1)
+        d4 = _orient_rows(P, DE, DT, scale, a, b, q2)
+        if d1 * d2 < 0 and d3 * d4 < 0:
+            return True
+    return False
+
+
 def bridge_holes(outer, holes, plane: PerturbedPlane):
     """Merge counter-clockwise `outer` with clockwise `holes` into one weakly simple polygon."""
     poly = list(outer)
@@ -278,10 +296,15 @@ def bridge_holes(outer, holes, plane: PerturbedPlane):
             edges += [(h[i], h[(i + 1) % len(h)]) for i in range(len(h))]
         order = sorted(range(len(poly)), key=lambda k: float(np.sum((pos[plane.index[poly[k]]] - ph) ** 2)))
         chosen = order[0]
+        # the first vertex, nearest first, whose bridge to hv crosses no edge (`_bridge_crosses`:
+        # `_segments_cross` over the edges, compiled)
+        ids = np.array(edges, dtype=np.int64).reshape(-1, 2)
+        rows = np.array([plane.index[i] for i in ids.reshape(-1).tolist()], dtype=np.int64).reshape(-1, 2)
+        P, DE, DT = (np.ascontiguousarray(x, dtype=np.float64) for x in (plane.pos, plane.d_eps, plane.d_tau))
         for k in order:
             v = poly[k]
-            if any(_segments_cross(plane, hv, v, e0, e1) for e0, e1 in edges
-                   if v not in (e0, e1) and hv not in (e0, e1)):
+            if _bridge_crosses(P, DE, DT, plane.scale, np.int64(plane.index[hv]), np.int64(plane.index[v]), rows, ids,
+                               np.int64(hv), np.int64(v)):
                 continue
             chosen = k
             break
