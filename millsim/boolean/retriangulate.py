@@ -341,7 +341,9 @@ def _face_pieces(side, f, row, seg_ids, et, vbase, cr, cross_base, seqs, point_x
         # each loop, reversed, is a hole of the innermost piece that contains it; loops are
         # placed from the largest down, each into a piece already placed, so that the
         # containment is a forest rooted at the pieces that touch the face's boundary
-        loop_ids = sorted(range(n_open, len(pieces)), key=lambda li: -abs(_area(plane, pieces[li])))
+        loop_ids = list(range(n_open, len(pieces)))
+        if len(loop_ids) > 1:  # (one loop, the common case, needs no areas)
+            loop_ids.sort(key=lambda li: -abs(_area(plane, pieces[li])))
         placed = list(range(n_open))
         for li in loop_ids:
             loop = pieces[li]
