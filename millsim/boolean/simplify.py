@@ -473,6 +473,7 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
             top += 1
             queued[v] = True
     fan = np.empty(MAX_RING + 1, dtype=np.int64)
+    rank = np.empty(cap, dtype=np.int64)  # a face's row after a compaction
     first = np.empty(MAX_RING + 1, dtype=np.int64)
     second = np.empty(MAX_RING + 1, dtype=np.int64)
     new = np.empty((2 * MAX_RING, 3), dtype=np.int64)
@@ -556,21 +557,25 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
         if not fine:
             continue
         if nf + count > cap:
-            # the table is full of dead faces: keep the live ones (grown if need be), relink
-            keep = np.flatnonzero(alive[:nf])
-            cap = max(cap, 2 * (len(keep) + count))
-            T2 = np.empty((cap, 3), dtype=np.int64)
-            moved2 = np.zeros(cap)
-            for i in range(len(keep)):
-                for c in range(3):
-                    T2[i, c] = T[keep[i], c]
-                moved2[i] = moved[keep[i]]
-            T, moved = T2, moved2
-            nf = len(keep)
-            alive = np.zeros(cap, dtype=np.bool_)
+            # the table is full of dead faces: keep the live ones in order, in place, relink.
+            # A removal makes deg - 2 faces of deg, so the live faces never outnumber the
+            # input's m, and cap = 2 m + 64 leaves room for any fan after this (the arrays are
+            # never rebound: an array a loop may rebind costs reference counting at every turn)
+            kept = 0
             for f in range(nf):
-                alive[f] = True
-            nxt = np.full(3 * cap, -1, dtype=np.int64)
+                if alive[f]:
+                    rank[f] = kept  # the fan's faces move with the others
+                    for c in range(3):
+                        T[kept, c] = T[f, c]
+                    moved[kept] = moved[f]
+                    kept += 1
+            for f in range(nf):
+                alive[f] = f < kept
+            nf = kept
+            if nf + count > cap:
+                break  # (cannot happen, see above) the faces so far stand
+            for sl in range(len(nxt)):
+                nxt[sl] = -1
             for v in range(n):
                 head[v] = -1
             for f in range(nf):
@@ -578,9 +583,8 @@ def _simplify_kernel(V, F, candidates, frozen, tol):
                     sl = 3 * f + c
                     nxt[sl] = head[T[f, c]]
                     head[T[f, c]] = sl
-            # the fan's faces moved with the others: their new ids are their ranks in keep
             for q in range(deg):
-                fan[q] = np.searchsorted(keep, fan[q])
+                fan[q] = rank[fan[q]]
         for q in range(deg):
             alive[fan[q]] = False
         for r in range(count):
