@@ -287,6 +287,7 @@ def bridge_holes(outer, holes, plane: PerturbedPlane):
     poly = list(outer)
     pos = plane.pos
     key = lambda i: pos[plane.index[i]][0]
+    P, DE, DT = (np.ascontiguousarray(x, dtype=np.float64) for x in (plane.pos, plane.d_eps, plane.d_tau))
     for hole in sorted(holes, key=lambda h: -max(key(i) for i in h)):
         h_start = max(range(len(hole)), key=lambda k: key(hole[k]))
         hv = hole[h_start]
@@ -300,7 +301,6 @@ def bridge_holes(outer, holes, plane: PerturbedPlane):
         # `_segments_cross` over the edges, compiled)
         ids = np.array(edges, dtype=np.int64).reshape(-1, 2)
         rows = np.array([plane.index[i] for i in ids.reshape(-1).tolist()], dtype=np.int64).reshape(-1, 2)
-        P, DE, DT = (np.ascontiguousarray(x, dtype=np.float64) for x in (plane.pos, plane.d_eps, plane.d_tau))
         for k in order:
             v = poly[k]
             if _bridge_crosses(P, DE, DT, plane.scale, np.int64(plane.index[hv]), np.int64(plane.index[v]), rows, ids,
