@@ -706,7 +706,6 @@ class _Option:
 _NO_POINTS = np.zeros((0, 3))
 _NO_FACES = np.zeros((0, 3), dtype=np.int64)
 _NO_FLAGS = np.zeros(0, dtype=np.bool_)
-_NO_IDS = np.zeros(0, dtype=np.int64)
 
 
 def _verdict(patch: _Patch, option: _Option, outside):
@@ -759,11 +758,13 @@ def _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, f
     ends = _half_edge_ends(F, slot)
     if _patch_edges_of(F, n, boundary, n_patch, start, ends) != 0:
         return 1, 0
-    zero, bad = new_face_counts(V, F, fresh, _NO_IDS, alike)
+    # empty arrays made here, not the module's: numba freezes a global array as a read-only
+    # constant, and new_face_counts (the whole exact check) would be compiled once more for it
+    zero, bad = new_face_counts(V, F, fresh, np.zeros(0, dtype=np.int64), alike)
     if zero != 0 or bad != 0:
         return 1, 0
     if k > 0:
-        zero, bad = new_face_counts(OV, OF, np.arange(k), np.arange(k, OF.shape[0]), _NO_FLAGS)
+        zero, bad = new_face_counts(OV, OF, np.arange(k), np.arange(k, OF.shape[0]), np.zeros(0, dtype=np.bool_))
         if bad != 0:
             return 1, 0
     return 0, _fins_of(V, F, fresh, fin_cosine, start, slot, ends) if len(fresh) else 0
