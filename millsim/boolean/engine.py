@@ -16,14 +16,16 @@ import numpy as np
 from millsim import arrays
 
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
-from millsim.boolean.crossings import DELTA, find_crossings
-from millsim.boolean.retriangulate import edge_sequences, subdivide, triangulate_pieces
+from millsim.boolean.classify import _label_kernel
+from millsim.boolean.crossings import DELTA, Crossings, _crossing_geometry, _crossing_keys, _pair_crossings, find_crossings
+from millsim.boolean.retriangulate import (_side_groups, _subdivide_kernel, _triangulate_kernel, edge_sequences, subdivide,
+                                           triangulate_pieces)
 from millsim.boolean.topology import EdgeKeys
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
 from millsim.geometry.predicates import orient3d_sos_rows
 from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH
-from millsim.jit import njit
+from millsim.jit import inner, njit
 
 OPS = ("union", "intersection", "difference")
 # sign of B's homothety: grow B for union and difference, shrink it for intersection
@@ -313,17 +315,47 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
     answer whether a point of B lies inside the larger mesh (used only when B has no crossing).
     growth (+1 / -1) overrides the operation's default perturbation of B (GROWTH).
     centre : perturbation_centre(vb) when the caller has it already.
+
+    One kernel (`_faces_kernel`) runs the stages when none of them needs its Python path (a
+    crossing order the floats do not settle, a face with a closed curve inside, a part no
+    crossing labels, an error to explain); otherwise the stages run one by one from where the
+    kernel stopped (`_faces_after_crossings`), with the same result.
     """
     s = GROWTH[op] if growth is None else growth
     if centre is None:
         centre = perturbation_centre(vb)
-    na, nbv = len(va), len(vb)
     c = np.ascontiguousarray
-    pairs = candidates.mesh_pairs(c(va, dtype=np.float64), c(fa, dtype=np.int64), c(vb, dtype=np.float64),
-                                  c(fb, dtype=np.int64), LEAF_SIZE, MAX_DEPTH)
-    ea = EdgeKeys(fa, na)
-    eb = EdgeKeys(fb, nbv)
-    cr = find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s)
+    va, fa, vb, fb = c(va, dtype=np.float64), c(fa, dtype=np.int64), c(vb, dtype=np.float64), c(fb, dtype=np.int64)
+    keep_a = 1 if op == "intersection" else 0
+    keep_b = 0 if op == "union" else 1
+    (stage, pairs, kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err, points, faces, origin,
+     face_in_a, face_in_b) = _faces_kernel(va, fa, vb, fb, centre, np.int64(s), LEAF_SIZE, MAX_DEPTH, DELTA,
+                                           np.int8(keep_a), np.int8(keep_b), op == "difference")
+    if stage != _DONE:
+        ea = EdgeKeys(fa, len(va))
+        eb = EdgeKeys(fb, len(vb))
+        if stage == _FROM_CROSSINGS:
+            cr = find_crossings(va, fa, ea, vb, fb, eb, pairs, centre, s)
+        else:
+            cr = Crossings(kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err)
+        points, faces, origin, face_in_a, face_in_b = _faces_after_crossings(va, fa, ea, vb, fb, eb, cr, centre, s,
+                                                                             keep_a, keep_b, op, b_inside_a)
+    if not whole_pairs:
+        return points, faces, origin
+    # the output row of each input face kept whole (-1: split or dropped): the output's whole
+    # faces of each side, in input order
+    row_a = np.full(len(fa), -1, dtype=np.int64)
+    row_a[face_in_a == keep_a] = np.flatnonzero(origin == WHOLE_A)
+    row_b = np.full(len(fb), -1, dtype=np.int64)
+    row_b[face_in_b == keep_b] = np.flatnonzero(origin == WHOLE_B)
+    rows = np.stack([row_a[pairs[:, 0]], row_b[pairs[:, 1]]], axis=1) if len(pairs) else np.zeros((0, 2), np.int64)
+    return points, faces, origin, rows[(rows[:, 0] >= 0) & (rows[:, 1] >= 0)]
+
+
+def _faces_after_crossings(va, fa, ea, vb, fb, eb, cr, centre, s, keep_a, keep_b, op, b_inside_a):
+    """The stages 4-6 one by one (`boolean_faces`' Python path), from the crossings `cr`:
+    (points, faces, origin, A's face labels, B's face labels)."""
+    na, nbv = len(va), len(vb)
     cross_base = na + nbv
     points = np.concatenate([va, vb, cr.point])
     seq_a = edge_sequences(0, ea, va, fb, vb, cr, cross_base, centre, s)
@@ -347,22 +379,136 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
     face_in_b, piece_in_b = classify_stage.label_parts(
         fb + na, na, nbv, hit_b, _uncrossed_edges(fb, hit_b, eb, pieces_b.sequences[0], na), lab_b, pieces_b,
         b_query)
-    keep_a = 1 if op == "intersection" else 0
-    keep_b = 0 if op == "union" else 1
+    c = np.ascontiguousarray
     faces, origin = _assemble(c(fa, dtype=np.int64), face_in_a, c(new_a, dtype=np.int64), c(piece_in_a, dtype=np.int8),
                               c(owner_a, dtype=np.int64), c(fb, dtype=np.int64), face_in_b, c(new_b, dtype=np.int64),
                               c(piece_in_b, dtype=np.int8), c(owner_b, dtype=np.int64),
                               np.int64(na), np.int8(keep_a), np.int8(keep_b), op == "difference")
-    if not whole_pairs:
-        return points, faces, origin
-    # the output row of each input face kept whole (-1: split or dropped): the output's whole
-    # faces of each side, in input order
-    row_a = np.full(len(fa), -1, dtype=np.int64)
-    row_a[face_in_a == keep_a] = np.flatnonzero(origin == WHOLE_A)
-    row_b = np.full(len(fb), -1, dtype=np.int64)
-    row_b[face_in_b == keep_b] = np.flatnonzero(origin == WHOLE_B)
-    rows = np.stack([row_a[pairs[:, 0]], row_b[pairs[:, 1]]], axis=1) if len(pairs) else np.zeros((0, 2), np.int64)
-    return points, faces, origin, rows[(rows[:, 0] >= 0) & (rows[:, 1] >= 0)]
+    return points, faces, origin, face_in_a, face_in_b
+
+
+#: `_faces_kernel`'s stages: all done; the crossings done, the rest for Python; nothing after
+#: the candidate pairs done.
+_DONE, _AFTER_CROSSINGS, _FROM_CROSSINGS = 0, 1, 2
+
+
+@njit
+def _faces_kernel(va, fa, vb, fb, centre, s, leaf_size, max_depth, delta, keep_a, keep_b, reverse_b):
+    """`boolean_faces`' stages as one kernel, each the kernel its Python path calls, with the
+    same arguments: (stage, the candidate pairs, the crossings (Crossings' fields in order),
+    points, faces, origin, A's and B's face labels). stage _DONE: all are whole;
+    _AFTER_CROSSINGS: a later stage needs its Python path, and only the pairs and crossings
+    are; _FROM_CROSSINGS: so does the crossings' stage, and only the pairs are."""
+    na, nbv = va.shape[0], vb.shape[0]
+    n_a, n_b = np.int64(max(na, 1)), np.int64(max(nbv, 1))  # EdgeKeys(fa, na).n, EdgeKeys(fb, nbv).n
+    no_rows = np.zeros((0, 3))
+    no_faces = np.zeros((0, 3), dtype=np.int64)
+    no_labels = np.zeros(0, dtype=np.int8)
+    pairs = candidates.mesh_pairs(va, fa, vb, fb, leaf_size, max_depth)
+    # stage 3 (find_crossings)
+    out, _, _ = _pair_crossings(va, fa, vb, fb, pairs, centre, s)
+    bad, hit, kind, edge, face, seg = _crossing_keys(out, pairs, fa, fb, n_a, n_b)
+    seg_fa = np.empty(len(hit), dtype=np.int64)
+    seg_fb = np.empty(len(hit), dtype=np.int64)
+    if bad >= 0 or (len(kind) == 0 and len(hit) > 0):
+        return (_FROM_CROSSINGS, pairs, kind, edge, face, no_rows, np.zeros(0), seg_fa, seg_fb, seg, no_rows, no_rows,
+                np.zeros(0), no_rows, no_faces, no_labels, no_labels, no_labels)
+    for i in range(len(hit)):
+        seg_fa[i] = pairs[hit[i], 0]
+        seg_fb[i] = pairs[hit[i], 1]
+    point, t, t_err, d_eps, d_tau = _crossing_geometry(kind, edge, face, va, fa, vb, fb, n_a, n_b, centre,
+                                                       np.float64(s))
+    later = (_AFTER_CROSSINGS, pairs, kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err, no_rows,
+             no_faces, no_labels, no_labels, no_labels)
+    # stages 4-6 (_faces_after_crossings)
+    cross_base = np.int64(na + nbv)
+    points = np.empty((na + nbv + len(point), 3))
+    for i in range(na):
+        for k in range(3):
+            points[i, k] = va[i, k]
+    for i in range(nbv):
+        for k in range(3):
+            points[na + i, k] = vb[i, k]
+    for i in range(len(point)):
+        for k in range(3):
+            points[cross_base + i, k] = point[i, k]
+    order_a, start_a, unsettled_a, keys_a = _side_groups(kind, np.int8(0), edge, t, t_err)
+    order_b, start_b, unsettled_b, keys_b = _side_groups(kind, np.int8(1), edge, t, t_err)
+    if len(unsettled_a) > 0 or len(unsettled_b) > 0:
+        return later
+    motion_eps, motion_tau = _motion_rows(np.int64(na), vb, d_eps, d_tau, centre, np.float64(s), delta)
+    n_cross = np.int64(len(point))
+    (hit_a, list_a, _, _, _, _, gid_a, _, rows_a, pieces_a, face_of_a, _, _, scales_a, P_a, DE_a, DT_a, curves_a,
+     bad_a, loops_a) = _subdivide_kernel(seg_fa, fa, np.int64(0), n_a, seg, keys_a, start_a, order_a, cross_base,
+                                         n_cross, points, motion_eps, motion_tau)
+    if bad_a >= 0 or len(loops_a) > 0:
+        return later
+    (hit_b, list_b, _, _, _, _, gid_b, _, rows_b, pieces_b, face_of_b, _, _, scales_b, P_b, DE_b, DT_b, curves_b,
+     bad_b, loops_b) = _subdivide_kernel(seg_fb, fb, np.int64(na), n_b, seg, keys_b, start_b, order_b, cross_base,
+                                         n_cross, points, motion_eps, motion_tau)
+    if bad_b >= 0 or len(loops_b) > 0:
+        return later
+    ids_a, seeds_a = np.zeros(0, dtype=np.int64), no_labels
+    if len(keys_a) > 0:
+        ids_a, seeds_a, clash = _edge_end_labels(keys_a, start_a, order_a, n_a, face, fb, vb, va, np.int64(3), centre,
+                                                 s)
+        if clash >= 0:
+            return later
+    ids_b, seeds_b = np.zeros(0, dtype=np.int64), no_labels
+    if len(keys_b) > 0:
+        ids_b, seeds_b, clash = _edge_end_labels(keys_b, start_b, order_b, n_b, face, fa, va, vb, np.int64(1), centre,
+                                                 s)
+        if clash >= 0:
+            return later
+        for i in range(len(ids_b)):
+            ids_b[i] += na
+    k_a, k_b = len(face_of_a), len(face_of_b)
+    if k_a + k_b == 0:
+        tris, owners, cut, steiner = no_faces, np.zeros(0, dtype=np.int64), 0, no_rows
+    else:
+        tris, owners, cut, steiner = _triangulate_kernel(
+            P_a, DE_a, DT_a, gid_a, rows_a, pieces_a, _scales(scales_a), face_of_a,
+            P_b, DE_b, DT_b, gid_b, rows_b, pieces_b, _scales(scales_b), face_of_b, points)
+    owner_b = owners[cut:].copy()
+    for i in range(len(owner_b)):
+        owner_b[i] -= k_a
+    fb_global = fb.copy()
+    for i in range(fb.shape[0]):
+        for k in range(3):
+            fb_global[i, k] += na
+    (clash, _, pending, face_in_a, _, _, _, _, status, _, _, _, piece_in_a) = _label_kernel(
+        fa, np.int64(0), np.int64(na), hit_a, _uncrossed_kernel(fa, hit_a, n_a, keys_a, np.int64(0)), ids_a, seeds_a,
+        gid_a, rows_a, pieces_a, face_of_a, np.int64(len(list_a)), curves_a)
+    if clash != 0 or len(pending) > 0 or status > 0:
+        return later
+    (clash, _, pending, face_in_b, _, _, _, _, status, _, _, _, piece_in_b) = _label_kernel(
+        fb_global, np.int64(na), np.int64(nbv), hit_b, _uncrossed_kernel(fb, hit_b, n_b, keys_b, np.int64(na)), ids_b,
+        seeds_b, gid_b, rows_b, pieces_b, face_of_b, np.int64(len(list_b)), curves_b)
+    if clash != 0 or len(pending) > 0 or status > 0:
+        return later
+    faces, origin = _assemble(fa, face_in_a, tris[:cut], piece_in_a, owners[:cut], fb, face_in_b, tris[cut:],
+                              piece_in_b, owner_b, np.int64(na), keep_a, keep_b, reverse_b)
+    if len(steiner) > 0:
+        joined = np.empty((len(points) + len(steiner), 3))
+        for i in range(len(points)):
+            for k in range(3):
+                joined[i, k] = points[i, k]
+        for i in range(len(steiner)):
+            for k in range(3):
+                joined[len(points) + i, k] = steiner[i, k]
+        points = joined
+    return (_DONE, pairs, kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err, points, faces, origin,
+            face_in_a, face_in_b)
+
+
+@inner
+def _scales(scales):
+    """np.maximum(scales, 1e-300), as `subdivide` gives Pieces.scale."""
+    out = np.empty(len(scales))
+    for i in range(len(scales)):
+        v = scales[i]
+        out[i] = v if (v >= 1e-300 or v != v) else 1e-300
+    return out
 
 
 def _assemble_reference(fa, face_in_a, new_a, piece_in_a, owner_a, fb, face_in_b, new_b, piece_in_b, owner_b,
