@@ -20,6 +20,8 @@ from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.candidates import face_boxes
+from millsim.boolean.cleanup import surviving_rows
+from millsim.boolean.cleanup_kernels import CLEANED, NOTHING_TO_DO, OVERFLOW, cleanup_kernel
 from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B, boolean_faces, perturbation_centre
 from millsim.boolean.topology import outgoing_half_edges
 from millsim.cutter import GRID, snap_to_grid
@@ -385,6 +387,16 @@ class Workpiece:
         points, faces, origin = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
                                               b_inside_a=lambda p: self.contains(p, centre, growth),
                                               centre=centre if shift is None else None)
+        if shift is None and len(faces):
+            # the usual cut: the steps below in one kernel, unless the cleanup needs its Python path
+            (stage, cleaned_faces, made, whole_b, simplified, simple_faces, fresh, alike,
+             fans) = _cut_options(points, faces, origin, np.int64(len(va) + len(vt)), patch.frozen,
+                                  np.float64(self.simplify_tolerance))
+            if stage == 0:
+                options = [_Option(Mesh(points, cleaned_faces), made, whole_b, None, shift)]
+                if simplified:
+                    options.insert(0, _Option(Mesh(points, simple_faces), fresh, alike, fans, shift))
+                return options
         cleaned, source = cleanup_stage.cleanup_sources(Mesh(points, faces), frozen=patch.frozen,
                                                         first_new_vertex=len(va) + len(vt))
         # new to the workpiece: all but the patch's faces kept whole; the sweep's faces kept
@@ -903,6 +915,52 @@ def _with_outside(V, F, fans, WV, WF, outside, marks):
         for k in range(3):
             out_f[len(fans) + r, k] = local[r, k] + n
     return out_v, out_f
+
+
+@njit
+def _cut_options(points, faces, origin, first_new, frozen, tol):
+    """`Workpiece._options`' steps after the Boolean of an unmoved sweep in one kernel, each the
+    kernel its Python path calls: the cleanup (`cleanup_stage.cleanup_sources` with the patch's
+    frozen vertices), the rows new to the workpiece (`_made_rows`) and growth control
+    (`Workpiece._simplified`, `_simplified_rows`) when tol > 0. Returns (0, the cleaned faces,
+    their rows new to the workpiece, which are the sweep's kept whole, whether growth control
+    removed anything, its faces, their fresh, alike and fans rows), or (1, ...) with nothing
+    else set when the cleanup needs its Python path (faces it could not clean, which may be
+    pinches to split, or a face repeating a corner)."""
+    n = points.shape[0]
+    scale = 0.0
+    for i in range(n):
+        for k in range(3):
+            scale = max(scale, abs(points[i, k]))
+    slack = cleanup_stage.ROUNDING_SLACK * max(scale, 1.0)  # cleanup_stage.slack_of
+    frozen_mask = np.zeros(n, dtype=np.bool_)
+    for v in frozen:
+        if 0 <= v < n:
+            frozen_mask[v] = True
+    no_rows = np.zeros(0, dtype=np.int64)
+    no_flags = np.zeros(0, dtype=np.bool_)
+    capacity = 2 * len(faces) + 64  # as cleanup_sources grows it
+    while True:
+        status, out, n_left = cleanup_kernel(points, faces, first_new, frozen_mask, slack,
+                                             np.int64(cleanup_stage.MAX_ROUNDS), np.int64(capacity))
+        if status != OVERFLOW:
+            break
+        capacity *= 4
+    if status == NOTHING_TO_DO:
+        cleaned, source = faces, np.arange(len(faces))
+    elif status == CLEANED and n_left == 0:
+        cleaned, source = out, surviving_rows(faces, out)
+    else:
+        return 1, faces, no_rows, no_flags, False, faces, no_rows, no_flags, no_rows
+    made, whole_b = _made_rows(source, origin)
+    if tol > 0 and len(made) > 0:
+        candidates, mask = _candidates_and_mask(cleaned, made, frozen, np.int64(n))
+        simple = simplify_stage._simplify_kernel(points, cleaned, candidates, mask.copy(), tol)
+        if len(simple) != len(cleaned):
+            fresh, alike, fans = _simplified_rows(surviving_rows(cleaned, simple), made, whole_b,
+                                                  np.int64(len(cleaned)))
+            return 0, cleaned, made, whole_b, True, simple, fresh, alike, fans
+    return 0, cleaned, made, whole_b, False, cleaned, no_rows, no_flags, no_rows
 
 
 @njit
