@@ -2,8 +2,11 @@
 
 fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of every operation.
 """
+import functools
+import hashlib
 import itertools
 import platform
+from pathlib import Path
 
 import numba
 from llvmlite import ir
@@ -134,7 +137,31 @@ def spin_pause(typingctx):
 
 
 def _prepared(dispatcher, literal):
-    return _locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher))
+    return _package_stamped(_locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher)))
+
+
+@functools.lru_cache(maxsize=None)
+def package_stamp() -> str:
+    """A hash of every module of the millsim package, names and contents."""
+    root = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def _package_stamped(dispatcher):
+    """Make the dispatcher's cached code stale whenever any module of the package changes.
+
+    numba checks a cached overload against its own source file only, yet a kernel's machine code
+    holds its callees' code, and those are mostly in other modules: a changed callee left every
+    caller in an unchanged file running the old code from the cache (and the callee's own index
+    stale, so that the warm-up found it missing). The stamp numba stores and compares is made
+    (the file's own, the package's)."""
+    cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+    if isinstance(cache_file, numba.core.caching.IndexDataCacheFile):
+        cache_file._source_stamp = (cache_file._source_stamp, package_stamp())
+    return dispatcher
 
 
 def _no_literal_specialization(dispatcher):
