@@ -3,8 +3,11 @@
 A fresh install has to compile every kernel the first Boolean (or the first milling job) calls,
 about a minute on one core. The kernels are independent units of numba's cache, so a second
 process can compile some of them while the first compiles the others, and each loads from the
-cache what the other has saved. `compile_plan.json` lists, per entry point, the kernels the
-entry point calls from Python in the order it first calls them, with their signatures, and an
+cache what the other has saved. `compile_plan.json` lists, per entry point, the kernels it
+compiles with their signatures (those it calls from Python, in the order it first calls them,
+marked `top`, and the kernels those call: a kernel that fuses many stages, such as
+`engine._faces_kernel`, compiles them inside its own compile, and the warm-up process can
+compile them beside it), and an
 order for the warm-up process, chosen so that the caller finds in the cache what it needs late
 (recorded by `python -m millsim.warmup --record` from cold runs: it measures each kernel's own
 compile time and what it links in, and searches the order on a simulation of the two
@@ -192,10 +195,11 @@ WORKLOADS = {"boolean": _workload_boolean, "simulate": _workload_simulate}
 def _record_one(name: str) -> dict:
     """Run one workload in this (cold) process; its kernels, their callees and compile times.
 
-    Returns {"entries": [...], "costs": [...]}: the kernels called from Python in the order first
-    called, each with the indices of the overloads it links in (its own first, then every callee,
-    transitively, in the order they were compiled), and each overload's own compile seconds
-    (callees excluded).
+    Returns {"entries": [...], "costs": [...]}: millsim's kernels in the order their compiles
+    ended, each with the indices of the overloads it links in (its own first, then every callee,
+    transitively, in the order they were compiled) and whether Python calls it ("top": the
+    others are compiled inside their callers' compiles, and the warm-up process may compile them
+    first); and each overload's own compile seconds (callees excluded).
     """
     from numba.core import event
 
@@ -238,38 +242,46 @@ def _record_one(name: str) -> dict:
     entries = []
     for i, (dispatcher, signature, _, top) in enumerate(compiled):
         func = dispatcher.py_func
-        if not (top and func.__module__.startswith("millsim")):
+        if not func.__module__.startswith("millsim"):
+            continue
+        try:
+            encoded = [encode_type(t) for t in signature]
+        except TypeError:  # a constant's own overload (jit.njit's literal helpers): compiled by its callers
             continue
         closure = linked(dispatcher.overloads[signature].library, set()) - {i}
-        entries.append({"function": f"{func.__module__}:{func.__qualname__}",
-                        "signature": [encode_type(t) for t in signature],
-                        "links": [i] + sorted(closure)})
+        entries.append({"function": f"{func.__module__}:{func.__qualname__}", "signature": encoded,
+                        "links": [i] + sorted(closure), "top": top})
     return {"entries": entries, "costs": [round(c[2], 3) for c in compiled]}
 
 
 def simulate_two(entries, costs, child_order, load=0.01) -> tuple[float, float]:
     """Estimated finish times (caller, warm-up) of a cold start with the warm-up order given.
 
-    The caller compiles `entries` in order, the warm-up process `child_order` (indices into
-    entries), each skipping an entry already cached; an overload costs its own seconds unless
-    the other process has saved it by then (then `load`); both pay when they compile it at once.
+    The caller compiles the entries Python calls (`top`, the default) in order, the warm-up
+    process `child_order` (indices into entries); each entry is its overloads, callees first in
+    the order they were compiled, and the two processes go on overload by overload (a fused
+    kernel compiles dozens of callees, which the other process can take meanwhile). An
+    overload costs its own seconds unless the other process has saved it by then (then `load`,
+    once per process); both pay when they compile it at once.
     """
+    queues = [[node for e in entries if e.get("top", True) for node in e["links"][1:] + e["links"][:1]],
+              [node for k in child_order for node in entries[k]["links"][1:] + entries[k]["links"][:1]]]
     done = {}  # overload -> time it is in the cache
-    queues = [[e["links"] for e in entries], [entries[k]["links"] for k in child_order]]
+    have = (set(), set())  # overloads each process has compiled or loaded
     clock = [0.0, 0.0]
     position = [0, 0]
     while position[0] < len(queues[0]):
         side = 0 if clock[0] <= clock[1] or position[1] >= len(queues[1]) else 1
-        links = queues[side][position[side]]
+        node = queues[side][position[side]]
         position[side] += 1
-        if side == 1 and done.get(links[0], float("inf")) <= clock[1]:
-            continue  # the caller got there first
-        for node in links[1:] + links[:1]:  # callees first, in the order they were compiled
-            if done.get(node, float("inf")) <= clock[side]:
-                clock[side] += load
-            else:
-                clock[side] += costs[node]
-                done[node] = min(done.get(node, float("inf")), clock[side])
+        if node in have[side]:
+            continue
+        have[side].add(node)
+        if done.get(node, float("inf")) <= clock[side]:
+            clock[side] += load
+        else:
+            clock[side] += costs[node]
+            done[node] = min(done.get(node, float("inf")), clock[side])
     return clock[0], clock[1]
 
 
@@ -311,7 +323,8 @@ def record(names=tuple(WORKLOADS)) -> dict:
         order = best_child_order(entries, costs)
         alone = simulate_two(entries, costs, [])[0]
         two = simulate_two(entries, costs, order)
-        plans[name] = {"kernels": [{"function": e["function"], "signature": e["signature"]} for e in entries],
+        plans[name] = {"kernels": [{"function": e["function"], "signature": e["signature"], "top": e["top"]}
+                                   for e in entries],
                        "warmup_order": order,
                        "estimate_seconds": {"one_process": round(alone, 1), "two_processes": round(two[0], 1)}}
         print(f"{name}: {len(entries)} kernels, {alone:.1f} s compiling alone, "

@@ -41,8 +41,14 @@ def test_plan_is_current(name):
     kernels, order = warmup.load_plan(name)
     assert kernels
     assert len(set(order)) == len(order) and all(0 <= k < len(kernels) for k in order)
+    with open(warmup.PLAN_FILE) as f:
+        top = [entry["top"] for entry in json.load(f)["plans"][name]["kernels"]]
+    assert any(top)
     warmup.WORKLOADS[name]()
-    stale = [f"{d.py_func.__module__}.{d.py_func.__qualname__}{s}" for d, s in kernels if s not in d.overloads]
+    # a kernel Python calls is loaded or compiled in this process; one only kernels call is
+    # compiled inside its caller's compile, or found in the cache when its caller is
+    stale = [f"{d.py_func.__module__}.{d.py_func.__qualname__}{s}" for (d, s), called in zip(kernels, top)
+             if s not in d.overloads and (called or not warmup.is_cached(d, s))]
     assert not stale
 
 
@@ -98,6 +104,29 @@ def test_cache_saves_wait_for_the_lock(tmp_path):
         _, value, misses = subprocess.run(run + [arg], env=env, capture_output=True, text=True,
                                           check=True).stdout.split()
         assert (value, misses) == (expected, "0")
+
+
+def test_cached_code_goes_stale_with_any_module(tmp_path):
+    """A kernel's cache entries carry the hash of the whole package: its machine code holds its
+    callees' code, often from other modules, so a change anywhere must recompile it."""
+    import shutil
+
+    shutil.copytree(ROOT / "millsim", tmp_path / "millsim", ignore=shutil.ignore_patterns("__pycache__"))
+    script = ("from millsim.jit import package_stamp\n"
+              "from millsim.boolean import triangulate\n"
+              "print(package_stamp(), triangulate.side_registry._cache._cache_file._source_stamp[1])")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def stamps():
+        return subprocess.run([sys.executable, "-c", script], env=env, cwd=tmp_path, capture_output=True,
+                              text=True, check=True).stdout.split()
+
+    before = stamps()
+    assert before[0] == before[1]
+    with open(tmp_path / "millsim" / "geometry" / "predicates.py", "a") as f:
+        f.write("# a change in a callee's module\n")
+    after = stamps()
+    assert after[0] == after[1] and after[0] != before[0]
 
 
 def test_cold_start_with_warmup(tmp_path):
