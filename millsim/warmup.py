@@ -43,9 +43,13 @@ _processes: list = []  # the warm-up processes started, kept so that they are no
 # ----------------------------------------------------------------------------- signatures as JSON
 
 def encode_type(t) -> object:
-    """A numba argument type as JSON: "float64", ["array", "int64", 2, "C", readonly], ..."""
+    """A numba argument type as JSON: "float64", ["array", "int64", 2, "C", readonly], ["literal", 3], ..."""
     from numba.core import types
 
+    if isinstance(t, types.IntegerLiteral):  # a constant's own overload (jit.njit's literal helpers)
+        return ["literal", int(t.literal_value)]
+    if isinstance(t, types.BooleanLiteral):
+        return ["literal", bool(t.literal_value)]
     if isinstance(t, types.Array):
         return ["array", str(np.dtype(str(t.dtype))), t.ndim, t.layout, not t.mutable]
     if isinstance(t, types.UniTuple):
@@ -65,6 +69,8 @@ def decode_type(x):
     if isinstance(x, str):
         return numba.from_dtype(np.dtype(x))
     kind = x[0]
+    if kind == "literal":
+        return types.BooleanLiteral(x[1]) if isinstance(x[1], bool) else types.IntegerLiteral(x[1])
     if kind == "array":
         return types.Array(numba.from_dtype(np.dtype(x[1])), x[2], x[3], readonly=x[4])
     if kind == "unituple":
@@ -246,7 +252,7 @@ def _record_one(name: str) -> dict:
             continue
         try:
             encoded = [encode_type(t) for t in signature]
-        except TypeError:  # a constant's own overload (jit.njit's literal helpers): compiled by its callers
+        except TypeError:  # an argument type no plan needs yet: compiled by its callers
             continue
         closure = linked(dispatcher.overloads[signature].library, set()) - {i}
         entries.append({"function": f"{func.__module__}:{func.__qualname__}", "signature": encoded,

@@ -26,11 +26,12 @@ def test_type_codec_round_trip():
     samples = [types.int64, types.float64, types.boolean, types.uint64,
                types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "A", readonly=True),
                types.Array(types.boolean, 1, "C"), types.Array(types.int32, 3, "F"),
-               types.UniTuple(types.int64, 3), types.Tuple([types.int64, types.float64])]
+               types.UniTuple(types.int64, 3), types.Tuple([types.int64, types.float64]),
+               types.IntegerLiteral(3), types.BooleanLiteral(True)]
     for t in samples:
         assert warmup.decode_type(json.loads(json.dumps(warmup.encode_type(t)))) == t
     with pytest.raises(TypeError):
-        warmup.encode_type(types.IntegerLiteral(3))
+        warmup.encode_type(types.unicode_type)
 
 
 @pytest.mark.parametrize("name", sorted(warmup.WORKLOADS))
