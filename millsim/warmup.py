@@ -102,6 +102,33 @@ def is_cached(dispatcher, signature) -> bool:
 
 # ----------------------------------------------------------------------------- the two sides
 
+#: The kernels that fuse stages (`fused_ready`) are looked for in the cache this often (s) at most.
+FUSED_CHECK_SECONDS = 1.0
+_fusing = True  # False while a plan's recording runs the stages one by one
+_next_check: dict[int, float] = {}  # per fused kernel held back, when the cache is looked at next
+
+
+def fused_ready(dispatcher) -> bool:
+    """Whether a caller takes `dispatcher`, a kernel fusing stages it could run one by one with
+    the same result (engine._faces_kernel, workpiece._cut_options), now: yes once it is compiled
+    in this process or cached; not while this process's warm-up process runs and has not cached
+    it yet. Compiling it here would hold the caller up on its callees in a row (some 80 for the
+    Boolean's), while the stages compile as separate kernels that the two processes share; the
+    warm-up process compiles the fused kernel too, after them, and the caller takes it then."""
+    if not _fusing:
+        return False
+    if dispatcher.overloads or not any(p.poll() is None for p in _processes):
+        return True
+    now = time.monotonic()
+    if now < _next_check.get(id(dispatcher), 0.0):
+        return False
+    _next_check[id(dispatcher)] = now + FUSED_CHECK_SECONDS
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())
+    except Exception:  # a numba without these internals: compile it here
+        return True
+
+
 def start(name: str) -> subprocess.Popen | None:
     """Launch the warm-up process for the entry point `name` if the cache is cold; else nothing.
 
@@ -201,6 +228,10 @@ WORKLOADS = {"boolean": _workload_boolean, "simulate": _workload_simulate}
 def _record_one(name: str) -> dict:
     """Run one workload in this (cold) process; its kernels, their callees and compile times.
 
+    The workload runs twice: with the stages one by one, as a cold caller beside its warm-up
+    process runs them (`fused_ready`), then with the kernels that fuse them, which the warm-up
+    process compiles ("fused": the caller compiles none of them).
+
     Returns {"entries": [...], "costs": [...]}: millsim's kernels in the order their compiles
     ended, each with the indices of the overloads it links in (its own first, then every callee,
     transitively, in the order they were compiled) and whether Python calls it ("top": the
@@ -226,8 +257,15 @@ def _record_one(name: str) -> dict:
             compiled.append((ev.data["dispatcher"], tuple(ev.data["args"]), seconds - callees,
                              not self.stack))
 
+    global _fusing
     event.register("numba:compile", Listener())
-    WORKLOADS[name]()
+    _fusing = False  # first the stages one by one, as a caller beside its warm-up process runs them
+    try:
+        WORKLOADS[name]()
+    finally:
+        _fusing = True
+    staged = len(compiled)
+    WORKLOADS[name]()  # then the fused kernels (`fused_ready`), which the warm-up process compiles
 
     index = {}  # id of an overload's code library -> its position in `compiled`
     for i, (dispatcher, signature, _, _) in enumerate(compiled):
@@ -256,7 +294,7 @@ def _record_one(name: str) -> dict:
             continue
         closure = linked(dispatcher.overloads[signature].library, set()) - {i}
         entries.append({"function": f"{func.__module__}:{func.__qualname__}", "signature": encoded,
-                        "links": [i] + sorted(closure), "top": top})
+                        "links": [i] + sorted(closure), "top": top and i < staged, "fused": i >= staged})
     return {"entries": entries, "costs": [round(c[2], 3) for c in compiled]}
 
 
@@ -327,6 +365,7 @@ def record(names=tuple(WORKLOADS)) -> dict:
                 recorded = json.load(f)
         entries, costs = recorded["entries"], recorded["costs"]
         order = best_child_order(entries, costs)
+        order += [k for k, e in enumerate(entries) if e["fused"] and k not in order]  # the caller compiles none
         alone = simulate_two(entries, costs, [])[0]
         two = simulate_two(entries, costs, order)
         plans[name] = {"kernels": [{"function": e["function"], "signature": e["signature"], "top": e["top"]}

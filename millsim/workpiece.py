@@ -15,7 +15,7 @@ import itertools
 
 import numpy as np
 
-from millsim import arrays
+from millsim import arrays, warmup
 from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
@@ -387,7 +387,7 @@ class Workpiece:
         points, faces, origin = boolean_faces(va, fa, vt, fb, "difference", growth=growth,
                                               b_inside_a=lambda p: self.contains(p, centre, growth),
                                               centre=centre if shift is None else None)
-        if shift is None and len(faces):
+        if shift is None and len(faces) and warmup.fused_ready(_cut_options):
             # the usual cut: the steps below in one kernel, unless the cleanup needs its Python path
             (stage, cleaned_faces, made, whole_b, simplified, simple_faces, fresh, alike,
              fans) = _cut_options(points, faces, origin, np.int64(len(va) + len(vt)), patch.frozen,

@@ -46,10 +46,10 @@ def test_plan_is_current(name):
         top = [entry["top"] for entry in json.load(f)["plans"][name]["kernels"]]
     assert any(top)
     warmup.WORKLOADS[name]()
-    # a kernel Python calls is loaded or compiled in this process; one only kernels call is
-    # compiled inside its caller's compile, or found in the cache when its caller is
-    stale = [f"{d.py_func.__module__}.{d.py_func.__qualname__}{s}" for (d, s), called in zip(kernels, top)
-             if s not in d.overloads and (called or not warmup.is_cached(d, s))]
+    # loaded or compiled in this process, or cached by a compile of its caller (a kernel only
+    # kernels call; in a warm process the stages the fused kernels call)
+    stale = [f"{d.py_func.__module__}.{d.py_func.__qualname__}{s}" for d, s in kernels
+             if s not in d.overloads and not warmup.is_cached(d, s)]
     assert not stale
 
 

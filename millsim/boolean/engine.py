@@ -13,7 +13,7 @@ vertex per crossing; the two sides of the result share the crossing vertices, wh
 """
 import numpy as np
 
-from millsim import arrays
+from millsim import arrays, warmup
 
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
 from millsim.boolean.classify import _label_kernel
@@ -328,9 +328,12 @@ def boolean_faces(va, fa, vb, fb, op, b_inside_a=None, growth=None, whole_pairs=
     va, fa, vb, fb = c(va, dtype=np.float64), c(fa, dtype=np.int64), c(vb, dtype=np.float64), c(fb, dtype=np.int64)
     keep_a = 1 if op == "intersection" else 0
     keep_b = 0 if op == "union" else 1
-    (stage, pairs, kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err, points, faces, origin,
-     face_in_a, face_in_b) = _faces_kernel(va, fa, vb, fb, centre, np.int64(s), LEAF_SIZE, MAX_DEPTH, DELTA,
-                                           np.int8(keep_a), np.int8(keep_b), op == "difference")
+    if warmup.fused_ready(_faces_kernel):
+        (stage, pairs, kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err, points, faces, origin,
+         face_in_a, face_in_b) = _faces_kernel(va, fa, vb, fb, centre, np.int64(s), LEAF_SIZE, MAX_DEPTH, DELTA,
+                                               np.int8(keep_a), np.int8(keep_b), op == "difference")
+    else:  # a cold start: the stages one by one while the warm-up process compiles the kernel
+        stage, pairs = _FROM_CROSSINGS, candidates.mesh_pairs(va, fa, vb, fb, LEAF_SIZE, MAX_DEPTH)
     if stage != _DONE:
         ea = EdgeKeys(fa, len(va))
         eb = EdgeKeys(fb, len(vb))
