@@ -421,4 +421,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run as millsim.warmup, not as __main__: the kernels' modules import millsim.warmup, whose
+    # state (_fusing, while recording) must be this module's
+    from millsim.warmup import main as module_main
+
+    sys.exit(module_main())

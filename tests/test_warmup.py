@@ -46,6 +46,8 @@ def test_plan_is_current(name):
         top = [entry["top"] for entry in json.load(f)["plans"][name]["kernels"]]
     assert any(top)
     warmup.WORKLOADS[name]()
+    for process in warmup._processes:  # on a cold cache, the fused kernels are the warm-up process's
+        process.wait(timeout=600)
     # loaded or compiled in this process, or cached by a compile of its caller (a kernel only
     # kernels call; in a warm process the stages the fused kernels call)
     stale = [f"{d.py_func.__module__}.{d.py_func.__qualname__}{s}" for d, s in kernels
