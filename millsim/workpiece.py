@@ -20,8 +20,8 @@ from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.candidates import face_boxes
-from millsim.boolean.cleanup import surviving_rows
-from millsim.boolean.cleanup_kernels import CLEANED, NOTHING_TO_DO, OVERFLOW, cleanup_kernel
+from millsim.boolean.cleanup import cleanup_with_room, frozen_mask_of, slack_kernel, surviving_rows
+from millsim.boolean.cleanup_kernels import CLEANED, NOTHING_TO_DO
 from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B, boolean_faces, perturbation_centre
 from millsim.boolean.topology import outgoing_half_edges
 from millsim.cutter import GRID, snap_to_grid
@@ -928,24 +928,10 @@ def _cut_options(points, faces, origin, first_new, frozen, tol):
     else set when the cleanup needs its Python path (faces it could not clean, which may be
     pinches to split, or a face repeating a corner)."""
     n = points.shape[0]
-    scale = 0.0
-    for i in range(n):
-        for k in range(3):
-            scale = max(scale, abs(points[i, k]))
-    slack = cleanup_stage.ROUNDING_SLACK * max(scale, 1.0)  # cleanup_stage.slack_of
-    frozen_mask = np.zeros(n, dtype=np.bool_)
-    for v in frozen:
-        if 0 <= v < n:
-            frozen_mask[v] = True
     no_rows = np.zeros(0, dtype=np.int64)
     no_flags = np.zeros(0, dtype=np.bool_)
-    capacity = 2 * len(faces) + 64  # as cleanup_sources grows it
-    while True:
-        status, out, n_left = cleanup_kernel(points, faces, first_new, frozen_mask, slack,
-                                             np.int64(cleanup_stage.MAX_ROUNDS), np.int64(capacity))
-        if status != OVERFLOW:
-            break
-        capacity *= 4
+    status, out, n_left = cleanup_with_room(points, faces, first_new, frozen_mask_of(frozen, np.int64(n)),
+                                            slack_kernel(points), np.int64(cleanup_stage.MAX_ROUNDS))
     if status == NOTHING_TO_DO:
         cleaned, source = faces, np.arange(len(faces))
     elif status == CLEANED and n_left == 0:

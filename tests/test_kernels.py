@@ -856,3 +856,74 @@ def test_split_long_edges_keeps_the_solid_and_bounds_the_edges():
     odd = Mesh(box.vertices * [1.0, 1.0, 1.0] + [0.1, 0.0, 0.0], box.faces)
     kept = split_long_edges(odd, 6.35)
     assert check(kept).is_valid and abs(kept.volume - odd.volume) < 1e-9
+
+
+def _boolean_faces_both_ways(monkeypatch, a, b, op):
+    from millsim import warmup
+    from millsim.boolean.engine import boolean_faces
+
+    fused = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, whole_pairs=True)
+    monkeypatch.setattr(warmup, "_fusing", False)
+    staged = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, whole_pairs=True)
+    monkeypatch.setattr(warmup, "_fusing", True)
+    return fused, staged
+
+
+@pytest.mark.parametrize("op", ["union", "intersection", "difference"])
+@pytest.mark.parametrize("case", ["spheres", "coplanar boxes", "box inside", "closed curve"])
+def test_faces_kernel_is_the_stages_one_by_one(monkeypatch, op, case):
+    """engine._faces_kernel (the Boolean's stages in one kernel) gives what the stages give one
+    by one, array for array, also where it hands over to them midway (a face with a closed
+    curve inside, a part no crossing labels)."""
+    if case == "spheres":
+        a, b = sphere(2), sphere(2, (0.3, 0.2, 0.1))
+    elif case == "coplanar boxes":
+        a, b = Mesh.box([0, 0, 0], [2, 2, 1]), Mesh.box([1, 1, 0], [3, 3, 1])
+    elif case == "box inside":
+        a, b = Mesh.box([0, 0, 0], [4, 4, 4]), Mesh.box([1, 1, 1], [2, 2, 2])
+    else:  # a thin box through one face of the other: a closed curve inside it
+        a, b = Mesh.box([0, 0, 0], [4, 4, 4]), Mesh.box([0.5, 2, 3], [1, 2.5, 5])
+    fused, staged = _boolean_faces_both_ways(monkeypatch, a, b, op)
+    assert len(fused) == len(staged) == 4
+    for x, y in zip(fused, staged):
+        assert x.dtype == y.dtype and np.array_equal(x, y)
+    assert len(fused[1]) > 0
+
+
+def test_cut_options_is_the_python_path(monkeypatch):
+    """workpiece._cut_options (the cleanup, the new rows and growth control in one kernel) cuts
+    the demo's first cuts as its Python path does, mesh and records bit for bit."""
+    import dataclasses
+    from pathlib import Path
+
+    from millsim import warmup
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    job = load_job(str(Path(__file__).resolve().parent.parent / "configs" / "demo.yaml"))
+    job = dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=24))
+
+    def run():
+        records = []
+        sim = Simulation(job, pipelined=False)
+        sim.run(on_cut=records.append)
+        mesh = sim.workpiece_mesh()
+        return mesh.vertices, mesh.faces, [(r.triangles, r.vertices, r.volume, r.removed) for r in records]
+
+    fused = run()
+    monkeypatch.setattr(warmup, "_fusing", False)
+    staged = run()
+    assert np.array_equal(fused[0], staged[0]) and np.array_equal(fused[1], staged[1]) and fused[2] == staged[2]
+    assert sum(r[3] for r in fused[2]) > 0
+
+
+def test_cleanup_helpers_match_numpy():
+    from millsim.boolean.cleanup import ROUNDING_SLACK, frozen_mask_of, slack_kernel
+
+    V = rng.normal(size=(50, 3)) * 1e3
+    assert slack_kernel(V) == ROUNDING_SLACK * max(float(np.abs(V).max()), 1.0)
+    assert slack_kernel(np.zeros((0, 3))) == ROUNDING_SLACK
+    ids = np.array([3, -1, 7, 60, 3, 0], dtype=np.int64)
+    want = np.zeros(50, dtype=np.bool_)
+    want[ids[(ids >= 0) & (ids < 50)]] = True
+    assert np.array_equal(frozen_mask_of(ids, np.int64(50)), want)

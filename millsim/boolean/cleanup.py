@@ -38,8 +38,39 @@ MAX_ROUNDS = 64
 
 
 def slack_of(vertices: np.ndarray) -> float:
-    scale = float(np.abs(vertices).max()) if len(vertices) else 1.0
+    return float(slack_kernel(np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)))
+
+
+@njit
+def slack_kernel(V):
+    """`slack_of`: ROUNDING_SLACK times the largest magnitude of a coordinate, or of 1."""
+    scale = 0.0
+    for i in range(V.shape[0]):
+        for k in range(3):
+            scale = max(scale, abs(V[i, k]))
     return ROUNDING_SLACK * max(scale, 1.0)
+
+
+@njit
+def frozen_mask_of(ids, n):
+    """(n,) bool: True at the vertex ids among `ids` below n (others are left out)."""
+    mask = np.zeros(n, dtype=np.bool_)
+    for v in ids:
+        if 0 <= v < n:
+            mask[v] = True
+    return mask
+
+
+@njit
+def cleanup_with_room(V, F, first_new_vertex, frozen, slack, max_rounds):
+    """`cleanup_kernel` with room for twice the faces and more, four times as much again while
+    its edits overflow it: (status, faces, faces left degenerate)."""
+    capacity = 2 * len(F) + 64  # an edit adds about two faces; a cut makes far fewer edits
+    while True:
+        status, faces, n_left = cleanup_kernel(V, F, first_new_vertex, frozen, slack, max_rounds, np.int64(capacity))
+        if status != OVERFLOW:
+            return status, faces, n_left
+        capacity *= 4
 
 
 def degenerate_mask(vertices: np.ndarray, faces: np.ndarray, slack: float) -> np.ndarray:
@@ -405,17 +436,13 @@ def cleanup_sources(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first
         return mesh, np.arange(0)
     V = mesh.vertices
     slack = slack_of(V)
-    frozen_mask = np.zeros(len(V), dtype=np.bool_)
-    if frozen is not None:
-        ids = np.asarray(frozen if isinstance(frozen, np.ndarray) else list(frozen), dtype=np.int64).reshape(-1)
-        frozen_mask[ids[(ids >= 0) & (ids < len(V))]] = True
-    capacity = 2 * len(mesh.faces) + 64  # an edit adds about two faces; a cut makes far fewer edits
-    while True:
-        status, faces, n_left = cleanup_kernel(V, mesh.faces, np.int64(first_new_vertex), frozen_mask, slack,
-                                               np.int64(MAX_ROUNDS), np.int64(capacity))
-        if status != OVERFLOW:
-            break
-        capacity *= 4
+    if frozen is None:
+        frozen_mask = np.zeros(len(V), dtype=np.bool_)
+    else:
+        frozen_mask = frozen_mask_of(np.ascontiguousarray(np.asarray(
+            frozen if isinstance(frozen, np.ndarray) else list(frozen), dtype=np.int64).reshape(-1)), np.int64(len(V)))
+    status, faces, n_left = cleanup_with_room(V, mesh.faces, np.int64(first_new_vertex), frozen_mask, slack,
+                                              np.int64(MAX_ROUNDS))
     if status == NOTHING_TO_DO:
         return mesh, np.arange(len(mesh.faces))
     if status != CLEANED:  # a face repeats a corner: the kernels assume none does
