@@ -20,7 +20,7 @@ from millsim.boolean import classify as classify_stage
 from millsim.boolean import cleanup as cleanup_stage
 from millsim.boolean import simplify as simplify_stage
 from millsim.boolean.candidates import face_boxes
-from millsim.boolean.cleanup import cleanup_with_room, frozen_mask_of, slack_kernel, surviving_rows
+from millsim.boolean.cleanup import cleanup_room, cleanup_with_room, frozen_mask_of, slack_kernel, surviving_rows
 from millsim.boolean.cleanup_kernels import CLEANED, NOTHING_TO_DO
 from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B, boolean_faces, perturbation_centre
 from millsim.boolean.topology import outgoing_half_edges
@@ -931,7 +931,8 @@ def _cut_options(points, faces, origin, first_new, frozen, tol):
     no_rows = np.zeros(0, dtype=np.int64)
     no_flags = np.zeros(0, dtype=np.bool_)
     status, out, n_left = cleanup_with_room(points, faces, first_new, frozen_mask_of(frozen, np.int64(n)),
-                                            slack_kernel(points), np.int64(cleanup_stage.MAX_ROUNDS))
+                                            slack_kernel(points), np.int64(cleanup_stage.MAX_ROUNDS),
+                                            cleanup_room(faces))
     if status == NOTHING_TO_DO:
         cleaned, source = faces, np.arange(len(faces))
     elif status == CLEANED and n_left == 0:

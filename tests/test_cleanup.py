@@ -177,17 +177,12 @@ def test_kernel_reports_overflow_and_cleanup_retries(monkeypatch):
     status, faces, _ = cleanup_kernels.cleanup_kernel(*args, np.int64(len(F)))
     assert status == cleanup_kernels.OVERFLOW and len(faces) == 0
     assert cleanup_kernels.cleanup_kernel(*args, np.int64(4 * len(F)))[0] == cleanup_kernels.CLEANED
-    capacities = []
-    kernel = stage.cleanup_kernel
-
-    def small_at_first(*args):
-        capacity = len(F) if not capacities else args[6]
-        capacities.append(int(capacity))
-        return kernel(*args[:6], np.int64(capacity))
-
-    monkeypatch.setattr(stage, "cleanup_kernel", small_at_first)
+    # cleanup_with_room retries with four times the room: one overflow, then the result with room
+    want = cleanup_kernels.cleanup_kernel(*args, np.int64(4 * len(F)))
+    got = stage.cleanup_with_room(*args, np.int64(len(F)))
+    assert got[0] == want[0] and np.array_equal(got[1], want[1]) and got[2] == want[2]
+    assert stage.cleanup_room(F) > len(F)
     assert_same(mesh)
-    assert len(capacities) == 2 and capacities[0] == len(F) < capacities[1]  # one overflow, one retry
 
 
 # ---------------------------------------------------------------- patches of the milling fast path
@@ -210,8 +205,11 @@ def milling_inputs():
                      first_new_vertex))
         return compiled(mesh, resolve_pinches, frozen, first_new_vertex)
 
+    from millsim import warmup
+
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(workpiece.cleanup_stage, "cleanup_sources", recording)
+        patch.setattr(warmup, "_fusing", False)  # the stages one by one: each cleanup call from Python
         Simulation(job).run()
     return seen
 

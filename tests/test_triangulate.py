@@ -4,6 +4,7 @@ import pytest
 
 import trimesh
 
+from millsim import warmup
 from millsim.boolean.triangulate import (PerturbedPlane, _bridge_crosses, _segments_cross, bridge_holes, ear_clip,
                                          ear_clip_fast)
 from millsim.geometry.mesh import Mesh
@@ -106,6 +107,7 @@ def compare_triangulations(monkeypatch):
     from millsim.boolean import engine, retriangulate
 
     seen = {"calls": 0, "steiner": 0}
+    monkeypatch.setattr(warmup, "_fusing", False)  # the Boolean's stages one by one, each called from Python
     batched = retriangulate.triangulate_pieces
 
     def both(piece_sets, points, motion):
@@ -167,6 +169,7 @@ def test_compiled_subdivide_is_the_python_reference(monkeypatch):
     from millsim.sim import Simulation
 
     seen = {"calls": 0, "pieces": 0}
+    monkeypatch.setattr(warmup, "_fusing", False)  # the Boolean's stages one by one, each called from Python
     compiled = retriangulate.subdivide
 
     def both(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz, motion):
@@ -212,6 +215,7 @@ def test_piece_labels_kernel_matches_the_reference(monkeypatch):
     from millsim.sim import Simulation
 
     seen = {"calls": 0, "pieces": 0}
+    monkeypatch.setattr(warmup, "_fusing", False)  # the Boolean's stages one by one, each called from Python
     compiled = classify.label_parts
 
     def both(*args):

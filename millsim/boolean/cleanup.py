@@ -62,10 +62,16 @@ def frozen_mask_of(ids, n):
 
 
 @njit
-def cleanup_with_room(V, F, first_new_vertex, frozen, slack, max_rounds):
-    """`cleanup_kernel` with room for twice the faces and more, four times as much again while
-    its edits overflow it: (status, faces, faces left degenerate)."""
-    capacity = 2 * len(F) + 64  # an edit adds about two faces; a cut makes far fewer edits
+def cleanup_room(F):
+    """The faces `cleanup_with_room` first makes room for: an edit adds about two faces, and a
+    cut makes far fewer edits than it has faces."""
+    return np.int64(2 * len(F) + 64)
+
+
+@njit
+def cleanup_with_room(V, F, first_new_vertex, frozen, slack, max_rounds, capacity):
+    """`cleanup_kernel` with room for `capacity` faces, four times as much again while its
+    edits overflow it: (status, faces, faces left degenerate)."""
     while True:
         status, faces, n_left = cleanup_kernel(V, F, first_new_vertex, frozen, slack, max_rounds, np.int64(capacity))
         if status != OVERFLOW:
@@ -442,7 +448,7 @@ def cleanup_sources(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first
         frozen_mask = frozen_mask_of(np.ascontiguousarray(np.asarray(
             frozen if isinstance(frozen, np.ndarray) else list(frozen), dtype=np.int64).reshape(-1)), np.int64(len(V)))
     status, faces, n_left = cleanup_with_room(V, mesh.faces, np.int64(first_new_vertex), frozen_mask, slack,
-                                              np.int64(MAX_ROUNDS))
+                                              np.int64(MAX_ROUNDS), cleanup_room(mesh.faces))
     if status == NOTHING_TO_DO:
         return mesh, np.arange(len(mesh.faces))
     if status != CLEANED:  # a face repeats a corner: the kernels assume none does
