@@ -93,11 +93,14 @@ def load_plan(name: str) -> tuple[list[tuple[object, tuple]], list[int]]:
     return out, plan["warmup_order"]
 
 
-def is_cached(dispatcher, signature) -> bool:
-    """Whether numba's cache holds this overload for this machine (without loading it)."""
+def is_cached(dispatcher, signature=None) -> bool:
+    """Whether numba's cache holds this overload for this machine (without loading it); with no
+    signature, whether it holds any of the dispatcher's."""
     cache = dispatcher._cache
-    key = cache._index_key(signature, dispatcher.targetctx.codegen())
-    return key in cache._cache_file._load_index()
+    index = cache._cache_file._load_index()
+    if signature is None:
+        return bool(index)
+    return cache._index_key(signature, dispatcher.targetctx.codegen()) in index
 
 
 # ----------------------------------------------------------------------------- the two sides
@@ -124,7 +127,7 @@ def fused_ready(dispatcher) -> bool:
         return False
     _next_check[id(dispatcher)] = now + FUSED_CHECK_SECONDS
     try:
-        return bool(dispatcher._cache._cache_file._load_index())
+        return is_cached(dispatcher)
     except Exception:  # a numba without these internals: compile it here
         return True
 

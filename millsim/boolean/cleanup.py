@@ -445,8 +445,8 @@ def cleanup_sources(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first
     if frozen is None:
         frozen_mask = np.zeros(len(V), dtype=np.bool_)
     else:
-        frozen_mask = frozen_mask_of(np.ascontiguousarray(np.asarray(
-            frozen if isinstance(frozen, np.ndarray) else list(frozen), dtype=np.int64).reshape(-1)), np.int64(len(V)))
+        ids = np.ascontiguousarray(frozen if isinstance(frozen, np.ndarray) else list(frozen), dtype=np.int64)
+        frozen_mask = frozen_mask_of(ids.reshape(-1), np.int64(len(V)))
     status, faces, n_left = cleanup_with_room(V, mesh.faces, np.int64(first_new_vertex), frozen_mask, slack,
                                               np.int64(MAX_ROUNDS), cleanup_room(mesh.faces))
     if status == NOTHING_TO_DO:

@@ -18,14 +18,14 @@ from millsim import arrays, warmup
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
 from millsim.boolean.classify import _label_kernel
 from millsim.boolean.crossings import DELTA, Crossings, _crossing_geometry, _crossing_keys, _pair_crossings, find_crossings
-from millsim.boolean.retriangulate import (_side_groups, _subdivide_kernel, _triangulate_kernel, edge_sequences, subdivide,
-                                           triangulate_pieces)
+from millsim.boolean.retriangulate import (_side_groups, _subdivide_kernel, _triangulate_kernel, edge_sequences,
+                                           piece_scales, subdivide, triangulate_pieces)
 from millsim.boolean.topology import EdgeKeys
 from millsim.errors import BooleanError
 from millsim.geometry.mesh import Mesh
 from millsim.geometry.predicates import orient3d_sos_rows
 from millsim.geometry.spatial import LEAF_SIZE, MAX_DEPTH
-from millsim.jit import inner, njit
+from millsim.jit import njit
 
 OPS = ("union", "intersection", "difference")
 # sign of B's homothety: grow B for union and difference, shrink it for intersection
@@ -470,8 +470,8 @@ def _faces_kernel(va, fa, vb, fb, centre, s, leaf_size, max_depth, delta, keep_a
         tris, owners, cut, steiner = no_faces, np.zeros(0, dtype=np.int64), 0, no_rows
     else:
         tris, owners, cut, steiner = _triangulate_kernel(
-            P_a, DE_a, DT_a, gid_a, rows_a, pieces_a, _scales(scales_a), face_of_a,
-            P_b, DE_b, DT_b, gid_b, rows_b, pieces_b, _scales(scales_b), face_of_b, points)
+            P_a, DE_a, DT_a, gid_a, rows_a, pieces_a, piece_scales(scales_a), face_of_a,
+            P_b, DE_b, DT_b, gid_b, rows_b, pieces_b, piece_scales(scales_b), face_of_b, points)
     owner_b = owners[cut:].copy()
     for i in range(len(owner_b)):
         owner_b[i] -= k_a
@@ -502,16 +502,6 @@ def _faces_kernel(va, fa, vb, fb, centre, s, leaf_size, max_depth, delta, keep_a
         points = joined
     return (_DONE, pairs, kind, edge, face, point, t, seg_fa, seg_fb, seg, d_eps, d_tau, t_err, points, faces, origin,
             face_in_a, face_in_b)
-
-
-@inner
-def _scales(scales):
-    """np.maximum(scales, 1e-300), as `subdivide` gives Pieces.scale."""
-    out = np.empty(len(scales))
-    for i in range(len(scales)):
-        v = scales[i]
-        out[i] = v if (v >= 1e-300 or v != v) else 1e-300
-    return out
 
 
 def _assemble_reference(fa, face_in_a, new_a, piece_in_a, owner_a, fb, face_in_b, new_b, piece_in_b, owner_b,

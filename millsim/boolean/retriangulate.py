@@ -447,12 +447,23 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
         i = int(first_bad)
         f = int(face_list[i])
         raise BooleanError(f"face {f} of {'AB'[side]}: " + _TRACE_ERRORS[int(status[i])].format(*info[i]))
-    pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, np.maximum(scales, 1e-300), piece_start, rows,
+    pieces = Pieces(hit, face_list, row_gid, plane_start, P, DE, DT, piece_scales(scales), piece_start, rows,
                     piece_face, curves, sequences)
     if len(loops):
         pieces = _with_loop_faces(pieces, loops, side, faces, seg_start, seg_items, et, vbase, cr, cross_base, seqs,
                                   point_xyz, motion, axes, flips, scales)
     return pieces
+
+
+@njit
+def piece_scales(scales):
+    """Pieces.scale from the faces' scales (`_face_planes`): np.maximum(scales, 1e-300), so that
+    no plane's tie slack is zero (a NaN stays NaN, as np.maximum keeps it)."""
+    out = np.empty(len(scales))
+    for i in range(len(scales)):
+        v = scales[i]
+        out[i] = v if (v >= 1e-300 or v != v) else 1e-300
+    return out
 
 
 @njit
