@@ -4,6 +4,7 @@ fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of
 """
 import functools
 import hashlib
+import inspect
 import itertools
 import platform
 from pathlib import Path
@@ -137,7 +138,144 @@ def spin_pause(typingctx):
 
 
 def _prepared(dispatcher, literal):
-    return _package_stamped(_locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher)))
+    dispatcher = _package_stamped(_locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher)))
+    return _entries_before_loads(dispatcher)
+
+
+# ----------------------------------------------------------------------------- shared C entries
+
+class _Entry:
+    """One function compiled once as a C function and registered under a fixed symbol."""
+
+    def __init__(self, symbol, signature, function):
+        self.symbol, self.signature, self.function = symbol, signature, function
+        self.compiled = None  # the numba CFunc once built; kept alive, its code is called
+
+    def build(self):
+        if self.compiled is not None:
+            return
+        from llvmlite import binding
+        from numba.core import sigutils
+        from numba.core.ccallback import CFunc
+
+        compiled = CFunc(self.function, sigutils.normalize_signature(self.signature), locals={},
+                         options=dict(fastmath=False, error_model="numpy", boundscheck=False))
+        compiled.enable_caching()
+        _package_stamped(_locked_saves(compiled))
+        compiled.compile()
+        binding.add_symbol(self.symbol, compiled.address)
+        self.compiled = compiled
+
+
+_entries: list[_Entry] = []
+_building = False
+
+
+def ensure_entries():
+    """Compile (or load from the cache) every `shared_entry` and register its symbol, once per
+    process. Kernels whose code calls an entry can only be loaded after that: LLVM resolves the
+    symbol when it loads the code, and aborts the process if it is unknown."""
+    global _building
+    if _building:
+        return  # an entry's own compile loads its callees, which call no entry
+    _building = True
+    try:
+        for entry in _entries:
+            entry.build()
+    finally:
+        _building = False
+
+
+def _entries_before_loads(dispatcher):
+    """Make every load from the cache of this dispatcher's overloads come after `ensure_entries`."""
+    cache = getattr(dispatcher, "_cache", None)
+    load = getattr(cache, "load_overload", None)
+    if load is None:
+        return dispatcher
+
+    def load_overload(signature, target_context):
+        ensure_entries()
+        return load(signature, target_context)
+
+    cache.load_overload = load_overload
+    return dispatcher
+
+
+def shared_entry(symbol, signature):
+    """Compile the decorated function once, as the C function `symbol`; return an intrinsic by
+    which kernels call it.
+
+    For the exact stages of the predicates: paths of hundreds of instructions that few calls
+    take but some forty kernels reach. Called as numba functions, every kernel carries its own
+    copy of the whole tree, which LLVM optimises and compiles again: four-fifths of the exact
+    arithmetic's instructions in the milling job's compiled code were such copies, a sixth of
+    its cold start. A call by symbol is an ordinary call of one compiled copy.
+
+    signature : a numba C signature whose arguments are float64, int64, or CPointer(float64) for
+                a (3,) float64 vector: the intrinsic copies the caller's vector (any layout) to
+                its stack and passes the copy. The function turns the pointers back into arrays
+                (numba.carray).
+    """
+    def decorate(function):
+        entry = _Entry(symbol, signature, function)
+        _entries.append(entry)
+        c_types = [_c_value_type(t) for t in signature.args]
+        c_function = ir.FunctionType(_c_value_type(signature.return_type), c_types)
+
+        def codegen(context, builder, call_signature, args):
+            declared = cgutils.get_or_insert_function(builder.module, c_function, symbol)
+            values = []
+            for want, got, value in zip(signature.args, call_signature.args, args):
+                if isinstance(want, types.CPointer):
+                    values.append(_vector_copy(context, builder, got, value))
+                else:
+                    values.append(context.cast(builder, value, got, want))
+            return builder.call(declared, values)
+
+        def typer(typingctx, *args):
+            if len(args) != len(signature.args):
+                return None
+            for want, got in zip(signature.args, args):
+                if isinstance(want, types.CPointer):
+                    if not (isinstance(got, types.Array) and got.ndim == 1 and got.dtype == types.float64):
+                        return None
+                elif not isinstance(got, (types.Integer, types.Float, types.Boolean)):
+                    return None
+            entry.build()  # the symbol is known before the calling kernel's code is loaded
+            return numba.core.typing.signature(signature.return_type, *args), codegen
+
+        typer.__name__ = function.__name__
+        # numba reads the call's arity from the typer's signature: name each argument
+        parameter = functools.partial(inspect.Parameter, kind=inspect.Parameter.POSITIONAL_OR_KEYWORD)
+        typer.__signature__ = inspect.Signature([parameter("typingctx")]
+                                                + [parameter(f"arg{i}") for i in range(len(signature.args))])
+        return intrinsic(typer)
+
+    return decorate
+
+
+def _c_value_type(t):
+    if isinstance(t, types.CPointer):
+        return ir.PointerType(ir.DoubleType())
+    if t == types.float64:
+        return ir.DoubleType()
+    if t == types.int64:
+        return ir.IntType(64)
+    raise TypeError(f"shared_entry: no C form for {t}")
+
+
+def _vector_copy(context, builder, array_type, value):
+    """A pointer to a stack copy of the (3,) vector `value` (any layout)."""
+    intp = context.get_value_type(types.intp)
+    copy = cgutils.alloca_once(builder, ir.DoubleType(), size=ir.Constant(intp, 3))
+    array = context.make_array(array_type)(context, builder, value)
+    shape = cgutils.unpack_tuple(builder, array.shape, 1)
+    strides = cgutils.unpack_tuple(builder, array.strides, 1)
+    for k in range(3):
+        index = ir.Constant(intp, k)
+        item = cgutils.get_item_pointer2(context, builder, array.data, shape, strides, array_type.layout, [index])
+        builder.store(builder.load(item), builder.gep(copy, [index]))
+    return copy
 
 
 @functools.lru_cache(maxsize=None)

@@ -8,13 +8,14 @@ exact perturbed orientation (`orient3d_sos`, B perturbed), so the crossings of a
 from dataclasses import dataclass
 
 import numpy as np
+from numba import carray, types
 
 from millsim.errors import BooleanError
 from millsim.geometry.check import _face_planes
-from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, _expansion_sum, orient3d_expansion_in, orient3d_leaf,
-                                        orient3d_sos_rows, orient3d_sos_rows_tie)
+from millsim.geometry.predicates import (EPS, O3D_ERRBOUND, VECTOR, _expansion_sum, orient3d_expansion_in,
+                                        orient3d_leaf, orient3d_sos_rows, orient3d_sos_rows_tie)
 from millsim.geometry.spatial import stable_order
-from millsim.jit import leaf, njit, stack_doubles
+from millsim.jit import leaf, njit, shared_entry, stack_doubles
 
 
 @leaf(literal=True, inlined=True)  # nb stays a constant: orient3d_sos_rows_tie folds its branches on it
@@ -148,6 +149,12 @@ def _exact_parameter(a, b, c, p, q):
     return _expansion_value(ep, n_p) / den
 
 
+@shared_entry("millsim_exact_parameter", types.float64(VECTOR, VECTOR, VECTOR, VECTOR, VECTOR))
+def _exact_parameter_shared(a, b, c, p, q):
+    """`_exact_parameter`, compiled once (jit.shared_entry)."""
+    return _exact_parameter(carray(a, 3), carray(b, 3), carray(c, 3), carray(p, 3), carray(q, 3))
+
+
 @njit
 def _crossing_points(p, q, sp, fv, tri_of_cross):
     """Positions of the crossings: point where segment p->q meets the (unperturbed) plane of the
@@ -210,7 +217,7 @@ def _edge_parameter(a, b, c, p, q):
     if err > ACCURATE_T:
         # ill-conditioned (edge nearly parallel to the plane): the float determinants are
         # mostly rounding, so take them exactly and round t once
-        t = _exact_parameter(a, b, c, p, q)
+        t = _exact_parameter_shared(a, b, c, p, q)
         err = 4.0 * EPS
     if t < 0.0:
         t = 0.0

@@ -35,7 +35,7 @@ import numpy as np
 from numba import prange
 
 from millsim.errors import BooleanError, InputError
-from millsim.geometry.predicates import (O3D_ERRBOUND, _orient3d_exact, _rows_equal, orient2d, orient3d_filter,
+from millsim.geometry.predicates import (O3D_ERRBOUND, _rows_equal, orient2d, orient3d_exact_shared, orient3d_filter,
                                         orient3d_filter_of)
 from millsim.geometry.spatial import (_face_boxes, near_boxes, stable_order, sweep_axis, sweep_pairs, sweep_pairs_sorting,
                                      triangle_pairs)
@@ -613,7 +613,7 @@ def _o3(V, a, b, c, d):
     if (_same_position(V, a, b) or _same_position(V, a, c) or _same_position(V, a, d)
             or _same_position(V, b, c) or _same_position(V, b, d) or _same_position(V, c, d)):
         return 0  # as in orient3d: two equal rows
-    return _orient3d_exact(V[a], V[b], V[c], V[d])
+    return orient3d_exact_shared(V[a], V[b], V[c], V[d])
 
 
 @njit

@@ -33,7 +33,9 @@ import numpy as np
 MIN_MAGNITUDE = 2.0 ** -200
 MAX_MAGNITUDE = 2.0 ** 200
 
-from millsim.jit import inner, leaf, njit, stack_doubles
+from numba import carray, types
+
+from millsim.jit import inner, leaf, njit, shared_entry, stack_doubles
 
 EPS = 2.0 ** -53
 SPLITTER = 2.0 ** 27 + 1.0
@@ -313,7 +315,7 @@ def orient3d_leaf(a, b, c, d):
         return 0
     if _same(a, b) or _same(a, c) or _same(a, d) or _same(b, c) or _same(b, d) or _same(c, d):
         return 0  # two rows of the determinant equal: shared corners are the common tie
-    return _orient3d_exact(a, b, c, d)
+    return orient3d_exact_shared(a, b, c, d)
 
 
 @njit(inline="always")
@@ -356,7 +358,7 @@ def orient2d(ax, ay, bx, by, cx, cy):
         return -1
     if detleft == 0.0 and detright == 0.0:
         return 0
-    return _cross_diff_sign(bx, ax, cy, ay, by, ay, cx, ax)
+    return _cross_diff_sign_shared(bx, ax, cy, ay, by, ay, cx, ax)
 
 
 @leaf
@@ -429,6 +431,38 @@ def _orient3d_sum_sign(a0, b0, c0, d0, a1, b1, c1, d1):
     return _expansion_sign(h, k)
 
 
+# ---------------------------------------------------------------- the exact stages, compiled once
+# Kernels reach these through `shared_entry`: one compiled copy each, called by its symbol, not a
+# copy of the expansion arithmetic in every kernel that tests an orientation (jit.shared_entry).
+
+VECTOR = types.CPointer(types.float64)  # a (3,) float64 vector, for shared_entry
+
+
+@shared_entry("millsim_orient3d_exact", types.int64(VECTOR, VECTOR, VECTOR, VECTOR))
+def orient3d_exact_shared(a, b, c, d):
+    """`_orient3d_exact`'s sign."""
+    return _orient3d_exact(carray(a, 3), carray(b, 3), carray(c, 3), carray(d, 3))
+
+
+@shared_entry("millsim_cross_diff_sign", types.int64(*[types.float64] * 8))
+def _cross_diff_sign_shared(p1, p0, q1, q0, r1, r0, s1, s0):
+    """`_cross_diff_sign`'s sign."""
+    return _cross_diff_sign(p1, p0, q1, q0, r1, r0, s1, s0)
+
+
+@shared_entry("millsim_orient3d_sum_sign", types.int64(*[VECTOR] * 8))
+def _orient3d_sum_sign_shared(a0, b0, c0, d0, a1, b1, c1, d1):
+    """`_orient3d_sum_sign`'s sign."""
+    return _orient3d_sum_sign(carray(a0, 3), carray(b0, 3), carray(c0, 3), carray(d0, 3),
+                              carray(a1, 3), carray(b1, 3), carray(c1, 3), carray(d1, 3))
+
+
+@shared_entry("millsim_lex_sign_of_cross", types.int64(VECTOR, VECTOR, VECTOR, VECTOR))
+def _lex_sign_of_cross_shared(u1, u0, v1, v0):
+    """`_lex_sign_of_cross`'s sign."""
+    return _lex_sign_of_cross(carray(u1, 3), carray(u0, 3), carray(v1, 3), carray(v0, 3))
+
+
 @njit(literal=True)  # nb is a constant at most calls: its branches fold
 def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
     """Sign of the perturbed orient3d when the LAST `nb` points belong to B (nb = 1, 2) or the
@@ -447,16 +481,16 @@ def orient3d_sos(p0, p1, p2, p3, nb, centre, s):
         # sum over the three B points equals O - O[A point -> centre]
         o = orient3d_leaf(p0, p1, p2, centre)
     else:
-        e = _orient3d_sum_sign(p0, p1, centre, p3, p0, p1, p2, centre)
+        e = _orient3d_sum_sign_shared(p0, p1, centre, p3, p0, p1, p2, centre)
         o = -e
     if o != 0:
         return o * s
     # tau: translation along delta; dO/dtau = L . delta
     if nb == 1:
-        return _lex_sign_of_cross(p1, p0, p2, p0)
+        return _lex_sign_of_cross_shared(p1, p0, p2, p0)
     if nb == 3:
-        return -_lex_sign_of_cross(p1, p0, p2, p0)
-    return _lex_sign_of_cross(p1, p0, p2, p3)
+        return -_lex_sign_of_cross_shared(p1, p0, p2, p0)
+    return _lex_sign_of_cross_shared(p1, p0, p2, p3)
 
 
 @leaf(literal=True, inlined=True)  # nb is a constant in the crossings' loops: its branches fold
