@@ -158,8 +158,10 @@ class _Entry:
         from numba.core import sigutils
         from numba.core.ccallback import CFunc
 
-        compiled = CFunc(self.function, sigutils.normalize_signature(self.signature), locals={},
-                         options=dict(fastmath=False, error_model="numpy", boundscheck=False))
+        # every option given: built inside another kernel's compile, a CFunc would inherit that
+        # kernel's (a leaf's reference counting off, which carray's implementation needs)
+        options = {k: v for k, v in NUMBA_OPTIONS.items() if k != "cache"}
+        compiled = CFunc(self.function, sigutils.normalize_signature(self.signature), locals={}, options=options)
         compiled.enable_caching()
         _package_stamped(_locked_saves(compiled))
         compiled.compile()
@@ -187,18 +189,30 @@ def ensure_entries():
 
 
 def _entries_before_loads(dispatcher):
-    """Make every load from the cache of this dispatcher's overloads come after `ensure_entries`."""
+    """Make every load from the cache of this dispatcher's overloads come after `ensure_entries`.
+
+    Only a load that finds its overload does: a kernel compiled here builds them when a call to
+    one is typed, so that on a cold cache a process builds them only once it reaches one (the
+    warm-up process builds them first, millsim.warmup, for the caller to load)."""
     cache = getattr(dispatcher, "_cache", None)
     load = getattr(cache, "load_overload", None)
     if load is None:
         return dispatcher
 
     def load_overload(signature, target_context):
-        ensure_entries()
+        if any(entry.compiled is None for entry in _entries) and _in_cache(cache, signature, target_context):
+            ensure_entries()
         return load(signature, target_context)
 
     cache.load_overload = load_overload
     return dispatcher
+
+
+def _in_cache(cache, signature, target_context) -> bool:
+    try:
+        return cache._index_key(signature, target_context.codegen()) in cache._cache_file._load_index()
+    except Exception:  # a numba without these internals: assume it is there
+        return True
 
 
 def shared_entry(symbol, signature):
@@ -241,7 +255,9 @@ def shared_entry(symbol, signature):
                         return None
                 elif not isinstance(got, (types.Integer, types.Float, types.Boolean)):
                     return None
-            entry.build()  # the symbol is known before the calling kernel's code is loaded
+            ensure_entries()  # the symbols are known before the calling kernel's code is loaded
+            if entry.compiled is None:
+                raise RuntimeError(f"{symbol}: called from a shared entry's own code, which must call none")
             return numba.core.typing.signature(signature.return_type, *args), codegen
 
         typer.__name__ = function.__name__

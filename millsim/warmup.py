@@ -178,7 +178,7 @@ def compile_warmup(name: str, log=None) -> int:
     One warm-up per cache and plan at a time: when several processes start cold together (a
     parallel test run), the warm-ups after the first return at once.
     """
-    from millsim.jit import fcntl
+    from millsim.jit import ensure_entries, fcntl
 
     compiled = 0
     t0 = time.perf_counter()
@@ -190,6 +190,7 @@ def compile_warmup(name: str, log=None) -> int:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             return 0  # another warm-up of this plan is running
+        ensure_entries()  # first: the caller loads no kernel that calls one before they are built
         for k in order:
             compiled += _compile_one(*kernels[k], log, t0)
     return compiled
