@@ -170,3 +170,45 @@ def test_orient3d_sos_rows_is_orient3d_sos():
                 centre = pts[4] + (0.25 if trial % 3 else 0.0)  # sometimes on the grid: deeper ties
                 want = P.orient3d_sos(pts[0], pts[1], pts[2], pts[3], nb, centre, s)
                 assert on_rows(pts[:2].copy(), pts[2:4].copy(), nb, centre, s) == want
+
+
+def test_exact_stages_by_symbol_after_a_load_from_the_cache():
+    """Kernels call the exact stages by symbol (jit.shared_entry). A kernel loaded from numba's
+    cache in a new process must find its symbols registered, or LLVM aborts the process when it
+    loads the code. Two fresh processes (the second loads what the first compiled, or both load)
+    take each exact stage: orient3d's on exactly coplanar points off the axis planes, the SoS
+    sum and lexicographic signs with the homothety's centre on that plane too, and orient2d's
+    cross difference; their signs are the Fraction references'."""
+    import subprocess
+    import sys
+
+    points = np.vstack([_tilted_coplanar(0.75), _tilted_coplanar(None)])  # two sets of four
+    questions = [(0, 1, 2, 3, 1, 4), (0, 1, 2, 3, 2, 4), (0, 1, 3, 2, 2, 4), (0, 1, 2, 3, 3, 4),
+                 (4, 5, 6, 7, 2, 0)]  # p0..p3, nb, the centre's row (on the plane of p0, p1, p2)
+    centres = np.vstack([points[3] * 0.5 + points[0] * 0.5, points[4]])
+    program = f"""
+import numpy as np
+from millsim import jit
+from millsim.geometry import predicates as P
+p = np.array({points.tolist()!r})
+centres = np.array({centres.tolist()!r})
+signs = [P.orient3d(p[0], p[1], p[2], p[3]), P.orient3d(p[4], p[5], p[6], p[7])]
+signs += [P.orient3d_sos(p[i], p[j], p[k], p[m], nb, centres[0 if c == 4 else 1], 1)
+          for i, j, k, m, nb, c in {questions!r}]
+signs.append(P.orient2d(0.1, 0.2, 0.1 + 2.0 ** -55, 0.2 + 2.0 ** -54, 0.1 + 2.0 ** -53, 0.2 + 2.0 ** -52))
+print(all(e.compiled is not None for e in jit._entries), *signs)
+"""
+    runs = [subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=600)
+            for _ in range(2)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr[-2000:]
+    assert runs[0].stdout == runs[1].stdout
+    built, *signs = runs[0].stdout.split()
+    assert built == "True"
+    want = [naive.orient3d(*points[0:4]), naive.orient3d(*points[4:8])]
+    want += [naive.orient3d_sos(points[i], points[j], points[k], points[m], nb, centres[0 if c == 4 else 1], 1)
+             for i, j, k, m, nb, c in questions]
+    want.append(naive.orient2d(np.array([0.1, 0.2]), np.array([0.1 + 2.0 ** -55, 0.2 + 2.0 ** -54]),
+                               np.array([0.1 + 2.0 ** -53, 0.2 + 2.0 ** -52])))
+    assert [int(x) for x in signs] == want
+    assert want[0] == want[1] == 0 and all(w != 0 for w in want[2:7])
