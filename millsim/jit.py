@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numba
 from llvmlite import ir
-from numba.core import cgutils, types
+from numba.core import cgutils, targetconfig, types
 from numba.extending import intrinsic
 
 try:  # POSIX file locks; elsewhere the cache is written as numba writes it, and no warm-up runs
@@ -23,6 +23,32 @@ except ImportError:  # pragma: no cover - Windows
 # the callees it compiles for it
 NUMBA_OPTIONS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy", boundscheck=False, _nrt=True,
                      forceinline=False)
+
+
+def _faster_target_config_values():
+    """numba's `TargetConfig.values` builds its dict through every option's property (some 6 us
+    for the 22 options of the compiler's flags), and typing calls it about 700,000 times in a
+    cold milling start: the flags are part of the key under which each overload's implementation
+    is cached, and their hash and equality are computed from it. The same dict, in the same
+    order, from the class's defaults updated with the options set: a fraction of that."""
+    config = getattr(targetconfig, "TargetConfig", None)
+    if config is None or not hasattr(config, "values"):
+        return  # a numba without this class: nothing to speed up
+    defaults = {}
+
+    def values(self):
+        kind = type(self)
+        base = defaults.get(kind)
+        if base is None:
+            base = defaults[kind] = {name: option.default for name, option in kind.options.items()}
+        out = dict(base)
+        out.update(self._values)
+        return out
+
+    config.values = values
+
+
+_faster_target_config_values()
 
 
 def njit(*args, literal=False, **kwargs):
