@@ -247,9 +247,9 @@ def shared_entry(symbol, signature):
 
     For the exact stages of the predicates: paths of hundreds of instructions that few calls
     take but some forty kernels reach. Called as numba functions, every kernel carries its own
-    copy of the whole tree, which LLVM optimises and compiles again: four-fifths of the exact
-    arithmetic's instructions in the milling job's compiled code were such copies, a sixth of
-    its cold start. A call by symbol is an ordinary call of one compiled copy.
+    copy of the whole tree, which LLVM optimises and compiles again: such copies were 82,000 of
+    the 387,000 instructions compiled for the milling job, and the cold demo took a fifth less
+    without them. A call by symbol is an ordinary call of one compiled copy.
 
     signature : a numba C signature whose arguments are float64, int64, or CPointer(float64) for
                 a (3,) float64 vector: the intrinsic copies the caller's vector (any layout) to
