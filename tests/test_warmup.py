@@ -212,3 +212,21 @@ def test_plan_file_is_in_its_written_form():
     document = json.loads(text)
     assert warmup.plan_text(document) == text
     assert json.loads(warmup.plan_text(document)) == document
+
+
+def test_target_config_values_as_numba_builds_them():
+    """jit's faster `TargetConfig.values` gives numba's dict, the same items in the same order,
+    for flags with options set and left at their defaults, and keeps equality and hashing."""
+    from numba.core.compiler import Flags
+
+    flags = Flags()
+    flags.nrt = True
+    flags.fastmath = False
+    flags.error_model = "numpy"
+    other = Flags(flags)
+    for f in (Flags(), flags, other):
+        want = {name: getattr(f, name) for name in f.options}
+        assert list(f.values().items()) == list(want.items())
+    assert flags == other and hash(flags) == hash(other) and flags != Flags()
+    other.boundscheck = True
+    assert flags != other
