@@ -2,10 +2,12 @@
 
 fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of every operation.
 """
+import contextlib
 import functools
 import hashlib
 import inspect
 import itertools
+import os
 import platform
 from pathlib import Path
 
@@ -199,19 +201,46 @@ _entries: list[_Entry] = []
 _building = False
 
 
-def ensure_entries():
+def ensure_entries(wait=True) -> bool:
     """Compile (or load from the cache) every `shared_entry` and register its symbol, once per
     process. Kernels whose code calls an entry can only be loaded after that: LLVM resolves the
-    symbol when it loads the code, and aborts the process if it is unknown."""
+    symbol when it loads the code, and aborts the process if it is unknown.
+
+    One process at a time builds them, under a lock beside the cache, and the others then load
+    them. wait=False returns False at once if another process is building them (the warm-up
+    process then compiles other kernels meanwhile); otherwise the result is True."""
     global _building
-    if _building:
-        return  # an entry's own compile loads its callees, which call no entry
-    _building = True
-    try:
-        for entry in _entries:
-            entry.build()
-    finally:
-        _building = False
+    if _building or all(entry.compiled is not None for entry in _entries):
+        return True  # _building: an entry's own compile loads its callees, which call no entry
+    with _entries_lock(wait) as held:
+        if not held:
+            return False
+        _building = True
+        try:
+            for entry in _entries:
+                entry.build()
+        finally:
+            _building = False
+    return True
+
+
+@contextlib.contextmanager
+def _entries_lock(wait):
+    if fcntl is None:  # no POSIX locks, and no warm-up process: nobody to wait for
+        yield True
+        return
+    cache_dir = numba.core.caching.FunctionCache(_entries[0].function)._cache_path
+    os.makedirs(cache_dir, exist_ok=True)
+    with open(os.path.join(cache_dir, "millsim-entries.lock"), "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def _entries_before_loads(dispatcher):

@@ -190,7 +190,8 @@ def compile_warmup(name: str, log=None) -> int:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             return 0  # another warm-up of this plan is running
-        ensure_entries()  # first: the caller loads no kernel that calls one before they are built
+        # first, unless the caller is building them: it loads no kernel that calls one before
+        ensure_entries(wait=False)
         for k in order:
             compiled += _compile_one(*kernels[k], log, t0)
     return compiled

@@ -230,3 +230,37 @@ def test_target_config_values_as_numba_builds_them():
     assert flags == other and hash(flags) == hash(other) and flags != Flags()
     other.boundscheck = True
     assert flags != other
+
+
+def test_one_process_builds_the_shared_entries_at_a_time(tmp_path):
+    """While another process holds the entries' lock, `ensure_entries(wait=False)` returns False
+    at once (the warm-up process then compiles other kernels); `ensure_entries()` waits for it
+    and then builds (or loads) them."""
+    holder = textwrap.dedent("""
+        import fcntl, os, sys, time, numba.core.caching
+        from millsim import jit
+        from millsim.geometry import predicates
+        cache_dir = numba.core.caching.FunctionCache(jit._entries[0].function)._cache_path
+        os.makedirs(cache_dir, exist_ok=True)
+        with open(os.path.join(cache_dir, "millsim-entries.lock"), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            print("held", flush=True)
+            time.sleep(3)
+        """)
+    waiter = textwrap.dedent("""
+        import time
+        from millsim import jit
+        from millsim.geometry import predicates
+        t = time.monotonic()
+        free = jit.ensure_entries(wait=False)
+        quick = time.monotonic() - t
+        built = jit.ensure_entries()
+        print(free, quick < 1.0, built, all(e.compiled is not None for e in jit._entries))
+        """)
+    env = _env(NUMBA_CACHE_DIR=str(tmp_path))
+    first = subprocess.Popen([sys.executable, "-c", holder], env=env, stdout=subprocess.PIPE, text=True)
+    assert first.stdout.readline().strip() == "held"
+    second = subprocess.run([sys.executable, "-c", waiter], env=env, capture_output=True, text=True, timeout=600)
+    first.wait(timeout=60)
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert second.stdout.split() == ["False", "True", "True", "True"]
