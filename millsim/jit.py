@@ -229,9 +229,14 @@ def _entries_lock(wait):
     if fcntl is None:  # no POSIX locks, and no warm-up process: nobody to wait for
         yield True
         return
-    cache_dir = numba.core.caching.FunctionCache(_entries[0].function)._cache_path
-    os.makedirs(cache_dir, exist_ok=True)
-    with open(os.path.join(cache_dir, "millsim-entries.lock"), "a") as lock:
+    try:
+        cache_dir = numba.core.caching.FunctionCache(_entries[0].function)._cache_path
+        os.makedirs(cache_dir, exist_ok=True)
+        lock = open(os.path.join(cache_dir, "millsim-entries.lock"), "a")
+    except OSError:  # nowhere to keep the lock: build them, as if alone
+        yield True
+        return
+    with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
