@@ -270,9 +270,18 @@ def _entries_before_loads(dispatcher):
 
 def _in_cache(cache, signature, target_context) -> bool:
     try:
-        return cache._index_key(signature, target_context.codegen()) in cache._cache_file._load_index()
+        return in_cache(cache, target_context.codegen(), signature)
     except Exception:  # a numba without these internals: assume it is there
         return True
+
+
+def in_cache(cache, codegen, signature=None) -> bool:
+    """Whether numba's cache `cache` (a dispatcher's `_cache`) holds the overload for `signature`
+    on this machine, without loading it; with no signature, whether it holds any."""
+    index = cache._cache_file._load_index()
+    if signature is None:
+        return bool(index)
+    return cache._index_key(signature, codegen) in index
 
 
 def shared_entry(symbol, signature):

@@ -96,11 +96,9 @@ def load_plan(name: str) -> tuple[list[tuple[object, tuple]], list[int]]:
 def is_cached(dispatcher, signature=None) -> bool:
     """Whether numba's cache holds this overload for this machine (without loading it); with no
     signature, whether it holds any of the dispatcher's."""
-    cache = dispatcher._cache
-    index = cache._cache_file._load_index()
-    if signature is None:
-        return bool(index)
-    return cache._index_key(signature, dispatcher.targetctx.codegen()) in index
+    from millsim.jit import in_cache
+
+    return in_cache(dispatcher._cache, dispatcher.targetctx.codegen(), signature)
 
 
 # ----------------------------------------------------------------------------- the two sides
