@@ -10,8 +10,15 @@ busy while a run lasts: `stop` (Simulation.run does at its end) lets the thread 
 
 Mailbox: `header` (int64) holds the state, the results and the arrays' sizes; the arrays lie
 in three growable buffers (float64, int64, bool). The main thread writes them, then stores
-READY with release ordering; the thread reads the state with acquire ordering, checks, writes
-the results and stores DONE (millsim.jit.load_acquire / store_release).
+READY with release ordering; the thread takes the check (READY -> RUNNING, one atomic
+exchange), checks, writes the results and stores DONE (millsim.jit.load_acquire /
+store_release / compare_exchange).
+
+A check the thread has not taken by the time the main thread needs its result, the main
+thread takes itself (READY -> CLAIMED) and runs: the thread's core was taken from it. This
+machine is a virtual one on a shared host, which now and then leaves a virtual core
+unscheduled for milliseconds (steal time); a tenth of bear.nc's checks waited 1 to 19 ms for
+the thread so, against 0.4 ms for the check. A check the thread has begun is waited for.
 """
 from __future__ import annotations
 
@@ -20,10 +27,10 @@ import threading
 
 import numpy as np
 
-from millsim.jit import load_acquire, njit, spin_pause, store_release
+from millsim.jit import compare_exchange, inner, load_acquire, njit, spin_pause, store_release
 from millsim.workpiece import _verdict_kernel
 
-IDLE, READY, DONE, STOP, FAILED = 0, 1, 2, 3, 4
+IDLE, READY, DONE, STOP, FAILED, RUNNING, CLAIMED = 0, 1, 2, 3, 4, 5, 6
 # header slots: the state, the results, then the sizes `_post` writes
 _STATE, _STATUS, _FINS, _SIZES = 0, 1, 2, 3
 _HEADER = 16
@@ -41,6 +48,7 @@ class Checker:
         self.thread = None
         self.error = None
         self.in_flight = False
+        self.claimed = 0  # checks the main thread ran itself (`result`)
 
     def submit(self, V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, fin_cosine) -> None:
         """Hand `_verdict_kernel`'s arguments to the thread."""
@@ -68,8 +76,14 @@ class Checker:
         if not self.in_flight:
             raise RuntimeError("no check is in flight")
         self.in_flight = False
-        state, status, fins = _await(self.header)
-        if state == FAILED:
+        try:
+            state, status, fins = _await(self.header, self.floats, self.ints, self.flags, self.cosine)
+        except BaseException:  # the check failed on this thread (CLAIMED): the mailbox is free
+            self.header[_STATE] = IDLE
+            raise
+        if state == CLAIMED:
+            self.claimed += 1
+        elif state == FAILED:
             error, self.error = self.error, None
             self.stop()
             raise error
@@ -127,38 +141,50 @@ def _post(header, floats, ints, flags, V, F, boundary, n_patch, n_local, fresh, 
 
 @njit
 def _serve(header, floats, ints, flags, cosine):
-    """The thread's loop: check each cut posted (READY -> DONE) until STOP."""
+    """The thread's loop: check each cut posted that it takes (READY -> RUNNING -> DONE) until STOP."""
     while True:
         state = load_acquire(header, _STATE)
         if state == STOP:
             return
-        if state != READY:
+        if state != READY or not compare_exchange(header, _STATE, READY, RUNNING):
             spin_pause()
             continue
-        nv, nf, nb, nr, na, nov, nof = (header[_SIZES], header[_SIZES + 1], header[_SIZES + 2], header[_SIZES + 3],
-                                        header[_SIZES + 4], header[_SIZES + 5], header[_SIZES + 6])
-        k, n_patch, n_local = header[_SIZES + 7], header[_SIZES + 8], header[_SIZES + 9]
-        V = floats[:3 * nv].reshape((nv, 3))
-        OV = floats[3 * nv:3 * (nv + nov)].reshape((nov, 3))
-        F = ints[:3 * nf].reshape((nf, 3))
-        OF = ints[3 * nf:3 * (nf + nof)].reshape((nof, 3))
-        at = 3 * (nf + nof)
-        boundary = ints[at:at + nb]
-        fresh = ints[at + nb:at + nb + nr]
-        alike = flags[:na]
-        status, fins = _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, cosine[0])
+        status, fins = _check_posted(header, floats, ints, flags, cosine)
         header[_STATUS] = status
         header[_FINS] = fins
         store_release(header, _STATE, DONE)
 
 
+@inner
+def _check_posted(header, floats, ints, flags, cosine):
+    """`_verdict_kernel` on the check posted in the mailbox: (status, fins)."""
+    nv, nf, nb, nr, na, nov, nof = (header[_SIZES], header[_SIZES + 1], header[_SIZES + 2], header[_SIZES + 3],
+                                    header[_SIZES + 4], header[_SIZES + 5], header[_SIZES + 6])
+    k, n_patch, n_local = header[_SIZES + 7], header[_SIZES + 8], header[_SIZES + 9]
+    V = floats[:3 * nv].reshape((nv, 3))
+    OV = floats[3 * nv:3 * (nv + nov)].reshape((nov, 3))
+    F = ints[:3 * nf].reshape((nf, 3))
+    OF = ints[3 * nf:3 * (nf + nof)].reshape((nof, 3))
+    at = 3 * (nf + nof)
+    boundary = ints[at:at + nb]
+    fresh = ints[at + nb:at + nb + nr]
+    alike = flags[:na]
+    return _verdict_kernel(V, F, boundary, n_patch, n_local, fresh, alike, OV, OF, k, cosine[0])
+
+
 @njit
-def _await(header):
-    """Spin until the check posted is DONE (or the thread FAILED): (state, status, fins); IDLE after."""
+def _await(header, floats, ints, flags, cosine):
+    """The posted check's (state, status, fins), IDLE after: the thread's (DONE) or its failure
+    (FAILED), spinning while it runs; or, when the thread has not taken it yet, this thread's
+    own (CLAIMED)."""
     while True:
         state = load_acquire(header, _STATE)
         if state == DONE or state == FAILED:
             break
+        if state == READY and compare_exchange(header, _STATE, READY, CLAIMED):
+            status, fins = _check_posted(header, floats, ints, flags, cosine)
+            store_release(header, _STATE, IDLE)
+            return CLAIMED, status, fins
         spin_pause()
     status, fins = header[_STATUS], header[_FINS]
     if state == DONE:

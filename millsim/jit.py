@@ -143,6 +143,25 @@ def store_release(typingctx, array, index, value):
     return types.none(array, index, value), codegen
 
 
+@intrinsic
+def compare_exchange(typingctx, array, index, expected, value):
+    """array[index] = value if it holds `expected`, as one atomic step with acquire-release
+    ordering, for an int64 1-D array another thread writes; returns whether it stored. Of two
+    threads that try the same exchange, exactly one succeeds (millsim.checker: the thread or the
+    main thread takes a posted check)."""
+    if not (isinstance(array, types.Array) and array.dtype == types.int64 and array.ndim == 1):
+        return None
+
+    def codegen(context, builder, signature, args):
+        pointer = _item_pointer(context, builder, signature, args)
+        old = context.cast(builder, args[2], signature.args[2], types.int64)
+        new = context.cast(builder, args[3], signature.args[3], types.int64)
+        outcome = builder.cmpxchg(pointer, old, new, ordering="acq_rel", failordering="acquire")
+        return builder.extract_value(outcome, 1)
+
+    return types.boolean(array, index, expected, value), codegen
+
+
 def _item_pointer(context, builder, signature, args):
     array = context.make_array(signature.args[0])(context, builder, args[0])
     index = context.cast(builder, args[1], signature.args[1], types.intp)

@@ -4,11 +4,15 @@ the other, bit for bit, whether the checks pass, fail or leave a fin, and an err
 the workpiece as the last record has it."""
 import dataclasses
 import os
+import time
+
+import numba
 import numpy as np
 import pytest
 
 import millsim.workpiece as W
 from millsim.config import load_job
+from millsim.jit import compare_exchange
 from millsim.sim import PIPELINE_AFTER, Simulation
 
 CUTS = 300
@@ -140,7 +144,11 @@ def test_a_failing_check_thread_is_a_cut_error(monkeypatch):
     from millsim import checker as C
     from millsim.sim import CutError
 
+    take = numba.njit(lambda header: compare_exchange(header, C._STATE, C.READY, C.RUNNING))
+
     def broken(header, floats, ints, flags, cosine):
+        while not take(header):  # a check the main thread has not claimed meanwhile
+            time.sleep(0)
         raise ValueError("broken check")
 
     monkeypatch.setattr(C, "_serve", broken)
@@ -153,3 +161,20 @@ def test_a_failing_check_thread_is_a_cut_error(monkeypatch):
     reference = _run(False, job=_job(len(records)))
     a, b = sim.workpiece_mesh(), reference[0].workpiece_mesh()
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+
+
+def test_checks_the_thread_has_not_taken_are_run_by_the_main_thread(sequential, monkeypatch):
+    """A check thread that never gets to run (its core taken by the host): the main thread,
+    needing each result, takes the check itself; the results are the same, bit for bit."""
+    from millsim import checker as C
+
+    def unscheduled(header, floats, ints, flags, cosine):
+        while header[C._STATE] != C.STOP:
+            time.sleep(0.001)
+
+    monkeypatch.setattr(C, "_serve", unscheduled)
+    before = C.checker().claimed
+    piped = _run(True)
+    _same(piped, sequential)
+    assert piped[0].workpiece.overlapped > 0.9 * (CUTS - PIPELINE_AFTER)
+    assert C.checker().claimed - before == piped[0].workpiece.overlapped
