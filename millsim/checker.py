@@ -15,10 +15,12 @@ exchange), checks, writes the results and stores DONE (millsim.jit.load_acquire 
 store_release / compare_exchange).
 
 A check the thread has not taken by the time the main thread needs its result, the main
-thread takes itself (READY -> CLAIMED) and runs: the thread's core was taken from it. This
-machine is a virtual one on a shared host, which now and then leaves a virtual core
-unscheduled for milliseconds (steal time); a tenth of bear.nc's checks waited 1 to 19 ms for
-the thread so, against 0.4 ms for the check. A check the thread has begun is waited for.
+thread takes itself (READY -> CLAIMED) and runs: the thread is not running. On a virtual
+machine whose host is busy, a virtual core is now and then left unscheduled for milliseconds
+(steal time): in 3,000 cuts of bear.nc, 250 to 440 checks kept the main thread waiting over
+0.1 ms, up to 19 ms from post to result, for a check that takes about 0.4 ms. A check the
+thread has begun is waited for. A thread that died before taking a check no longer leaves the
+main thread spinning either.
 """
 from __future__ import annotations
 
