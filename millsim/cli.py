@@ -37,6 +37,7 @@ a checkpoint written), 143 terminated by SIGTERM (the same, for schedulers and s
 from __future__ import annotations
 
 import argparse
+import atexit
 import dataclasses
 import datetime
 import json
@@ -527,6 +528,24 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("job", metavar="JOB.yaml", help="the job file")
     check.set_defaults(handler=_cmd_check)
     return parser
+
+
+def entry() -> None:
+    """The `millsim` command (and `python -m millsim`): `main`, then a prompt exit.
+
+    Python's own shutdown tears down every module and object once the command is done, numba's
+    compiled code among them: 0.3 to 0.75 s after a bear.nc run here, for nothing the finished
+    command needs. Every output is written and closed by then (atomically, see millsim.files).
+    So the exit handlers run, the standard streams are flushed, and the process ends with the
+    exit code, without that teardown."""
+    code = main()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more can reach it
+            pass
+    os._exit(code)
 
 
 def main(argv: list[str] | None = None) -> int:

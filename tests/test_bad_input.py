@@ -4,7 +4,7 @@ Every case must end `millsim run` with exit code 2 and exactly one line on stder
 file and the line (`prog.ngc:3: ...`) or the key path (`job.yaml: tools.1.diameter: ...`), with
 no traceback, and leave no file in the output folder: nothing is written before the job and its
 program have been read and checked. `millsim check` must reject the same inputs with the same
-line (called in-process through `cli.main`, the function the entry point runs, to keep the
+line (called in-process through `cli.main`, which the entry point runs (`cli.entry`), to keep the
 battery fast: a subprocess costs about half a second of imports).
 """
 from __future__ import annotations

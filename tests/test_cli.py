@@ -5,8 +5,10 @@ import csv
 import io
 import json
 import os
+import subprocess
 import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -322,3 +324,17 @@ def test_check_the_projects_own_jobs(name, capsys):
     assert code == 0, err
     if name == "finish_1200":
         assert "1,200 moves" in out and "1,200 linear cuts" in out
+
+
+def test_the_command_exits_with_its_output_flushed():
+    """The entry point ends the process without Python's teardown (`cli.entry`): what it wrote to
+    a pipe arrives whole, and the exit code is main's."""
+    root = Path(__file__).resolve().parent.parent
+    done = subprocess.run([sys.executable, "-m", "millsim", "check", "configs/demo.yaml"], cwd=root,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("configs/demo.yaml: ok\n") and "stock    box 60 x 40 x 20 mm" in done.stdout
+    done = subprocess.run([sys.executable, "-m", "millsim", "check", "configs/no_such_job.yaml"], cwd=root,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == cli.EXIT_INPUT
+    assert done.stderr == "configs/no_such_job.yaml: no such job file\n" and done.stdout == ""
