@@ -152,7 +152,9 @@ def start(name: str) -> subprocess.Popen | None:
         package_parent = str(Path(__file__).resolve().parent.parent)
         env = {**os.environ, CHILD_ENV: "1",
                "PYTHONPATH": os.pathsep.join(filter(None, [package_parent, os.environ.get("PYTHONPATH")]))}
-        process = subprocess.Popen([sys.executable, "-m", "millsim.warmup", name], env=env,
+        # -P: not the working directory first on the path, where another copy of millsim (a
+        # clone, beside an installed one) would compile into its own cache, not this one's
+        process = subprocess.Popen([sys.executable, "-P", "-m", "millsim.warmup", name], env=env,
                                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                    stderr=subprocess.DEVNULL, start_new_session=True)
         _processes.append(process)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import types as pytypes
 from pathlib import Path
 
 import pytest
@@ -204,6 +205,36 @@ def test_no_warmup_on_one_core(monkeypatch):
     started = []
     monkeypatch.setattr(warmup.subprocess, "Popen", lambda *a, **k: started.append(a) or "process")
     assert warmup.start("simulate") == "process" and started
+
+
+def test_the_warmup_process_imports_this_millsim(monkeypatch, tmp_path):
+    """The warm-up process compiles into this package's cache even when the working directory
+    holds another copy of millsim (a clone beside an installed one): `python -m` would put it
+    first on the path."""
+    monkeypatch.setattr(warmup, "_started", set())
+    monkeypatch.setattr(warmup, "cores", lambda: 2)
+    monkeypatch.setattr(warmup, "is_cached", lambda *args: False)  # as if cold
+    monkeypatch.delenv(warmup.SWITCH_ENV, raising=False)
+    monkeypatch.delenv(warmup.CHILD_ENV, raising=False)
+    launched = []
+    monkeypatch.setattr(warmup, "subprocess", pytypes.SimpleNamespace(
+        DEVNULL=subprocess.DEVNULL, Popen=lambda args, **kw: launched.append((args, kw)) or "process"))
+    assert warmup.start("boolean") == "process"
+    (args, options), = launched
+    decoy = tmp_path / "millsim"
+    decoy.mkdir()
+    marker = tmp_path / "decoy-ran"
+    (decoy / "__init__.py").write_text("")
+    (decoy / "warmup.py").write_text(f"open({str(marker)!r}, 'w').close()\n")
+    kernels, _ = warmup.load_plan("boolean")
+    cache_dir = kernels[0][0]._cache._cache_path
+    os.makedirs(cache_dir, exist_ok=True)
+    with open(os.path.join(cache_dir, "millsim-warmup-boolean.lock"), "a") as lock:
+        jit.fcntl.flock(lock, jit.fcntl.LOCK_EX)  # the real warm-up then returns at once
+        run = subprocess.run(args, env=options["env"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        jit.fcntl.flock(lock, jit.fcntl.LOCK_UN)
+    assert run.returncode == 0, run.stderr
+    assert not marker.exists()
 
 
 def test_plan_file_is_in_its_written_form():
