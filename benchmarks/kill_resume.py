@@ -4,9 +4,9 @@
 
 Default job: configs/finish_5000.yaml (5,000 cuts, a checkpoint every 250). The script runs the job
 once uninterrupted (`millsim run JOB --no-render --out WORK/ref`), then again into WORK/killed,
-sending SIGKILL at a random moment of each attempt (uniform over the uninterrupted run's time
-divided by kills + 1, so the kills spread over the whole run) and starting the next attempt with
-`--resume` once a checkpoint exists. After the last kill the run is resumed to its end. It prints
+sending SIGKILL to each attempt at a random moment after it has written its first checkpoint
+(within the uninterrupted run's time divided by 2 (kills + 1), so the kills spread over the run)
+and starting the next attempt with `--resume`. After the last kill the run is resumed to its end. It prints
 whether final.ply and final.stl are identical byte for byte and stats.csv identical apart from its
 `ms` column (the time each cut took), and exits 1 if anything differs.
 """
@@ -33,6 +33,15 @@ def stats_without_ms(path):
         rows = list(csv.reader(handle))
     drop = rows[0].index("ms")
     return [row[:drop] + row[drop + 1:] for row in rows]
+
+
+def checkpoint_stamp(path):
+    """What changes when a checkpoint is written (atomically, by a rename): None when there is none."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return st.st_ino, st.st_mtime_ns
 
 
 def same_bytes(a, b):
@@ -65,7 +74,14 @@ def main(argv=None):
         os.remove(checkpoint)
     for k in range(args.kills):
         proc = millsim(args.job, killed, resume=os.path.exists(checkpoint))
-        wait = rng.uniform(0.2, 1.0) * t_ref / (args.kills + 1)
+        start = time.perf_counter()
+        before = checkpoint_stamp(checkpoint)
+        # each attempt is killed only once it has written a checkpoint of its own, at a random
+        # moment after it: a kill during the start-up (interpreter, imports, the program's
+        # parsing) would only repeat it, and the resume would not be tested
+        while proc.poll() is None and checkpoint_stamp(checkpoint) == before:
+            time.sleep(0.01)
+        wait = rng.uniform(0.0, 1.0) * t_ref / (2 * (args.kills + 1))
         try:
             proc.wait(timeout=wait)
             print(f"attempt {k + 1} ended by itself (exit {proc.returncode}) before its kill")
@@ -73,7 +89,8 @@ def main(argv=None):
         except subprocess.TimeoutExpired:
             proc.send_signal(signal.SIGKILL)
             proc.wait()
-            print(f"kill {k + 1}: SIGKILL after {wait:.0f} s (checkpoint present: {os.path.exists(checkpoint)})")
+            print(f"kill {k + 1}: SIGKILL {time.perf_counter() - start:.1f} s into the attempt, "
+                  f"{wait:.2f} s after its first checkpoint")
     proc = millsim(args.job, killed, resume=os.path.exists(checkpoint))
     _, err = proc.communicate()
     if proc.returncode != 0:
