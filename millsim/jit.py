@@ -9,11 +9,13 @@ import inspect
 import itertools
 import os
 import platform
+import threading
 from pathlib import Path
 
 import numba
 from llvmlite import ir
 from numba.core import cgutils, targetconfig, types
+from numba.core import codegen as numba_codegen
 from numba.extending import intrinsic
 
 try:  # POSIX file locks; elsewhere the cache is written as numba writes it, and no warm-up runs
@@ -51,6 +53,50 @@ def _faster_target_config_values():
 
 
 _faster_target_config_values()
+
+
+#: Per thread: how many millsim compiles are in progress (`_scoped_compiles`); the callees and
+#: numpy implementations numba compiles for a kernel are compiled inside its compile.
+_in_millsim_compile = threading.local()
+
+
+def _compiling_millsim() -> bool:
+    return getattr(_in_millsim_compile, "depth", 0) > 0
+
+
+@contextlib.contextmanager
+def _millsim_compile():
+    _in_millsim_compile.depth = getattr(_in_millsim_compile, "depth", 0) + 1
+    try:
+        yield
+    finally:
+        _in_millsim_compile.depth -= 1
+
+
+#: numba's own pass over each function of a new module (None on a numba without it).
+_numba_optimize_functions = getattr(getattr(numba_codegen, "CPUCodeLibrary", None), "_optimize_functions", None)
+
+
+def _module_passes_only():
+    """numba optimises each function of a new module at -O3 on its own, then, once the module
+    is complete and its callees linked in, the whole module at -O3 again. For millsim's kernels
+    the first pass is left out: the module pass does that work with more in view, and the
+    machine code runs as fast. A cold single-process compile of the demo's kernels took 88.0 and
+    86.4 s without it against 102.0 and 94.2 s with it, alternating; finish_1200 and the demo
+    gave the same files byte for byte, warm runs took no longer. Other numba code in the
+    process compiles as numba does."""
+    library = getattr(numba_codegen, "CPUCodeLibrary", None)
+    if _numba_optimize_functions is None:
+        return  # a numba without this pass: nothing to leave out
+
+    def _optimize_functions(self, ll_module):
+        if not _compiling_millsim():
+            _numba_optimize_functions(self, ll_module)
+
+    library._optimize_functions = _optimize_functions
+
+
+_module_passes_only()
 
 
 def njit(*args, literal=False, **kwargs):
@@ -186,7 +232,20 @@ def spin_pause(typingctx):
 
 def _prepared(dispatcher, literal):
     dispatcher = _package_stamped(_locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher)))
-    return _entries_before_loads(dispatcher)
+    return _scoped_compiles(_entries_before_loads(dispatcher))
+
+
+def _scoped_compiles(dispatcher):
+    """Mark the dispatcher's compiles (and what numba compiles inside them) as millsim's
+    (`_module_passes_only`)."""
+    compile = dispatcher.compile
+
+    def scoped(signature):
+        with _millsim_compile():
+            return compile(signature)
+
+    dispatcher.compile = scoped
+    return dispatcher
 
 
 # ----------------------------------------------------------------------------- shared C entries
@@ -211,7 +270,8 @@ class _Entry:
         compiled = CFunc(self.function, sigutils.normalize_signature(self.signature), locals={}, options=options)
         compiled.enable_caching()
         _package_stamped(_locked_saves(compiled))
-        compiled.compile()
+        with _millsim_compile():
+            compiled.compile()
         binding.add_symbol(self.symbol, compiled.address)
         self.compiled = compiled
 

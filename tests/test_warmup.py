@@ -8,6 +8,7 @@ import time
 import types as pytypes
 from pathlib import Path
 
+import numpy as np
 import pytest
 from numba.core import types
 
@@ -261,6 +262,31 @@ def test_target_config_values_as_numba_builds_them():
     assert flags == other and hash(flags) == hash(other) and flags != Flags()
     other.boundscheck = True
     assert flags != other
+
+
+def test_millsim_kernels_skip_numbas_per_function_passes(monkeypatch):
+    """A kernel compiled through millsim.jit, with what numba compiles inside its compile, goes
+    without numba's per-function -O3 pass (the module pass optimises it); other numba code in the
+    process keeps it; both compute the same."""
+    import numba
+
+    ran = []
+
+    def counting(library, module):
+        ran.append(library.name)
+
+    monkeypatch.setattr(jit, "_numba_optimize_functions", counting)
+
+    def body(a):
+        return np.sort(a)[::-1].sum() * 2.0 + a.max()
+
+    ours = jit.njit(body, cache=False)
+    theirs = numba.njit(cache=False)(body)
+    a = np.array([3.0, 1.0, 2.5, -4.0])
+    assert ours(a) == body(a)
+    assert ran == [] and not jit._compiling_millsim()
+    assert theirs(a) == body(a)
+    assert ran  # numba's pass ran for the plain numba function and what it compiled inside
 
 
 def test_one_process_builds_the_shared_entries_at_a_time(tmp_path):
