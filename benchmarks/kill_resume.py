@@ -6,9 +6,9 @@ Default job: configs/finish_5000.yaml (5,000 cuts, a checkpoint every 250). The 
 once uninterrupted (`millsim run JOB --no-render --out WORK/ref`), then again into WORK/killed,
 sending SIGKILL to each attempt at a random moment after it has written its first checkpoint
 (within the uninterrupted run's time divided by 2 (kills + 1), so the kills spread over the run)
-and starting the next attempt with `--resume`. After the last kill the run is resumed to its end. It prints
-whether final.ply and final.stl are identical byte for byte and stats.csv identical apart from its
-`ms` column (the time each cut took), and exits 1 if anything differs.
+and starting the next attempt with `--resume`. After the last kill the run is resumed to its
+end. It prints whether final.ply and final.stl are identical byte for byte and stats.csv
+identical apart from its `ms` column (the time each cut took), and exits 1 if anything differs.
 """
 import argparse
 import csv

@@ -73,8 +73,10 @@ def _millsim_compile():
         _in_millsim_compile.depth -= 1
 
 
-#: numba's own pass over each function of a new module (None on a numba without it).
-_numba_optimize_functions = getattr(getattr(numba_codegen, "CPUCodeLibrary", None), "_optimize_functions", None)
+#: numba's code library, and its own pass over each function of a new module (None on a numba
+#: without them).
+_NUMBA_LIBRARY = getattr(numba_codegen, "CPUCodeLibrary", None)
+_numba_optimize_functions = getattr(_NUMBA_LIBRARY, "_optimize_functions", None)
 
 
 def _module_passes_only():
@@ -85,7 +87,6 @@ def _module_passes_only():
     86.4 s without it against 102.0 and 94.2 s with it, alternating; finish_1200 and the demo
     gave the same files byte for byte, warm runs took no longer. Other numba code in the
     process compiles as numba does."""
-    library = getattr(numba_codegen, "CPUCodeLibrary", None)
     if _numba_optimize_functions is None:
         return  # a numba without this pass: nothing to leave out
 
@@ -93,7 +94,7 @@ def _module_passes_only():
         if not _compiling_millsim():
             _numba_optimize_functions(self, ll_module)
 
-    library._optimize_functions = _optimize_functions
+    _NUMBA_LIBRARY._optimize_functions = _optimize_functions
 
 
 _module_passes_only()

@@ -183,9 +183,7 @@ def compile_warmup(name: str, log=None) -> int:
     compiled = 0
     t0 = time.perf_counter()
     kernels, order = load_plan(name)
-    cache_dir = kernels[0][0]._cache._cache_path
-    os.makedirs(cache_dir, exist_ok=True)
-    with open(os.path.join(cache_dir, f"millsim-warmup-{name}.lock"), "a") as lock:
+    with open(lock_path(name, kernels), "a") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -195,6 +193,14 @@ def compile_warmup(name: str, log=None) -> int:
         for k in order:
             compiled += _compile_one(*kernels[k], log, t0)
     return compiled
+
+
+def lock_path(name: str, kernels) -> str:
+    """The file whose lock a warm-up of plan `name` holds while it runs, beside the cache of the
+    plan's kernels (`load_plan(name)[0]`); its folder is made if missing."""
+    cache_dir = kernels[0][0]._cache._cache_path
+    os.makedirs(cache_dir, exist_ok=True)
+    return os.path.join(cache_dir, f"millsim-warmup-{name}.lock")
 
 
 def _compile_one(dispatcher, signature, log, t0) -> int:

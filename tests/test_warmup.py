@@ -1,4 +1,5 @@
 """The cold-start warm-up (millsim.warmup) and the locked cache saves it relies on (millsim.jit)."""
+import contextlib
 import json
 import os
 import subprocess
@@ -170,36 +171,46 @@ def test_cold_start_with_warmup(tmp_path):
     assert warm[3] == "0", "a kernel was compiled again in a warm process"
 
 
+@contextlib.contextmanager
+def _a_warmup_running(name):
+    """Hold the lock a running warm-up of plan `name` holds."""
+    with open(warmup.lock_path(name, warmup.load_plan(name)[0]), "a") as lock:
+        jit.fcntl.flock(lock, jit.fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            jit.fcntl.flock(lock, jit.fcntl.LOCK_UN)
+
+
+def _as_if_cold(monkeypatch, cores):
+    """`warmup.start` as on a cold cache with `cores` cores, in a process that has started none."""
+    monkeypatch.setattr(warmup, "cores", lambda: cores)
+    monkeypatch.setattr(warmup, "_started", set())
+    monkeypatch.setattr(warmup, "is_cached", lambda *args: False)
+    monkeypatch.delenv(warmup.SWITCH_ENV, raising=False)
+    monkeypatch.delenv(warmup.CHILD_ENV, raising=False)
+
+
 def test_one_warmup_per_cache_at_a_time(monkeypatch):
     """While a warm-up of a plan holds its lock, another returns at once without compiling."""
-    kernels, _ = warmup.load_plan("boolean")
-    cache_dir = kernels[0][0]._cache._cache_path
-    os.makedirs(cache_dir, exist_ok=True)
-
     def no_compile(*args):
         raise AssertionError("a second warm-up went on")
 
     monkeypatch.setattr(warmup, "is_cached", no_compile)
-    with open(os.path.join(cache_dir, "millsim-warmup-boolean.lock"), "a") as lock:
-        jit.fcntl.flock(lock, jit.fcntl.LOCK_EX)
+    with _a_warmup_running("boolean"):
         assert warmup.compile_warmup("boolean") == 0
-        jit.fcntl.flock(lock, jit.fcntl.LOCK_UN)
     with pytest.raises(AssertionError, match="went on"):  # free again: it would compile
         warmup.compile_warmup("boolean")
 
 
 def test_no_warmup_on_one_core(monkeypatch):
     """With one core the two processes would only take turns: no second process."""
-    monkeypatch.setattr(warmup, "cores", lambda: 1)
-    monkeypatch.setattr(warmup, "_started", set())
-    monkeypatch.setattr(warmup, "is_cached", lambda *args: False)  # as if cold
+    _as_if_cold(monkeypatch, cores=1)
 
     def no_process(*args, **kwargs):
         raise AssertionError("a warm-up process was started")
 
     monkeypatch.setattr(warmup.subprocess, "Popen", no_process)
-    monkeypatch.delenv(warmup.SWITCH_ENV, raising=False)
-    monkeypatch.delenv(warmup.CHILD_ENV, raising=False)
     assert warmup.start("boolean") is None
     # and with two it would start one (Popen replaced: its call is the proof)
     monkeypatch.setattr(warmup, "cores", lambda: 2)
@@ -212,11 +223,7 @@ def test_the_warmup_process_imports_this_millsim(monkeypatch, tmp_path):
     """The warm-up process compiles into this package's cache even when the working directory
     holds another copy of millsim (a clone beside an installed one): `python -m` would put it
     first on the path."""
-    monkeypatch.setattr(warmup, "_started", set())
-    monkeypatch.setattr(warmup, "cores", lambda: 2)
-    monkeypatch.setattr(warmup, "is_cached", lambda *args: False)  # as if cold
-    monkeypatch.delenv(warmup.SWITCH_ENV, raising=False)
-    monkeypatch.delenv(warmup.CHILD_ENV, raising=False)
+    _as_if_cold(monkeypatch, cores=2)
     launched = []
     monkeypatch.setattr(warmup, "subprocess", pytypes.SimpleNamespace(
         DEVNULL=subprocess.DEVNULL, Popen=lambda args, **kw: launched.append((args, kw)) or "process"))
@@ -227,13 +234,8 @@ def test_the_warmup_process_imports_this_millsim(monkeypatch, tmp_path):
     marker = tmp_path / "decoy-ran"
     (decoy / "__init__.py").write_text("")
     (decoy / "warmup.py").write_text(f"open({str(marker)!r}, 'w').close()\n")
-    kernels, _ = warmup.load_plan("boolean")
-    cache_dir = kernels[0][0]._cache._cache_path
-    os.makedirs(cache_dir, exist_ok=True)
-    with open(os.path.join(cache_dir, "millsim-warmup-boolean.lock"), "a") as lock:
-        jit.fcntl.flock(lock, jit.fcntl.LOCK_EX)  # the real warm-up then returns at once
+    with _a_warmup_running("boolean"):  # the real warm-up then returns at once
         run = subprocess.run(args, env=options["env"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
-        jit.fcntl.flock(lock, jit.fcntl.LOCK_UN)
     assert run.returncode == 0, run.stderr
     assert not marker.exists()
 
