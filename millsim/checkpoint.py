@@ -30,6 +30,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import threading
 import zipfile
 
 import numpy as np
@@ -37,7 +38,7 @@ import numpy as np
 from millsim import __version__
 from millsim.errors import CheckpointError
 
-__all__ = ["FILE_NAME", "Checkpoint", "save", "load", "restore", "fingerprint"]
+__all__ = ["FILE_NAME", "Checkpoint", "Writer", "save", "load", "restore", "fingerprint"]
 
 FILE_NAME = "checkpoint.npz"
 FORMAT = 1
@@ -156,19 +157,75 @@ def save(folder: str, sim, summary, extra: dict) -> str:
     Written to a temporary name, flushed to disk and renamed into place, so a kill at any moment
     leaves either the previous checkpoint or this one, never a torn file.
     """
+    return _write(folder, *_snapshot(sim, summary, extra, fingerprint(sim.job), copy=False))
+
+
+class Writer:
+    """Writes checkpoints as `save` does, on a thread of its own: the caller's thread only takes
+    the snapshot (the live rows and state copied, the progress as JSON), then cuts on while the
+    file is written and flushed to disk. One write is in flight at a time; a later `save` waits
+    for it first. On bear.nc (30 checkpoints, the last 20 MB) writing them in line took 1.3 s of
+    a 27 s run.
+
+    `wait` joins the write in flight and raises its error, if any; `last` is (path, cut) of the
+    newest checkpoint written. Call `wait` before anything that must follow the file (an exit, a
+    message naming it, its removal)."""
+
+    def __init__(self):
+        self.last: tuple[str, int] | None = None
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._job = self._fingerprint = None  # the job's fingerprint, made once
+
+    def save(self, folder: str, sim, summary, extra: dict, wait: bool = False) -> None:
+        """The checkpoint of `sim` after cut `summary.cuts`, written in the background (or before
+        returning, with wait=True). `extra` is serialised as it is now."""
+        if self._job is not sim.job:
+            self._job, self._fingerprint = sim.job, fingerprint(sim.job)
+        arrays, meta = _snapshot(sim, summary, extra, self._fingerprint, copy=True)
+        self.wait()
+        cut = int(summary.cuts)
+
+        def write():
+            try:
+                self.last = (_write(folder, arrays, meta), cut)
+            except BaseException as exc:  # handed to the caller by `wait`
+                self._error = exc
+
+        self._thread = threading.Thread(target=write, name="millsim-checkpoint")
+        self._thread.start()
+        if wait:
+            self.wait()
+
+    def wait(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
+
+
+def _snapshot(sim, summary, extra: dict, prints: dict, copy: bool) -> tuple[dict, bytes]:
+    """The arrays and the JSON meta data of a checkpoint of `sim` now (copy: arrays no later cut
+    changes)."""
     wp = sim.workpiece
     vectors, scalars = _split_state(wp)
     meta = {
         "format": FORMAT,
-        "fingerprint": fingerprint(sim.job),
+        "fingerprint": prints,
         "summary": dataclasses.asdict(summary),
         "tools_used": sorted(int(t) for t in sim.tool_meshes),
         "workpiece": scalars,
         "extra": extra,
     }
-    arrays = _live_rows(wp)
-    arrays.update({f"array_{name}": value for name, value in vectors.items()})
-    arrays["meta"] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
+    arrays = _live_rows(wp)  # copies
+    arrays.update({f"array_{name}": value.copy() if copy else value for name, value in vectors.items()})
+    return arrays, json.dumps(meta).encode("utf-8")
+
+
+def _write(folder: str, arrays: dict, meta: bytes) -> str:
+    arrays = {**arrays, "meta": np.frombuffer(meta, dtype=np.uint8)}
     path = os.path.join(folder, FILE_NAME)
     tmp = os.path.join(folder, f".{FILE_NAME}.tmp{os.getpid()}")
     try:
@@ -177,6 +234,8 @@ def save(folder: str, sim, summary, extra: dict) -> str:
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
+    except OSError as exc:  # named by the checkpoint, not by its temporary name
+        raise OSError(exc.errno, exc.strerror, path) from None
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)

@@ -319,6 +319,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     frames_dir = os.path.join(out_dir, "frames")
 
     status.stage = "setting up the simulation"
+    from millsim import checkpoint
     from millsim.sim import Simulation   # after the job is read: a bad job fails without numba
 
     sim = Simulation(job)     # parses the program: bad input fails here, before any file is written
@@ -332,8 +333,6 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         volume0 = start_mesh.volume
     resumed = None
     if args.resume:
-        from millsim import checkpoint
-
         status.stage = "reading the checkpoint"
         resumed = checkpoint.load(out_dir, job)
         if job.simulation.max_cuts is not None and resumed.cuts > job.simulation.max_cuts:
@@ -362,12 +361,24 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     checkpoint_every = job.simulation.checkpoint_every
     interrupt = _InterruptRequest(err, status)
 
-    def write_checkpoint() -> None:
-        from millsim import checkpoint
+    writer = checkpoint.Writer()
 
+    def write_checkpoint(wait: bool = False) -> None:
+        """A checkpoint after the cut just recorded, written in the background unless `wait`."""
         stage, status.stage = status.stage, "writing a checkpoint"
-        path = checkpoint.save(out_dir, sim, sim.summary, {"rows": rows, "frames": frames})
-        status.checkpoint = (path, int(sim.summary.cuts))
+        try:
+            writer.save(out_dir, sim, sim.summary, {"rows": rows, "frames": frames}, wait=wait)
+        finally:
+            status.checkpoint = writer.last
+        status.stage = stage
+
+    def checkpoints_written() -> None:
+        """Wait for the checkpoint being written (the next step needs it on disk, or gone)."""
+        stage, status.stage = status.stage, "writing a checkpoint"
+        try:
+            writer.wait()
+        finally:
+            status.checkpoint = writer.last
         status.stage = stage
 
     def frame(name: str, cut: int, triangles: int, removed: float, tool_mesh=None) -> None:
@@ -396,7 +407,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         if checkpoint_every and record.index % checkpoint_every == 0:
             write_checkpoint()
         if interrupt.requested:
-            write_checkpoint()
+            write_checkpoint(wait=True)
             raise KeyboardInterrupt
 
     status.stage = "simulating"
@@ -405,10 +416,17 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
             summary = (sim.run(on_cut=on_cut) if resumed is None else
                        sim.run(on_cut=on_cut, resume=resumed.summary))
     except LimitError:
-        write_checkpoint()   # the limit is checked after a complete cut: the state is whole
+        write_checkpoint(wait=True)   # the limit is checked after a complete cut: the state is whole
+        raise
+    except BaseException:
+        try:
+            checkpoints_written()
+        except Exception:  # noqa: BLE001 - the run's own error is the one to report
+            pass
         raise
     finally:
         progress.finish()
+    checkpoints_written()
 
     status.stage = "writing the outputs"
     t_write = time.perf_counter()
@@ -460,10 +478,8 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     write_atomic(os.path.join(out_dir, "summary.json"),
                   lambda h: (json.dump(data, h, indent=2, default=_json_default), h.write("\n")))
     # every output is complete: the checkpoint would only resume a finished run
-    from millsim.checkpoint import FILE_NAME
-
-    if os.path.exists(os.path.join(out_dir, FILE_NAME)):
-        os.remove(os.path.join(out_dir, FILE_NAME))
+    if os.path.exists(os.path.join(out_dir, checkpoint.FILE_NAME)):
+        os.remove(os.path.join(out_dir, checkpoint.FILE_NAME))
 
     program_name = display_path(job.toolpath)
     for w in warnings:

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from millsim.limits import Limits, growth_bytes
@@ -216,3 +217,89 @@ def test_memory_guard_stops_before_the_workpiece_outgrows_the_machine():
     assert problem.startswith("out of memory") and "GiB available" in problem
     assert Limits(100, available=lambda: None).problem(wp) is None   # no /proc/meminfo: no guard
     assert "more than simulation.max_triangles (11)" in Limits(11).problem(wp)
+
+
+def _checkpoint_contents(path):
+    import json
+
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files if name != "meta"}
+        meta = json.loads(data["meta"].tobytes().decode("utf-8"))
+    return arrays, meta
+
+
+def test_a_background_checkpoint_holds_the_state_it_was_taken_in(tmp_path, monkeypatch):
+    """The run cuts on while `Writer` writes: what it writes is the workpiece and progress of
+    the cut it was asked after, as `checkpoint.save` writes them then, even when the file is
+    written only once the run has ended."""
+    import threading
+
+    from millsim import checkpoint
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    sim = Simulation(load_job(str(write_job(tmp_path))))
+    in_line, behind = tmp_path / "in_line", tmp_path / "behind"
+    in_line.mkdir()
+    behind.mkdir()
+    gate = threading.Event()
+    write = checkpoint._write
+
+    def held_write(*args):
+        assert gate.wait(timeout=60)
+        return write(*args)
+
+    monkeypatch.setattr(checkpoint, "_write", held_write)
+    writer = checkpoint.Writer()
+    rows = []
+
+    def on_cut(record):
+        rows.append(str(record.index))
+        if record.index == 20:
+            with monkeypatch.context() as m:
+                m.setattr(checkpoint, "_write", write)
+                checkpoint.save(str(in_line), sim, sim.summary, {"rows": rows})
+            writer.save(str(behind), sim, sim.summary, {"rows": rows})
+
+    sim.run(on_cut=on_cut)
+    assert sim.summary.cuts > 40 and writer.last is None   # cut on past it, the file not written yet
+    gate.set()
+    writer.wait()
+    assert writer.last == (str(behind / checkpoint.FILE_NAME), 20)
+    arrays, meta = _checkpoint_contents(in_line / checkpoint.FILE_NAME)
+    arrays_behind, meta_behind = _checkpoint_contents(behind / checkpoint.FILE_NAME)
+    assert meta_behind == meta and meta["summary"]["cuts"] == 20 and len(meta["extra"]["rows"]) == 20
+    assert arrays_behind.keys() == arrays.keys()
+    for name, value in arrays.items():
+        assert np.array_equal(arrays_behind[name], value), name
+
+
+def test_a_failed_background_checkpoint_is_raised_by_wait(tmp_path):
+    from millsim import checkpoint
+    from millsim.config import load_job
+    from millsim.sim import Simulation
+
+    sim = Simulation(load_job(str(write_job(tmp_path))))
+    summary = sim.run()
+    writer = checkpoint.Writer()
+    writer.save(str(tmp_path / "missing"), sim, summary, {})
+    with pytest.raises(FileNotFoundError):
+        writer.wait()
+    writer.wait()   # raised once
+    writer.save(str(tmp_path), sim, summary, {}, wait=True)
+    assert writer.last == (str(tmp_path / checkpoint.FILE_NAME), summary.cuts)
+
+
+def test_a_checkpoint_that_cannot_be_written_stops_the_run_with_one_line(tmp_path):
+    job = write_job(tmp_path)
+    blocked = tmp_path / "out" / "checkpoint.npz"
+    blocked.mkdir(parents=True)
+    (blocked / "in the way").write_text("")   # a folder where the checkpoint goes
+    result = run(job)
+    assert result.returncode == 2
+    [line] = result.stderr.splitlines()
+    assert line == f"{blocked}: Is a directory (while writing a checkpoint)"
+    assert not (tmp_path / "out" / "final.ply").exists()
+    assert not [n for n in os.listdir(tmp_path / "out") if ".tmp" in n]
