@@ -10,6 +10,7 @@ machine:
   arc_tolerance: 0.01
 simulation:
   checkpoint_every: 250
+  checkpoint_min_seconds: 0   # every 250 cuts however fast: kill_resume.py kills between them
 output:
   dir: ../out/finish_5000
   frames_every: 0

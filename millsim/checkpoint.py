@@ -17,7 +17,7 @@ A checkpoint is one uncompressed `.npz` file (`FILE_NAME` in the output folder) 
 - a fingerprint, per part, of everything that decides the result (program, stock, tools and
   their meshes, machine, simulation geometry options), so that resuming a changed job is refused
   with the parts that changed. Run-length options (max_cuts, max_triangles, checkpoint_every,
-  strict, output) may change between the run and its resumption.
+  checkpoint_min_seconds, strict, output) may change between the run and its resumption.
 
 The spatial grid (with its set of large faces) is not stored: it is rebuilt from the live faces
 (`Workpiece._rebuild_grid`), which gives the same cells holding the same face ids (in another

@@ -14,8 +14,10 @@
                               an earlier run's frames there are removed first
     growth.png                triangles and volume against the cut number
     checkpoint.npz            while a run is unfinished (millsim/checkpoint.py): every
-                              `simulation.checkpoint_every` cuts, on Ctrl-C and at a resource
-                              limit; removed once every other output is written
+                              `simulation.checkpoint_every` cuts once
+                              `simulation.checkpoint_min_seconds` have passed since the last,
+                              on Ctrl-C and at a resource limit; removed once every other output
+                              is written
 
 Every file is written to a temporary name and renamed into place; temporaries a killed run left
 are removed when the next run starts. Nothing is written before the job and its program have been
@@ -359,12 +361,16 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
     progress = _Progress(err, total, enabled=err.isatty() if hasattr(err, "isatty") else False)
     progress.done = len(rows)
     checkpoint_every = job.simulation.checkpoint_every
+    checkpoint_gap = job.simulation.checkpoint_min_seconds
+    checkpoint_time = time.monotonic()  # of the last checkpoint (the run's start before the first)
     interrupt = _InterruptRequest(err, status)
 
     writer = checkpoint.Writer()
 
     def write_checkpoint(wait: bool = False) -> None:
         """A checkpoint after the cut just recorded, written in the background unless `wait`."""
+        nonlocal checkpoint_time
+        checkpoint_time = time.monotonic()
         stage, status.stage = status.stage, "writing a checkpoint"
         try:
             writer.save(out_dir, sim, sim.summary, {"rows": rows, "frames": frames}, wait=wait)
@@ -404,7 +410,8 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
             frame(f"cut_{int(record.index):06d}.png", int(record.index), int(record.triangles),
                   volume0 - float(record.volume), placed)
             status.stage = "simulating"
-        if checkpoint_every and record.index % checkpoint_every == 0:
+        if (checkpoint_every and record.index % checkpoint_every == 0
+                and time.monotonic() - checkpoint_time >= checkpoint_gap):
             write_checkpoint()
         if interrupt.requested:
             write_checkpoint(wait=True)

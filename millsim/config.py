@@ -32,6 +32,7 @@ Schema (every key not marked required is optional; the defaults are shown)::
       max_cuts: null                        # integer >= 1: stop after this many cuts
       simplify_tolerance: 1.0e-6            # mm, >= 0: how far cleanup may move the surface
       checkpoint_every: 500                 # integer >= 0: cuts between checkpoints (0: none)
+      checkpoint_min_seconds: 10            # s, >= 0: and at least this long since the last one
       strict: false                         # run the invariant checker after every cut
       max_triangles: 20000000               # integer >= 1: stop with an error beyond this
     output:
@@ -171,6 +172,7 @@ class SimulationOptions:
     max_cuts: int | None = None
     simplify_tolerance: float = 1e-6
     checkpoint_every: int = 500
+    checkpoint_min_seconds: float = 10.0
     strict: bool = False
     max_triangles: int = 20_000_000
 
@@ -375,7 +377,8 @@ def _g(x: float) -> str:
 _TOP_KEYS = ("stock", "tools", "toolpath", "machine", "simulation", "output")
 _TOOL_KEYS = ("type", "diameter", "length", "corner_radius", "segments", "chord_tolerance")
 _MACHINE_KEYS = ("start", "arc_tolerance", "home", "work_offsets", "tool_table")
-_SIMULATION_KEYS = ("max_cuts", "simplify_tolerance", "checkpoint_every", "strict", "max_triangles")
+_SIMULATION_KEYS = ("max_cuts", "simplify_tolerance", "checkpoint_every", "checkpoint_min_seconds", "strict",
+                    "max_triangles")
 _OUTPUT_KEYS = ("dir", "frames_every", "image_size")
 
 
@@ -505,6 +508,9 @@ def _simulation(r: _Reader, value) -> SimulationOptions:
                             r.number(s["simplify_tolerance"], "simulation.simplify_tolerance", low=0)),
         checkpoint_every=(d.checkpoint_every if s.get("checkpoint_every") is None else
                           r.integer(s["checkpoint_every"], "simulation.checkpoint_every", low=0)),
+        checkpoint_min_seconds=(d.checkpoint_min_seconds if s.get("checkpoint_min_seconds") is None else
+                                r.number(s["checkpoint_min_seconds"], "simulation.checkpoint_min_seconds",
+                                         low=0)),
         strict=d.strict if s.get("strict") is None else r.boolean(s["strict"], "simulation.strict"),
         max_triangles=(d.max_triangles if s.get("max_triangles") is None else
                        r.integer(s["max_triangles"], "simulation.max_triangles", low=1)),

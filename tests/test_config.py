@@ -73,6 +73,7 @@ def test_minimal_job_defaults(folder):
     assert job.machine.tool_table is None and dict(job.machine.work_offsets) == {}
     assert job.simulation.max_cuts is None and job.simulation.strict is False
     assert job.simulation.simplify_tolerance == 1e-6 and job.simulation.checkpoint_every == 500
+    assert job.simulation.checkpoint_min_seconds == 10.0
     assert job.simulation.max_triangles == 20_000_000
     assert job.output.dir == str(folder / "out" / "job")
     assert job.output.frames_every == 100 and job.output.image_size == (800, 600)
@@ -97,6 +98,7 @@ simulation:
   max_cuts: 1200
   simplify_tolerance: 1e-6
   checkpoint_every: 0
+  checkpoint_min_seconds: 2.5
   strict: true
   max_triangles: 1000
 output:
@@ -112,7 +114,8 @@ output:
     assert job.machine.work_offsets == {"G54": (10.0, 0.0, 0.0), "G55": (0.0, 5.0, 0.0), "G59.1": (1.0, 1.0, 1.0)}
     assert job.machine.tool_table == {1: 0.0, 2: 12.5}
     assert job.simulation == dataclasses.replace(job.simulation, max_cuts=1200, simplify_tolerance=1e-6,
-                                                 checkpoint_every=0, strict=True, max_triangles=1000)
+                                                 checkpoint_every=0, checkpoint_min_seconds=2.5, strict=True,
+                                                 max_triangles=1000)
     assert isinstance(job.simulation.simplify_tolerance, float)  # 1e-6 is a number (YAML 1.2 float)
     assert job.output.dir == str(folder / "results" / "here")
     assert job.output.frames_every == 0 and job.output.image_size == (320, 240)
@@ -235,6 +238,8 @@ BAD = [
     ("simulation.strict", "yes", "simulation.strict", "true or false"),
     ("simulation.simplify_tolerance", -1.0, "simulation.simplify_tolerance", "must be >= 0"),
     ("simulation.checkpoint_every", -1, "simulation.checkpoint_every", "must be >= 0"),
+    ("simulation.checkpoint_min_seconds", -1, "simulation.checkpoint_min_seconds", "must be >= 0"),
+    ("simulation.checkpoint_min_seconds", "10 s", "simulation.checkpoint_min_seconds", "must be a number"),
     ("simulation.max_triangles", 0, "simulation.max_triangles", "must be >= 1"),
     ("simulation.threads", 4, "simulation.threads", "unknown key"),
     ("output.frames_every", -1, "output.frames_every", "must be >= 0"),

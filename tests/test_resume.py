@@ -23,6 +23,7 @@ tools:
 toolpath: prog.ngc
 simulation:
   checkpoint_every: 5
+  checkpoint_min_seconds: 0
   max_triangles: {max_triangles}
 output:
   dir: out
@@ -303,3 +304,25 @@ def test_a_checkpoint_that_cannot_be_written_stops_the_run_with_one_line(tmp_pat
     assert line == f"{blocked}: Is a directory (while writing a checkpoint)"
     assert not (tmp_path / "out" / "final.ply").exists()
     assert not [n for n in os.listdir(tmp_path / "out") if ".tmp" in n]
+
+
+@pytest.mark.parametrize("min_seconds, expected", [(0, "every 5 cuts"), (3600, "none")])
+def test_checkpoints_wait_for_their_minimum_interval(tmp_path, monkeypatch, min_seconds, expected):
+    """checkpoint_every cuts, and only once checkpoint_min_seconds have passed since the last one
+    (the run's start before the first): a fast run writes few, however small checkpoint_every."""
+    from millsim import checkpoint, cli
+
+    job = write_job(tmp_path)
+    job.write_text(job.read_text().replace("checkpoint_min_seconds: 0", f"checkpoint_min_seconds: {min_seconds}"))
+    after = []
+    save = checkpoint.Writer.save
+
+    def counted(self, folder, sim, summary, extra, wait=False):
+        after.append(int(summary.cuts))
+        return save(self, folder, sim, summary, extra, wait=wait)
+
+    monkeypatch.setattr(checkpoint.Writer, "save", counted)
+    assert cli.main(["run", str(job), "--no-render"]) == 0
+    cuts = 7 * ROWS + 14
+    assert after == (list(range(5, cuts + 1, 5)) if expected == "every 5 cuts" else [])
+    assert not (tmp_path / "out" / "checkpoint.npz").exists()
