@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import dataclasses
 import datetime
 import json
@@ -367,25 +368,21 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
 
     writer = checkpoint.Writer()
 
-    def write_checkpoint(wait: bool = False) -> None:
-        """A checkpoint after the cut just recorded, written in the background unless `wait`."""
-        nonlocal checkpoint_time
-        checkpoint_time = time.monotonic()
+    def checkpointing(step) -> None:
+        """step() (the writer's save or wait) as the stage an error names, then the newest
+        checkpoint written in `status` (for the messages that name it)."""
         stage, status.stage = status.stage, "writing a checkpoint"
         try:
-            writer.save(out_dir, sim, sim.summary, {"rows": rows, "frames": frames}, wait=wait)
+            step()
         finally:
             status.checkpoint = writer.last
         status.stage = stage
 
-    def checkpoints_written() -> None:
-        """Wait for the checkpoint being written (the next step needs it on disk, or gone)."""
-        stage, status.stage = status.stage, "writing a checkpoint"
-        try:
-            writer.wait()
-        finally:
-            status.checkpoint = writer.last
-        status.stage = stage
+    def write_checkpoint(wait: bool = False) -> None:
+        """A checkpoint after the cut just recorded, written in the background unless `wait`."""
+        nonlocal checkpoint_time
+        checkpoint_time = time.monotonic()
+        checkpointing(lambda: writer.save(out_dir, sim, sim.summary, {"rows": rows, "frames": frames}, wait=wait))
 
     def frame(name: str, cut: int, triangles: int, removed: float, tool_mesh=None) -> None:
         nonlocal render_seconds
@@ -426,14 +423,12 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         write_checkpoint(wait=True)   # the limit is checked after a complete cut: the state is whole
         raise
     except BaseException:
-        try:
-            checkpoints_written()
-        except Exception:  # noqa: BLE001 - the run's own error is the one to report
-            pass
+        with contextlib.suppress(Exception):  # the run's own error is the one to report
+            checkpointing(writer.wait)
         raise
     finally:
         progress.finish()
-    checkpoints_written()
+    checkpointing(writer.wait)   # on disk before the outputs, which end with its removal
 
     status.stage = "writing the outputs"
     t_write = time.perf_counter()
