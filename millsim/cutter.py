@@ -429,6 +429,34 @@ def _build(layout: _Layout) -> Mesh:
     return Mesh(vertices, np.concatenate(faces).astype(np.int64))
 
 
+def shank(cutter: Mesh, height: float) -> Mesh:
+    """The solid above a cutter mesh's top, where its shank and holder are, which do not cut:
+    a prism `height` mm high on the cutter's top plane. Its section lies inside every section
+    of the cutter's flank (the band between its top ring and the ring below, each ring turned
+    half a segment from the next), so that a shank running where the flank cut meets nothing:
+    the circle inscribed in both rings' polygons (a grid step or two less), through both rings'
+    angles. height : a multiple of the grid step (a whole number of mm, say), so that the upper
+    face stays on the grid."""
+    vertices = cutter.vertices
+    levels = np.unique(vertices[:, 2])
+    radius = np.inf
+    angles = []
+    for z in levels[-2:]:  # the top ring and the ring below it
+        ring = vertices[vertices[:, 2] == z]
+        radius = min(radius, np.hypot(ring[:, 0], ring[:, 1]).min() * np.cos(np.pi / len(ring)))
+        angles.append(np.arctan2(ring[:, 1], ring[:, 0]))
+    theta = np.unique(np.concatenate(angles))  # ascending: CCW seen from above
+    radius -= 2 * GRID
+    ring = snap_to_grid(np.stack([radius * np.cos(theta), radius * np.sin(theta), np.full(len(theta), levels[-1])],
+                                 axis=1))
+    n = len(ring)
+    lower, upper = np.arange(n), n + np.arange(n)
+    after = np.roll(lower, -1)
+    faces = [_strip(lower[::-1]), _strip(upper),
+             np.stack([lower, after, after + n], axis=1), np.stack([lower, after + n, upper], axis=1)]
+    return Mesh(np.concatenate([ring, ring + [0.0, 0.0, float(height)]]), np.concatenate(faces).astype(np.int64))
+
+
 @functools.lru_cache(maxsize=64)
 def _cutter_mesh(cutter: Cutter) -> Mesh:
     from millsim.sweep import prepare  # the sweep's exact validator is the convexity check

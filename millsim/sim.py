@@ -12,6 +12,7 @@ most 2**-21 mm.
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ import numpy as np
 
 from millsim import warmup
 from millsim.config import check_program
-from millsim.cutter import snap_to_grid
+from millsim.cutter import shank, snap_to_grid
 from millsim.errors import BooleanError, LimitError, MillsimError
 from millsim.geometry.mesh import Mesh
 from millsim.limits import Limits
@@ -131,6 +132,8 @@ class Simulation:
         self.stock_bounds = stock.bounds
         self.tool_meshes: dict[int, Mesh] = {}
         self._plans = {}
+        self._shank_plans = {}  # per tool, the sweep plan of what is above its cutting length
+        self._lowest_tip = min((float(c[:, 2].min()) for c in chords), default=0.0)
         self.total_cuts = sum(len(c) - 1 for c in chords)
         if job.simulation.max_cuts is not None:
             self.total_cuts = min(self.total_cuts, job.simulation.max_cuts)
@@ -145,6 +148,25 @@ class Simulation:
         lo = points.min(axis=0) - [radius + margin, radius + margin, margin]
         hi = points.max(axis=0) + [radius + margin, radius + margin, length + margin]
         return lo, hi
+
+    def _material_above(self, cut) -> float:
+        """The material left, once `cut` is made, in what its tool sweeps above its cutting
+        length (the cutter mesh's top; its shank and holder above do not cut), or 0.0 when it is
+        no more than rounding (`_noise_volume`): at once when the tool's top stays above the
+        stock on the whole move."""
+        length = self.job.tools[cut.tool].length
+        if min(cut.start[2], cut.end[2]) + length >= self.stock_bounds[1][2]:
+            return 0.0
+        plan = self._shank_plans.get(cut.tool)
+        if plan is None:
+            # high enough to clear the stock's top from the program's lowest point
+            height = math.ceil(self.stock_bounds[1][2] - self._lowest_tip - length) + 1
+            plan = self._shank_plans[cut.tool] = prepare(shank(self.tool_meshes[cut.tool], height))
+        solid = plan.sweep(np.array(cut.start), np.array(cut.end))
+        if solid is None:
+            return 0.0
+        volume = self.workpiece.removable(solid)
+        return volume if volume > _noise_volume(solid, self.workpiece) else 0.0
 
     def workpiece_mesh(self) -> Mesh:
         return self.workpiece.mesh()
@@ -207,6 +229,12 @@ class Simulation:
                 summary.air_moves += 1
             elif kind == "rapid" and removed > MATERIAL_VOLUME and removed > _noise_volume(solid, wp):
                 summary.warnings.append((line, f"rapid move removes {removed:.6g} mm^3 of material"))
+            if solid is not None:
+                above = self._material_above(cut)
+                if above > 0.0:
+                    length = self.job.tools[cut.tool].length
+                    summary.warnings.append((line, f"the tool above its cutting length ({length:g} mm) meets "
+                                                   f"{above:.6g} mm^3 of material"))
             if strict:
                 from millsim.geometry.check import check_or_raise
 

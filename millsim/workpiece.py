@@ -240,6 +240,23 @@ class Workpiece:
         self._compact_if_mostly_dead()
         return removed
 
+    def removable(self, tool: Mesh) -> float:
+        """The volume of material `tool` (a closed convex solid) meets: what `subtract` would
+        remove, measured without cutting (its first attempt's result; 0.0 if that attempt
+        fails). No cut may be pending."""
+        if self._pending is not None:
+            raise RuntimeError("a pipelined cut is pending: settle it first")
+        patch = self._gather(tool)
+        if patch is None:
+            return tool.volume if self._wholly_inside(tool) else 0.0
+        try:
+            result = self._options(patch, None, MILLING_GROWTH)[0].mesh
+        except BooleanError:
+            return 0.0
+        after = _signed_volumes(np.ascontiguousarray(result.vertices, dtype=np.float64),
+                                np.ascontiguousarray(result.faces, dtype=np.int64), self.origin)
+        return self._signed_volume(patch.faces) - float(after.sum() / 6.0)
+
     # ------------------------------------------------------------------ pipelined cutting
     # A cut's check (`_verdict`) takes a fifth of its time and almost always passes. The
     # pipelined cut commits the first option the check would take as soon as it is made and
@@ -357,13 +374,18 @@ class Workpiece:
         return _Patch(tool, ids, faces, used, self.V.view[used], fa, boundary, frozen, support, centre, context,
                       gather_lo, gather_hi)
 
+    def _wholly_inside(self, tool: Mesh) -> bool:
+        """Whether a tool that meets no face (`_gather` found none) lies inside material, not
+        in air."""
+        vb = tool.vertices
+        return bool(self.n_faces and np.all(vb.min(axis=0) >= self.box_lo) and np.all(vb.max(axis=0) <= self.box_hi)
+                    and self.contains(vb[0], perturbation_centre(vb), MILLING_GROWTH))
+
     def _subtract_unpatched(self, tool: Mesh) -> float:
         """A cut whose tool meets no face (no face's box reaches inside the patch's planes): in
         air, or wholly inside material."""
         vb, fb = tool.vertices, tool.faces
-        blo, bhi = vb.min(axis=0), vb.max(axis=0)
-        if self.n_faces and np.all(blo >= self.box_lo) and np.all(bhi <= self.box_hi) \
-                and self.contains(vb[0], perturbation_centre(vb), MILLING_GROWTH):
+        if self._wholly_inside(tool):
             # the tool lies wholly inside material: it leaves a cavity
             first = self.V.extend(vb)
             self.refs.extend_with(len(vb), 0)

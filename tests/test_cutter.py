@@ -283,3 +283,30 @@ def test_exact_helper_sees_coplanarity():
     signs = orient_signs(box)
     assert signs.min() == 0 and np.count_nonzero(signs == 0) == 12 * 4
     assert Fraction(float(snap_to_grid(1 / 3))).denominator <= 2 ** 20
+
+
+@pytest.mark.parametrize("spec", [dict(type="ball", diameter=6, length=30, segments=32),
+                                  dict(type="flat", diameter=6, length=30, segments=16),
+                                  dict(type="bull", diameter=10, length=40, corner_radius=1, chord_tolerance=0.01),
+                                  dict(type="ball", diameter=3.175, length=25.4, segments=32)])
+def test_the_shank_lies_inside_every_section_of_the_cutters_flank(spec):
+    """cutter.shank: a closed convex prism on the cutter's top plane, whose section fits inside
+    the cutter's flank at every height (moved down over the flank, nothing of it is outside the
+    cutter), and nearly fills it."""
+    from booleans_oracle import to_manifold
+
+    from millsim import check
+    from millsim.cutter import Cutter, shank
+    from millsim.sweep import prepare
+
+    cutter = Cutter(**spec).mesh()
+    levels = np.unique(cutter.vertices[:, 2])
+    height = levels[-1] - levels[-2]   # the flank: the band from the ring below the top to the top
+    prism = shank(cutter, 7)
+    assert check(prism).is_valid and prism.vertices[:, 2].min() == levels[-1]
+    prepare(prism)   # strictly convex, as a sweep needs
+    over_flank = shank(cutter, height)   # a multiple of the grid step, as the levels are
+    lowered = Mesh(over_flank.vertices - [0.0, 0.0, height], over_flank.faces)
+    assert (to_manifold(lowered) - to_manifold(cutter)).volume() < 1e-9 * lowered.volume
+    r = spec["diameter"] / 2
+    assert 0.95 * np.pi * r * r * 7 < prism.volume < np.pi * r * r * 7   # 16 segments: 0.956

@@ -108,3 +108,62 @@ def test_compacting_the_workpiece_changes_nothing(monkeypatch):
     assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert always.workpiece.F.n == always.workpiece.n_faces
     assert never.workpiece.F.n > 2 * never.workpiece.n_faces
+
+
+SHANK_JOB = """
+stock:
+  box: {min: [0, 0, -40], max: [60, 40, 0]}
+tools:
+  1: {type: flat, diameter: 6, length: 30, segments: 16}
+toolpath: prog.ngc
+output:
+  dir: out
+  frames_every: 0
+"""
+
+
+def run_shank_program(tmp_path, program):
+    (tmp_path / "prog.ngc").write_text(program)
+    (tmp_path / "job.yaml").write_text(SHANK_JOB)
+    sim = Simulation(load_job(tmp_path / "job.yaml"))
+    records = []
+    summary = sim.run(on_cut=records.append)
+    return sim, summary, records
+
+
+def test_material_above_the_cutting_length_is_warned_with_its_volume(tmp_path):
+    """A slot at Z-35 with a 30 mm cutter: its shank goes through the stock's top 5 mm, which
+    the cutter leaves (warned on the slot's line, with manifold3d's volume of what is left there
+    inside the shank's sweep); the plunge before it cleared its own column (no warning), and the
+    rapid out of the slot cuts through the top layer (the rapid warning)."""
+    from millsim.cutter import shank
+
+    program = "G21 G90\nG0 Z5\nG0 X10 Y30\nG1 Z-35 F300\nG1 X40\nG0 Z50\nM30\n"
+    sim, summary, records = run_shank_program(tmp_path, program)
+    lines = {line: message for line, message in summary.warnings}
+    assert sorted(lines) == [5, 6] and lines[6].startswith("rapid move removes")
+    assert lines[5].startswith("the tool above its cutting length (30 mm) meets ")
+    warned = float(lines[5].split(" meets ")[1].split()[0])
+    # manifold3d: the stock after the cuts up to the slot, within the shank's sweep along it
+    stock = to_manifold(sim.job.stock.build())
+    tool = sim.tool_meshes[1]
+    slot = next(r for r in records if r.line == 5)
+    for r in records[:records.index(slot) + 1]:
+        if r.start != r.end:
+            stock = stock - to_manifold(sweep(tool, r.start, r.end))
+    prism = shank(tool, 50)
+    above = stock ^ to_manifold(sweep(prism, slot.start, slot.end))
+    assert above.volume() == pytest.approx(warned, rel=1e-5)
+    # the 5 mm top layer over the slot's 30 mm, as wide as the shank (a little under the
+    # cutter's 6 mm), with the shank's round end at X40, less the plunge's round hole at X10
+    width = np.ptp(prism.vertices[:, 1])
+    assert 5.85 < width < 6 and (30 * width - np.pi * 9 / 2) * 5 < warned < (30 * width + np.pi * 9 / 2) * 5
+
+
+def test_a_shank_in_a_slot_its_cutter_cleared_is_not_warned(tmp_path):
+    """A slot 5 mm deep, then the same path again 35 mm deep: the shank runs exactly where the
+    cutter's flank cut the first slot (the same ring), touching its walls, and meets nothing."""
+    program = "G21 G90\nG0 Z5\nG0 X10 Y20\nG1 Z-5 F300\nG1 X40\nG1 Z-35\nG1 X10\nG1 Z50\nM30\n"
+    sim, summary, records = run_shank_program(tmp_path, program)
+    assert summary.warnings == []
+    assert check(sim.workpiece_mesh()).is_valid
