@@ -71,6 +71,9 @@ STATS_COLUMNS = ("cut", "line", "kind", "x0", "y0", "z0", "x1", "y1", "z1",
 _SUMMARY_FIELDS = ("cuts", "air_moves", "triangles_final", "triangles_peak", "volume_initial",
                    "volume_final", "removed", "seconds", "nudged_cuts")
 _PROGRESS_INTERVAL = 0.1  # s between progress redraws
+#: Warnings written to stderr at the end of a run, the first ones; summary.json holds them all
+#: (a tool too short for the program's depth warns on thousands of cuts).
+SHOWN_WARNINGS = 20
 
 
 # ---------------------------------------------------------------------------------------- helpers
@@ -484,8 +487,11 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         os.remove(os.path.join(out_dir, checkpoint.FILE_NAME))
 
     program_name = display_path(job.toolpath)
-    for w in warnings:
+    for w in warnings[:SHOWN_WARNINGS]:
         err.write(f"{program_name}:{w['line']}: warning: {_one_line(w['message'])}\n")
+    if len(warnings) > SHOWN_WARNINGS:
+        err.write(f"{program_name}: warning: {len(warnings) - SHOWN_WARNINGS:,} more warnings, every one in "
+                  f"{display_path(os.path.join(out_dir, 'summary.json'))}\n")
     out.write(f"{display_path(out_dir)}: {int(summary.cuts):,} cuts ({int(summary.air_moves):,} in air), "
               f"{len(final.faces):,} triangles, removed {float(summary.removed):,.3f} mm³ "
               f"in {float(summary.seconds):,.2f} s"

@@ -338,3 +338,25 @@ def test_the_command_exits_with_its_output_flushed():
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == cli.EXIT_INPUT
     assert done.stderr == "configs/no_such_job.yaml: no such job file\n" and done.stdout == ""
+
+
+def test_a_run_shows_its_first_warnings_and_counts_the_rest(tmp_path, capsys):
+    """A 30 mm cutter in a raster 35 mm deep warns on every one of its 25 passes (the stock's
+    top 5 mm above its cutting length): stderr shows the first SHOWN_WARNINGS and one line for
+    the rest, summary.json holds them all. The real simulation, not a fake one."""
+    rows = "".join(f"G1 Y{5 + row}\nG1 X{10 if row % 2 else 40}\n" for row in range(1, 13))
+    (tmp_path / "prog.ngc").write_text("G21 G90\nG0 Z5\nG0 X10 Y5\nG1 Z-35 F300\nG1 X40\n" + rows + "G1 Z50\nM30\n")
+    (tmp_path / "job.yaml").write_text(
+        "stock:\n  box: {min: [0, 0, -40], max: [60, 40, 0]}\n"
+        "tools:\n  1: {type: flat, diameter: 6, length: 30, segments: 16}\n"
+        "toolpath: prog.ngc\noutput:\n  dir: out\n  frames_every: 0\n")
+    code, out, err = run(["run", str(tmp_path / "job.yaml"), "--no-render"], capsys)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    above = [w for w in summary["warnings"] if "above its cutting length (30 mm)" in w["message"]]
+    assert len(above) == summary["warning_count"] == 25
+    lines = err.splitlines()
+    assert len(lines) == cli.SHOWN_WARNINGS + 1
+    assert lines[0].startswith(f"{tmp_path / 'prog.ngc'}:5: warning: the tool above its cutting length")
+    assert lines[-1] == (f"{tmp_path / 'prog.ngc'}: warning: 5 more warnings, every one in "
+                         f"{tmp_path / 'out' / 'summary.json'}")
