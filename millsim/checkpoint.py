@@ -157,7 +157,7 @@ def save(folder: str, sim, summary, extra: dict) -> str:
     Written to a temporary name, flushed to disk and renamed into place, so a kill at any moment
     leaves either the previous checkpoint or this one, never a torn file.
     """
-    return _write(folder, *_snapshot(sim, summary, extra, fingerprint(sim.job), copy=False))
+    return _write(folder, *_snapshot(sim, summary, extra, fingerprint(sim.job)))
 
 
 class Writer:
@@ -169,20 +169,20 @@ class Writer:
 
     `wait` joins the write in flight and raises its error, if any; `last` is (path, cut) of the
     newest checkpoint written. Call `wait` before anything that must follow the file (an exit, a
-    message naming it, its removal)."""
+    message naming it, its removal). One writer serves the checkpoints of one simulation."""
 
     def __init__(self):
         self.last: tuple[str, int] | None = None
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
-        self._job = self._fingerprint = None  # the job's fingerprint, made once
+        self._fingerprint: dict | None = None  # the job's, made once
 
     def save(self, folder: str, sim, summary, extra: dict, wait: bool = False) -> None:
         """The checkpoint of `sim` after cut `summary.cuts`, written in the background (or before
         returning, with wait=True). `extra` is serialised as it is now."""
-        if self._job is not sim.job:
-            self._job, self._fingerprint = sim.job, fingerprint(sim.job)
-        arrays, meta = _snapshot(sim, summary, extra, self._fingerprint, copy=True)
+        if self._fingerprint is None:
+            self._fingerprint = fingerprint(sim.job)
+        arrays, meta = _snapshot(sim, summary, extra, self._fingerprint)
         self.wait()
         cut = int(summary.cuts)
 
@@ -206,9 +206,9 @@ class Writer:
             raise error
 
 
-def _snapshot(sim, summary, extra: dict, prints: dict, copy: bool) -> tuple[dict, bytes]:
-    """The arrays and the JSON meta data of a checkpoint of `sim` now (copy: arrays no later cut
-    changes)."""
+def _snapshot(sim, summary, extra: dict, prints: dict) -> tuple[dict, bytes]:
+    """The arrays (copies: no later cut changes them) and the JSON meta data of a checkpoint of
+    `sim` now."""
     wp = sim.workpiece
     vectors, scalars = _split_state(wp)
     meta = {
@@ -220,7 +220,7 @@ def _snapshot(sim, summary, extra: dict, prints: dict, copy: bool) -> tuple[dict
         "extra": extra,
     }
     arrays = _live_rows(wp)  # copies
-    arrays.update({f"array_{name}": value.copy() if copy else value for name, value in vectors.items()})
+    arrays.update({f"array_{name}": value.copy() for name, value in vectors.items()})
     return arrays, json.dumps(meta).encode("utf-8")
 
 

@@ -133,7 +133,6 @@ class Simulation:
         self.tool_meshes: dict[int, Mesh] = {}
         self._plans = {}
         self._shank_plans = {}  # per tool, the sweep plan of what is above its cutting length
-        self._lowest_tip = min((float(c[:, 2].min()) for c in chords), default=0.0)
         self.total_cuts = sum(len(c) - 1 for c in chords)
         if job.simulation.max_cuts is not None:
             self.total_cuts = min(self.total_cuts, job.simulation.max_cuts)
@@ -160,7 +159,8 @@ class Simulation:
         plan = self._shank_plans.get(cut.tool)
         if plan is None:
             # high enough to clear the stock's top from the program's lowest point
-            height = math.ceil(self.stock_bounds[1][2] - self._lowest_tip - length) + 1
+            lowest = min(float(c[:, 2].min()) for c in self._chords)
+            height = math.ceil(self.stock_bounds[1][2] - lowest - length) + 1
             plan = self._shank_plans[cut.tool] = prepare(shank(self.tool_meshes[cut.tool], height))
         solid = plan.sweep(np.array(cut.start), np.array(cut.end))
         if solid is None:

@@ -169,8 +169,10 @@ class Workpiece:
         return ids
 
     # ------------------------------------------------------------------ cutting
-    def _signed_volume(self, faces: np.ndarray) -> float:
-        return float(_signed_volumes(self.V.view, np.ascontiguousarray(faces, dtype=np.int64), self.origin).sum() / 6.0)
+    def _signed_volume(self, faces: np.ndarray, vertices=None) -> float:
+        """The signed volume under `faces`, of the workpiece's vertices or of `vertices`."""
+        V = self.V.view if vertices is None else np.ascontiguousarray(vertices, dtype=np.float64)
+        return float(_signed_volumes(V, np.ascontiguousarray(faces, dtype=np.int64), self.origin).sum() / 6.0)
 
     def contains(self, p, centre, s) -> bool:
         """Is point p of the (perturbed) tool inside the workpiece? Exact ray parity along +x,
@@ -253,9 +255,7 @@ class Workpiece:
             result = self._options(patch, None, MILLING_GROWTH)[0].mesh
         except BooleanError:
             return 0.0
-        after = _signed_volumes(np.ascontiguousarray(result.vertices, dtype=np.float64),
-                                np.ascontiguousarray(result.faces, dtype=np.int64), self.origin)
-        return self._signed_volume(patch.faces) - float(after.sum() / 6.0)
+        return self._signed_volume(patch.faces) - self._signed_volume(result.faces, result.vertices)
 
     # ------------------------------------------------------------------ pipelined cutting
     # A cut's check (`_verdict`) takes a fifth of its time and almost always passes. The
