@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numba
 from llvmlite import ir
+from numba.core import base as numba_base
 from numba.core import cgutils, targetconfig, types
 from numba.core import codegen as numba_codegen
 from numba.extending import intrinsic
@@ -100,25 +101,32 @@ def _module_passes_only():
 _module_passes_only()
 
 
-def njit(*args, literal=False, **kwargs):
+def njit(*args, literal=False, shared=False, **kwargs):
     """`numba.njit` with millsim's options; keyword arguments override them.
 
     literal : compile a separate overload for each constant a calling kernel passes (numba's own
               behaviour), for the few hot helpers whose branches fold on such a constant.
+    shared  : other kernels call the one compiled copy of each overload through a pointer
+              (`_share`), instead of carrying a copy of its code that LLVM optimises and compiles
+              again; for stages and other big functions called a few times per call of their
+              callers, never in a hot loop (the call cannot be inlined).
     """
     options = {**NUMBA_OPTIONS, **kwargs}
+    if literal and shared:
+        raise ValueError("a shared kernel has one overload per argument types: literal=True does not apply")
     if args and callable(args[0]):
-        return _prepared(numba.njit(**options)(args[0]), literal)
+        return _prepared(numba.njit(**options)(args[0]), literal, shared)
     decorate = numba.njit(*args, **options)
-    return lambda function: _prepared(decorate(function), literal)
+    return lambda function: _prepared(decorate(function), literal, shared)
 
 
-def inner(function=None, *, literal=False, **options):
+def inner(function=None, *, literal=False, shared=False, **options):
     """`njit` for helpers that only other kernels call: numba then builds no wrapper that would
     let Python call them, about a third of their compile time."""
     if function is None:
-        return lambda f: inner(f, literal=literal, **options)
-    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, literal=literal, **options)
+        return lambda f: inner(f, literal=literal, shared=shared, **options)
+    return njit(function, no_cpython_wrapper=True, no_cfunc_wrapper=True, literal=literal, shared=shared,
+                **options)
 
 
 def leaf(function=None, *, literal=False, inlined=False):
@@ -231,9 +239,11 @@ def spin_pause(typingctx):
     return types.none(), codegen
 
 
-def _prepared(dispatcher, literal):
+def _prepared(dispatcher, literal, shared=False):
     dispatcher = _package_stamped(_locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher)))
-    return _scoped_compiles(_entries_before_loads(dispatcher))
+    if shared:
+        dispatcher = _shared_calls(dispatcher)
+    return _scoped_compiles(_slots_filled_on_load(_entries_before_loads(dispatcher)))
 
 
 def _scoped_compiles(dispatcher):
@@ -441,6 +451,189 @@ def _vector_copy(context, builder, array_type, value):
         item = cgutils.get_item_pointer2(context, builder, array.data, shape, strides, array_type.layout, [index])
         builder.store(builder.load(item), builder.gep(copy, [index]))
     return copy
+
+
+# ----------------------------------------------------------------------------- shared kernels
+#
+# numba compiles a call between kernels by linking the callee's code into the caller's module:
+# LLVM optimises and compiles it again there, once per kernel that reaches it. The fused kernels
+# (engine._faces_kernel, workpiece._cut_options, the cut check) carried a copy of every stage,
+# which are also kernels of their own, and half of the 1.7 MB of machine code a cold start made
+# were such copies. A call to a `shared` kernel is instead an indirect call through a slot: a
+# pointer-sized global of the process, named after the callee and its argument types
+# (`slot_name`), registered with LLVM's symbol table before any code that refers to it is
+# loaded (`_register_slots`), and filled with the address of the callee's one compiled copy
+# when that overload is compiled or loaded (`_share`). A kernel loaded from the cache has its
+# callees loaded before it is returned (`_slots_filled_on_load`): its slots are read off the
+# code numba loads. Nothing depends on which process compiled which kernel: the names hold no
+# per-process numbering, so the two processes of a cold start (millsim.warmup) share them.
+
+SLOT_PREFIX = "millsim.slot."
+_slots: dict = {}  # slot name -> its ctypes pointer (kept alive: LLVM code reads it)
+_slots_lock = threading.RLock()
+
+
+def slot_name(dispatcher, argument_types):
+    """The slot of `dispatcher`'s overload for these numba argument types, or None when a type
+    has no JSON form (that call is then linked as numba links it)."""
+    from millsim.warmup import encode_type
+
+    func = dispatcher.py_func
+    try:
+        key = [func.__module__, func.__qualname__, [encode_type(t) for t in argument_types]]
+    except TypeError:
+        return None
+    import json
+
+    return SLOT_PREFIX + json.dumps(key, separators=(",", ":")).encode().hex()
+
+
+def _slot_target(name):
+    """The (dispatcher, argument types) a slot name stands for."""
+    import importlib
+    import json
+
+    from millsim.warmup import decode_type
+
+    module, qualname, arguments = json.loads(bytes.fromhex(name[len(SLOT_PREFIX):]).decode())
+    target = importlib.import_module(module)
+    for part in qualname.split("."):
+        target = getattr(target, part)
+    return target, tuple(decode_type(t) for t in arguments)
+
+
+def _slot(name):
+    """The slot named `name`, made (empty) and registered with LLVM on first use."""
+    import ctypes
+
+    from llvmlite import binding
+
+    with _slots_lock:
+        slot = _slots.get(name)
+        if slot is None:
+            slot = _slots[name] = ctypes.c_void_p(0)
+            binding.add_symbol(name, ctypes.addressof(slot))
+        return slot
+
+
+def _slot_names(library):
+    """The names of the slots a code library's code reads (compiled here or loaded)."""
+    names = []
+    for module in (getattr(library, "_final_module", None), getattr(library, "_shared_module", None)):
+        if module is not None:
+            names.extend(g.name for g in module.global_variables if g.name.startswith(SLOT_PREFIX))
+    return names
+
+
+def shared_callees(library):
+    """The (dispatcher, argument types) of every shared kernel a code library calls."""
+    return [_slot_target(name) for name in dict.fromkeys(_slot_names(library))]
+
+
+_JIT_LIBRARY = getattr(numba_codegen, "JITCodeLibrary", None)
+_numba_finalize_specific = getattr(_JIT_LIBRARY, "_finalize_specific", None)
+
+
+def _register_slots_before_loading():
+    """Register the slots a library's code reads before LLVM loads it, for compiled and cached
+    code alike: LLVM aborts the process on a symbol it cannot resolve."""
+    if _numba_finalize_specific is None:
+        return False
+
+    def _finalize_specific(self):
+        for name in _slot_names(self):
+            _slot(name)
+        _numba_finalize_specific(self)
+
+    _JIT_LIBRARY._finalize_specific = _finalize_specific
+    return True
+
+
+#: Whether shared calls work with this numba (its internals as millsim knows them); if not,
+#: every call is linked as numba links it.
+_SHARING = _register_slots_before_loading() and hasattr(numba_base.BaseContext, "insert_user_function")
+
+
+def _shared_calls(dispatcher):
+    """Make the calls other kernels make to this dispatcher go through slots (see above)."""
+    if not _SHARING:
+        return dispatcher
+    add_overload = dispatcher.add_overload
+
+    def add_overload_shared(cres):
+        add_overload(cres)
+        _share(dispatcher, cres)
+
+    dispatcher.add_overload = add_overload_shared
+    return dispatcher
+
+
+def _share(dispatcher, cres):
+    """Fill the overload's slot with its address and make calls from kernels compiled after
+    this go through the slot."""
+    from numba.core.base import OverloadSelector
+
+    name = slot_name(dispatcher, cres.signature.args)
+    if name is None:
+        return
+    address = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
+    if not address:
+        return
+    _slot(name).value = address
+    implementation = _slot_call(cres.fndesc, name)
+    selector = OverloadSelector()
+    selector.append(implementation, implementation.signature)
+    cres.target_context._defns[cres.entry_point] = selector
+
+
+def _slot_call(fndesc, name):
+    """The lowering of a call to the compiled function `fndesc` through the slot `name`: numba's
+    own call of a compiled function (numba.core.imputils.user_function), with the callee's
+    address read from the slot and no code linked in."""
+    from numba.core.imputils import fix_returning_optional, impl_ret_new_ref
+
+    def call(context, builder, signature, args):
+        module = builder.module
+        try:
+            slot = module.get_global(name)
+        except KeyError:
+            slot = ir.GlobalVariable(module, ir.IntType(8).as_pointer(), name=name)
+            slot.linkage = "external"
+        function_type = context.call_conv.get_function_type(fndesc.restype, fndesc.argtypes)
+        function = builder.bitcast(builder.load(slot), function_type.as_pointer())
+        status, value = context.call_conv.call_function(builder, function, fndesc.restype, fndesc.argtypes, args)
+        with cgutils.if_unlikely(builder, status.is_error):
+            context.call_conv.return_status_propagate(builder, status)
+        value = fix_returning_optional(context, builder, signature, status, value)
+        return impl_ret_new_ref(context, builder, fndesc.restype, value)
+
+    call.signature = fndesc.argtypes
+    call.libs = ()
+    return call
+
+
+def _slots_filled_on_load(dispatcher):
+    """Load (or compile) the shared kernels an overload of this dispatcher calls, whenever it is
+    loaded from the cache, before it can run: a slot still empty would be a call to address 0."""
+    cache = getattr(dispatcher, "_cache", None)
+    load = getattr(cache, "load_overload", None)
+    if load is None or not _SHARING:
+        return dispatcher
+
+    def load_overload(signature, target_context):
+        cres = load(signature, target_context)
+        if cres is not None:
+            for name in dict.fromkeys(_slot_names(cres.library)):
+                if not _slot(name).value:
+                    callee, arguments = _slot_target(name)
+                    callee.compile(arguments)
+                    if not _slot(name).value:
+                        raise RuntimeError(f"{dispatcher.py_func.__qualname__}: its callee "
+                                           f"{callee.py_func.__qualname__}{arguments} did not fill its slot")
+        return cres
+
+    cache.load_overload = load_overload
+    return dispatcher
 
 
 @functools.lru_cache(maxsize=None)

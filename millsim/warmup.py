@@ -251,6 +251,8 @@ def _record_one(name: str) -> dict:
     """
     from numba.core import event
 
+    from millsim.jit import shared_callees
+
     compiled = []  # (dispatcher, signature, own seconds, called from Python), as compiles end
 
     class Listener(event.Listener):
@@ -284,8 +286,18 @@ def _record_one(name: str) -> dict:
         if cres is not None:
             index[id(cres.library)] = i
 
+    def callees(library):
+        # the libraries linked in, and those of the shared kernels it calls (millsim.jit: their
+        # code is not linked in, but they are compiled, or loaded, before it)
+        out = list(library._linking_libraries)
+        for dispatcher, arguments in shared_callees(library):
+            cres = dispatcher.overloads.get(arguments)
+            if cres is not None:
+                out.append(cres.library)
+        return out
+
     def linked(library, found):
-        for lib in library._linking_libraries:
+        for lib in callees(library):
             i = index.get(id(lib))
             if i is None:
                 linked(lib, found)

@@ -972,7 +972,7 @@ def _cut_options(points, faces, origin, first_new, frozen, tol):
     return 0, cleaned, made, whole_b, False, cleaned, no_rows, no_flags, no_rows
 
 
-@njit
+@njit(shared=True)
 def _made_rows(source, origin):
     """The cleaned cut patch's faces new to the workpiece (all but the patch's faces kept whole:
     source -1 is a face the cleanup made) and which are the sweep's kept whole, from each
@@ -989,7 +989,7 @@ def _made_rows(source, origin):
     return made[:n].copy(), whole_b
 
 
-@njit
+@njit(shared=True)
 def _simplified_rows(kept, made, tool_faces, n_before):
     """Growth control's result as `_Option` rows, from each face's row before it (`kept`, -1
     for a face it made): (the faces new to the workpiece: made by it or from a new face; those
@@ -1016,7 +1016,7 @@ def _simplified_rows(kept, made, tool_faces, n_before):
     return fresh[:n_fresh].copy(), alike, fans[:n_fans].copy()
 
 
-@njit
+@njit(shared=True)
 def _candidates_and_mask(faces, fresh, frozen, n):
     """Growth control's inputs: the distinct corners of the faces `fresh` (ascending, `_corners`)
     and the mask of the `frozen` vertices, (n,) bool."""
@@ -1131,7 +1131,7 @@ def _patch_boundary(faces, n):
     return _open_keys(n, start, _half_edge_ends(faces, slot), on), np.flatnonzero(on)
 
 
-@inner
+@inner(shared=True)
 def _half_edge_ends(faces, slot):
     """The end vertex of each half-edge in the order of `slot` (`outgoing_half_edges`): the
     loops over a vertex's half-edges then compare vertex ids, with no division."""
@@ -1212,7 +1212,7 @@ def _patch_edges(faces, n, boundary, n_patch):
     return _patch_edges_of(faces, n, boundary, n_patch, start, _half_edge_ends(faces, slot))
 
 
-@inner
+@inner(shared=True)
 def _patch_edges_of(faces, n, boundary, n_patch, start, ends):
     """_patch_edges given the patch's outgoing half-edges (`outgoing_half_edges(faces, n)`)
     and their ends (`_half_edge_ends`)."""
@@ -1403,7 +1403,7 @@ def _fins(V, F, fresh, fin_cosine):
     return _fins_of(V, F, fresh, fin_cosine, start, slot, _half_edge_ends(F, slot))
 
 
-@inner
+@inner(shared=True)
 def _fins_of(V, F, fresh, fin_cosine, start, slot, ends):
     """_fins given the outgoing half-edges of F (over any vertex count above F's ids) and their
     ends (`_half_edge_ends`)."""

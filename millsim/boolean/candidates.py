@@ -28,7 +28,7 @@ def candidate_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size=LEAF_SIZE, max_depth=MAX_D
     return octree_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size, max_depth)
 
 
-@njit
+@njit(shared=True)
 def mesh_pairs(va, fa, vb, fb, leaf_size, max_depth):
     """`candidate_pairs` of two meshes' faces, their boxes computed here: the stages 1-2 in one
     call. va, vb : (n, 3) float64;  fa, fb : (m, 3) int64. Returns (k, 2) int64 pairs."""

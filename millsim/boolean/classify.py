@@ -86,7 +86,7 @@ def _parts(faces, own_lo, n_own, hit, uncrossed, seeds, gid, ray_query):
     return face_label, root, lut
 
 
-@njit
+@njit(shared=True)
 def _parts_kernel(faces, own_lo, n_own, hit, uncrossed, seed_gid, seed_label, gid):
     """_parts up to the ray queries: (status 0, or 1 with `at` the first seed whose part has
     another label first; root; lut; face_label, -2 on kept faces whose part waits for a ray
@@ -217,7 +217,7 @@ def _curve_keys(curves, span):
     return out
 
 
-@njit
+@njit(shared=True)
 def _label_kernel(faces, own_lo, n_own, hit, uncrossed, seed_gid, seed_label, row_gid, rows, start, face_of, n_faces,
                   curves):
     """`label_parts`' compiled steps in one call: the parts (`_parts_kernel`) and, when no part
@@ -291,7 +291,7 @@ def label_parts_reference(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, r
     return face_label, piece_label
 
 
-@njit
+@njit(shared=True)
 def _label_pieces(gid, start, face_of, n_faces, own_lo, n_own, root, lut, curve_keys, span):
     """The pieces' labels (label_parts): from their own vertices' parts, then flipped across each
     curve side, which borders exactly two pieces of its face. Returns (status, i, key, count,

@@ -41,7 +41,7 @@ def slack_of(vertices: np.ndarray) -> float:
     return float(slack_kernel(np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)))
 
 
-@njit
+@njit(shared=True)
 def slack_kernel(V):
     """`slack_of`: ROUNDING_SLACK times the largest magnitude of a coordinate, or of 1."""
     scale = 0.0
@@ -51,7 +51,7 @@ def slack_kernel(V):
     return ROUNDING_SLACK * max(scale, 1.0)
 
 
-@njit
+@njit(shared=True)
 def frozen_mask_of(ids, n):
     """(n,) bool: True at the vertex ids among `ids` below n (others are left out)."""
     mask = np.zeros(n, dtype=np.bool_)
@@ -61,14 +61,14 @@ def frozen_mask_of(ids, n):
     return mask
 
 
-@njit
+@njit(shared=True)
 def cleanup_room(F):
     """The faces `cleanup_with_room` first makes room for: an edit adds about two faces, and a
     cut makes far fewer edits than it has faces."""
     return np.int64(2 * len(F) + 64)
 
 
-@njit
+@njit(shared=True)
 def cleanup_with_room(V, F, first_new_vertex, frozen, slack, max_rounds, capacity):
     """`cleanup_kernel` with room for `capacity` faces, four times as much again while its
     edits overflow it: (status, faces, faces left degenerate)."""
@@ -457,7 +457,7 @@ def cleanup_sources(mesh: Mesh, resolve_pinches: bool = True, frozen=None, first
     return result, (None if pinched else surviving_rows(mesh.faces, faces))
 
 
-@njit
+@njit(shared=True)
 def surviving_rows(F, out):
     """For faces `out` made from F by edits that keep the rows they leave alone in order and
     append what they make (the cleanup and simplify kernels), each row's row in F, or -1."""

@@ -407,7 +407,7 @@ def _find_folds(V, faces, alive, nxt, vert, scan, slack):
     return out[:n]
 
 
-@njit
+@njit(shared=True)
 def cleanup_kernel(V, F, first_new_vertex, frozen, slack, max_rounds, capacity):
     """All of cleanup_reference's edits, from picking the faces to look at to the faces left.
 

@@ -42,7 +42,7 @@ def _plane_sides(T, planes, f, t0, t1, t2, W, p0, p1, p2, nb, centre, s, out, r)
             out[r, k] = orient3d_sos_rows_tie(T, t0, T, t1, T, t2, W, q, nb, centre, s)
 
 
-@njit
+@njit(shared=True)
 def _pair_crossings(va, fa_all, vb, fb_all, pairs, centre, s):
     """For each candidate pair, the crossings it has (0 or 2; -1 marks a failure).
 
@@ -226,7 +226,7 @@ def _edge_parameter(a, b, c, p, q):
     return t, err
 
 
-@njit
+@njit(shared=True)
 def _crossing_geometry(kind, edge, face, va, fa, vb, fb, n_a, n_b, centre, s):
     """For each crossing (kind, edge key, face), its point, t, t_err and first-order motion
     d_eps, d_tau: _crossing_points and crossing_motion in one pass, read from the meshes."""
@@ -388,7 +388,7 @@ def _distinct_keys(flat, order):
     return kind, edge, face, inverse.reshape(-1, 2)
 
 
-@njit
+@njit(shared=True)
 def _crossing_keys(out, pairs, fa, fb, na, nb):
     """find_crossings' steps after `_pair_crossings`, in one kernel: (the first pair whose
     crossings are inconsistent or -1, the crossing pairs' rows, and kind, edge, face, seg as

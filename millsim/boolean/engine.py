@@ -48,7 +48,7 @@ def perturbation_motion(va, vb, cr, centre, s):
                         np.float64(s), DELTA)
 
 
-@njit
+@njit(shared=True)
 def _motion_rows(na, vb, cross_eps, cross_tau, centre, s, delta):
     """`perturbation_motion`'s rows: zero for A's na vertices, (p - centre) * s and delta for
     B's, the crossings' own after them."""
@@ -85,7 +85,7 @@ def _vertex_labels(side, et, vertices, faces_other, vertices_other, cr, sequence
     return ids + vbase, labels
 
 
-@njit
+@njit(shared=True)
 def _edge_end_labels(keys, start, items, n_keys, cross_face, faces_other, VO, V, nb, centre, s):
     """`_vertex_labels`' kernel: each crossed edge's two ends (key = lo * n_keys + hi) against
     the face of the other mesh its first (from lo) and last (from hi) crossing lies on
@@ -170,7 +170,7 @@ def _uncrossed_edges(faces, hit, keys, crossed, base):
                              np.ascontiguousarray(crossed, dtype=np.int64), np.int64(base))
 
 
-@njit
+@njit(shared=True)
 def _uncrossed_kernel(faces, hit, n, crossed, base):
     out = np.empty((3 * len(hit), 2), dtype=np.int64)
     count = 0
@@ -520,7 +520,7 @@ def _assemble_reference(fa, face_in_a, new_a, piece_in_a, owner_a, fb, face_in_b
     return faces, np.concatenate([origin_a[in_a == keep_a], origin_b[in_b == keep_b]])
 
 
-@njit
+@njit(shared=True)
 def _assemble(fa, face_in_a, new_a, piece_in_a, owner_a, fb, face_in_b, new_b, piece_in_b, owner_b,
               na, keep_a, keep_b, reverse_b):
     """Stage 6: the faces of the result in global ids, with their origin: A's faces labelled

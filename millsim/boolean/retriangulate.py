@@ -62,7 +62,7 @@ def edge_sequences(side, et, vertices, faces_other, vertices_other, cr, cross_ba
     return Sequences(keys, bounds, items)
 
 
-@njit
+@njit(shared=True)
 def _side_groups(kind, side, edge, t, t_err):
     """`_edge_groups` of the crossings of one side (kind == side), sorted by edge stably first
     (as np.argsort(kind="stable") does); also each group's edge key."""
@@ -455,7 +455,7 @@ def subdivide(side, vertices, faces, et, vbase, cr, cross_base, seqs, point_xyz,
     return pieces
 
 
-@njit
+@njit(shared=True)
 def piece_scales(scales):
     """Pieces.scale from the faces' scales (`_face_planes`): np.maximum(scales, 1e-300), so that
     no plane's tie slack is zero (a NaN stays NaN, as np.maximum keeps it)."""
@@ -466,7 +466,7 @@ def piece_scales(scales):
     return out
 
 
-@njit
+@njit(shared=True)
 def _subdivide_kernel(seg_face, faces, vbase, n_keys, seg, seq_keys, seq_start, seq_items, cross_base, n_cross,
                       point_xyz, d_eps, d_tau):
     """`subdivide`'s compiled steps in one call: the faces' segments (`_face_segments`), their
@@ -601,7 +601,7 @@ def _insertion_sort(a, lo, hi):
         a[j + 1] = x
 
 
-@njit
+@njit(shared=True)
 def _trace_faces(faces, vbase, n_keys, face_list, seg_start, seg_items, seg, seq_keys, seq_start, seq_items,
                  cross_base, n_cross):
     """The pieces of every face in face_list, traced as `_face_pieces` does (boundary cycle,
@@ -819,7 +819,7 @@ def triangulate_pieces(piece_sets, points, motion):
     return [(tris[:cut], owners[:cut]), (tris[cut:], owners[cut:] - len(a)), steiner]
 
 
-@njit
+@njit(shared=True)
 def _triangulate_kernel(a_P, a_DE, a_DT, a_gid, a_rows, a_start, a_scale, a_face_of, b_P, b_DE, b_DT, b_gid, b_rows,
                         b_start, b_scale, b_face_of, points):
     """`triangulate_pieces`' compiled steps in one call: (triangles (t, 3) in global ids, the
@@ -851,7 +851,7 @@ def _triangulate_kernel(a_P, a_DE, a_DT, a_gid, a_rows, a_start, a_scale, a_face
     return tris, owner[:m].copy(), cut, steiner[:n_steiner].copy()
 
 
-@njit
+@njit(shared=True)
 def _joined_pieces(P0, DE0, DT0, gid0, rows0, start0, scale0, face_of0, P1, DE1, DT1, gid1, rows1, start1, scale1,
                    face_of1):
     """The two meshes' pieces as one set for `clip_pieces`: the plane rows (P, DE, DT (r, 2),

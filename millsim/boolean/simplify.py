@@ -444,7 +444,7 @@ def _removal_in(V, v, ring, k, band, out, work, side1, side2):
     return -1, 0.0
 
 
-@njit
+@njit(shared=True)
 def _simplify_kernel(V, F, candidates, frozen, tol):
     m = F.shape[0]
     n = V.shape[0]

@@ -50,7 +50,7 @@ def vertex_faces(faces, n_vertices):
     return count, items
 
 
-@njit
+@njit(shared=True)
 def outgoing_half_edges(faces, n_vertices):
     """CSR lists of the half-edges leaving each vertex: start (n + 1,), slot (3m,) with half-edge
     3 f + k running from corner k of face f to corner k + 1 (a counting sort, O(n + m))."""

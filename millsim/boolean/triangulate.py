@@ -691,7 +691,7 @@ def _finish_piece(P, DE, DT, scale, poly, left, row_id, taken, out, m, n_rows, X
     return count, rows_used, n_steiner
 
 
-@njit
+@njit(shared=True)
 def clip_pieces(P, DE, DT, scales, rows, starts, row_id, taken, n_rows, X, out, owner, steiner):
     """Ear-clip all pieces in order with one edge registry; a piece the registry leaves without
     an ear is finished as `ear_clip` does (`_finish_piece`).

@@ -239,7 +239,7 @@ def new_face_problems(vertices: np.ndarray, faces: np.ndarray, fresh: np.ndarray
     return _count_zero(axis, fresh), bad
 
 
-@njit
+@njit(shared=True)
 def new_face_counts(vertices, faces, fresh, others, alike):
     """`new_face_problems` counted in one kernel, for callers that only need to know whether
     the faces pass (the milling fast path): (zero-area faces among fresh, improper pairs). others:
@@ -259,7 +259,7 @@ def new_face_counts(vertices, faces, fresh, others, alike):
     return _count_zero(axis, fresh), bad
 
 
-@inner
+@inner(shared=True)
 def _improper_count_among(V, F, axis, planes, lo, hi, fresh, alike):
     """The improper pairs `_kept_pairs` keeps of every fresh face against every face, counted
     in one box sweep over all the faces (along the axis `sweep_axis` picks): no pair array, and

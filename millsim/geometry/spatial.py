@@ -161,7 +161,7 @@ def lower_bound(a, lo, hi, x):
     return lo
 
 
-@njit
+@njit(shared=True)
 def stable_order(keys):
     """np.argsort(keys, kind="stable") for (n,) int64 or float64 keys without NaN, as a bottom-up
     merge sort (numba's own argsort costs seconds of compile time), for kernels that sort
@@ -333,7 +333,7 @@ def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
             counts[child] += (b >> child) & 1
 
 
-@njit
+@njit(shared=True)
 def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth):
     cap = 1024
     out = np.empty((cap, 2), dtype=np.int64)
@@ -555,7 +555,7 @@ def _scan_open(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, ou
     return kept, n_out
 
 
-@njit
+@njit(shared=True)
 def _sweep_pairs(lo_a, hi_a, lo_b, hi_b, order_a, order_b, ax):
     """sweep_pairs along axis `ax` (0 for x) with the boxes' orders by their lower end on it
     given."""
