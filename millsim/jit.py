@@ -3,10 +3,13 @@
 fastmath stays off everywhere: the exact predicates rely on IEEE-754 rounding of every operation.
 """
 import contextlib
+import ctypes
 import functools
 import hashlib
+import importlib
 import inspect
 import itertools
+import json
 import os
 import platform
 import threading
@@ -483,16 +486,11 @@ def slot_name(dispatcher, argument_types):
         key = [func.__module__, func.__qualname__, [encode_type(t) for t in argument_types]]
     except TypeError:
         return None
-    import json
-
     return SLOT_PREFIX + json.dumps(key, separators=(",", ":")).encode().hex()
 
 
 def _slot_target(name):
     """The (dispatcher, argument types) a slot name stands for."""
-    import importlib
-    import json
-
     from millsim.warmup import decode_type
 
     module, qualname, arguments = json.loads(bytes.fromhex(name[len(SLOT_PREFIX):]).decode())
@@ -504,8 +502,6 @@ def _slot_target(name):
 
 def _slot(name):
     """The slot named `name`, made (empty) and registered with LLVM on first use."""
-    import ctypes
-
     from llvmlite import binding
 
     with _slots_lock:
