@@ -246,7 +246,7 @@ def _prepared(dispatcher, literal, shared=False):
     dispatcher = _package_stamped(_locked_saves(dispatcher if literal else _no_literal_specialization(dispatcher)))
     if shared:
         dispatcher = _shared_calls(dispatcher)
-    return _scoped_compiles(_slots_filled_on_load(_entries_before_loads(dispatcher)))
+    return _scoped_compiles(_prepared_loads(dispatcher))
 
 
 def _scoped_compiles(dispatcher):
@@ -341,12 +341,16 @@ def _entries_lock(wait):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def _entries_before_loads(dispatcher):
-    """Make every load from the cache of this dispatcher's overloads come after `ensure_entries`.
+def _prepared_loads(dispatcher):
+    """Make every load from the cache of this dispatcher's overloads safe to run:
 
-    Only a load that finds its overload does: a kernel compiled here builds them when a call to
-    one is typed, so that on a cold cache a process builds them only once it reaches one (the
-    warm-up process builds them first, millsim.warmup, for the caller to load)."""
+    - before it, `ensure_entries` (only for a load that finds its overload: a kernel compiled
+      here builds them when a call to one is typed, so that on a cold cache a process builds
+      them only once it reaches one; the warm-up process builds them first, millsim.warmup,
+      for the caller to load);
+    - after it, the shared kernels the loaded code calls are loaded (or compiled), which fills
+      their slots (see "shared kernels" below): a slot still empty would be a call to address 0.
+    """
     cache = getattr(dispatcher, "_cache", None)
     load = getattr(cache, "load_overload", None)
     if load is None:
@@ -355,7 +359,10 @@ def _entries_before_loads(dispatcher):
     def load_overload(signature, target_context):
         if any(entry.compiled is None for entry in _entries) and _in_cache(cache, signature, target_context):
             ensure_entries()
-        return load(signature, target_context)
+        cres = load(signature, target_context)
+        if cres is not None and _SHARING:
+            _fill_slots(dispatcher, cres.library)
+        return cres
 
     cache.load_overload = load_overload
     return dispatcher
@@ -465,10 +472,10 @@ def _vector_copy(context, builder, array_type, value):
 # were such copies. A call to a `shared` kernel is instead an indirect call through a slot: a
 # pointer-sized global of the process, named after the callee and its argument types
 # (`slot_name`), registered with LLVM's symbol table before any code that refers to it is
-# loaded (`_register_slots`), and filled with the address of the callee's one compiled copy
-# when that overload is compiled or loaded (`_share`). A kernel loaded from the cache has its
-# callees loaded before it is returned (`_slots_filled_on_load`): its slots are read off the
-# code numba loads. Nothing depends on which process compiled which kernel: the names hold no
+# loaded (`_register_slots_before_loading`), and filled with the address of the callee's one
+# compiled copy when that overload is compiled or loaded (`_share`). A kernel loaded from the
+# cache has its callees loaded before it is returned (`_prepared_loads`): its slots are read
+# off the code numba loads. Nothing depends on which process compiled which kernel: the names hold no
 # per-process numbering, so the two processes of a cold start (millsim.warmup) share them.
 
 SLOT_PREFIX = "millsim.slot."
@@ -547,7 +554,7 @@ def _register_slots_before_loading():
 
 #: Whether shared calls work with this numba (its internals as millsim knows them); if not,
 #: every call is linked as numba links it.
-_SHARING = _register_slots_before_loading() and hasattr(numba_base.BaseContext, "insert_user_function")
+_SHARING = _register_slots_before_loading() and hasattr(numba_base, "OverloadSelector")
 
 
 def _shared_calls(dispatcher):
@@ -567,8 +574,6 @@ def _shared_calls(dispatcher):
 def _share(dispatcher, cres):
     """Fill the overload's slot with its address and make calls from kernels compiled after
     this go through the slot."""
-    from numba.core.base import OverloadSelector
-
     name = slot_name(dispatcher, cres.signature.args)
     if name is None:
         return
@@ -577,7 +582,7 @@ def _share(dispatcher, cres):
         return
     _slot(name).value = address
     implementation = _slot_call(cres.fndesc, name)
-    selector = OverloadSelector()
+    selector = numba_base.OverloadSelector()
     selector.append(implementation, implementation.signature)
     cres.target_context._defns[cres.entry_point] = selector
 
@@ -608,28 +613,16 @@ def _slot_call(fndesc, name):
     return call
 
 
-def _slots_filled_on_load(dispatcher):
-    """Load (or compile) the shared kernels an overload of this dispatcher calls, whenever it is
-    loaded from the cache, before it can run: a slot still empty would be a call to address 0."""
-    cache = getattr(dispatcher, "_cache", None)
-    load = getattr(cache, "load_overload", None)
-    if load is None or not _SHARING:
-        return dispatcher
-
-    def load_overload(signature, target_context):
-        cres = load(signature, target_context)
-        if cres is not None:
-            for name in dict.fromkeys(_slot_names(cres.library)):
-                if not _slot(name).value:
-                    callee, arguments = _slot_target(name)
-                    callee.compile(arguments)
-                    if not _slot(name).value:
-                        raise RuntimeError(f"{dispatcher.py_func.__qualname__}: its callee "
-                                           f"{callee.py_func.__qualname__}{arguments} did not fill its slot")
-        return cres
-
-    cache.load_overload = load_overload
-    return dispatcher
+def _fill_slots(dispatcher, library):
+    """Load (or compile) the shared kernels the code of `library`, an overload of `dispatcher`
+    just loaded from the cache, calls through slots still empty."""
+    for name in dict.fromkeys(_slot_names(library)):
+        if not _slot(name).value:
+            callee, arguments = _slot_target(name)
+            callee.compile(arguments)
+            if not _slot(name).value:
+                raise RuntimeError(f"{dispatcher.py_func.__qualname__}: its callee "
+                                   f"{callee.py_func.__qualname__}{arguments} did not fill its slot")
 
 
 @functools.lru_cache(maxsize=None)

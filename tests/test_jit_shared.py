@@ -84,7 +84,7 @@ RUN = textwrap.dedent('''
 
 def _run(folder, cache, first):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "MILLSIM_WARMUP": "0",
-           "PYTHONPATH": os.pathsep.join([str(folder), os.environ.get("PYTHONPATH", "")])}
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(folder), os.environ.get("PYTHONPATH")]))}
     done = subprocess.run([sys.executable, str(folder / "run.py"), first], env=env, capture_output=True,
                           text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
