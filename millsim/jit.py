@@ -520,17 +520,24 @@ def _slot(name):
 
 
 def _slot_names(library):
-    """The names of the slots a code library's code reads (compiled here or loaded)."""
-    names = []
-    for module in (getattr(library, "_final_module", None), getattr(library, "_shared_module", None)):
-        if module is not None:
-            names.extend(g.name for g in module.global_variables if g.name.startswith(SLOT_PREFIX))
+    """The names of the slots a code library's code reads (compiled here or loaded), each once;
+    read off its modules when it is finalised, and kept on it."""
+    names = getattr(library, "_millsim_slots", None)
+    if names is None:
+        found = {}
+        for module in (getattr(library, "_final_module", None), getattr(library, "_shared_module", None)):
+            if module is not None:
+                for variable in module.global_variables:
+                    name = variable.name
+                    if name.startswith(SLOT_PREFIX):
+                        found[name] = None
+        names = library._millsim_slots = tuple(found)
     return names
 
 
 def shared_callees(library):
     """The (dispatcher, argument types) of every shared kernel a code library calls."""
-    return [_slot_target(name) for name in dict.fromkeys(_slot_names(library))]
+    return [_slot_target(name) for name in _slot_names(library)]
 
 
 _JIT_LIBRARY = getattr(numba_codegen, "JITCodeLibrary", None)
@@ -616,7 +623,7 @@ def _slot_call(fndesc, name):
 def _fill_slots(dispatcher, library):
     """Load (or compile) the shared kernels the code of `library`, an overload of `dispatcher`
     just loaded from the cache, calls through slots still empty."""
-    for name in dict.fromkeys(_slot_names(library)):
+    for name in _slot_names(library):
         if not _slot(name).value:
             callee, arguments = _slot_target(name)
             callee.compile(arguments)
