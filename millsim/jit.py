@@ -7,11 +7,14 @@ import ctypes
 import functools
 import hashlib
 import importlib
+import importlib.machinery
+import importlib.util
 import inspect
 import itertools
 import json
 import os
 import platform
+import sys
 import threading
 from pathlib import Path
 
@@ -70,11 +73,58 @@ def _compiling_millsim() -> bool:
 
 @contextlib.contextmanager
 def _millsim_compile():
+    if not _blas_probed:
+        _probe_blas_without_scipy_linalg()
     _in_millsim_compile.depth = getattr(_in_millsim_compile, "depth", 0) + 1
     try:
         yield
     finally:
         _in_millsim_compile.depth -= 1
+
+
+_blas_probed = False
+
+
+def _probe_blas_without_scipy_linalg():
+    """numba's CPU target, set up at a process's first compile or cache load, imports
+    numba.np.arraymath, which asks at import whether BLAS is there (for np.dot and its kin) by
+    importing scipy.linalg.cython_blas, and so all of scipy.linalg: 0.33 s of a warm start here,
+    0.54 s in a slow phase, for functions no millsim kernel calls. While arraymath is being
+    imported, the question is answered by whether that module's file is installed, without
+    importing it; every later call (numba typing np.dot) imports it as numba does."""
+    global _blas_probed
+    _blas_probed = True
+    if "numba.np.arraymath" in sys.modules:
+        return  # numba's target is set up already
+    try:
+        from numba.np import linalg
+        original = linalg.ensure_blas
+    except (ImportError, AttributeError):  # a numba without it: nothing to spare
+        return
+
+    def ensure_blas():
+        arraymath = sys.modules.get("numba.np.arraymath")
+        if arraymath is None or hasattr(arraymath, "_HAVE_BLAS"):
+            return original()
+        if not _cython_blas_installed():  # arraymath's check at its import
+            raise ImportError("scipy 0.16+ is required for linear algebra")
+
+    linalg.ensure_blas = ensure_blas
+
+
+def _cython_blas_installed() -> bool:
+    """Whether scipy.linalg.cython_blas is installed, found without importing scipy.linalg."""
+    if "scipy.linalg.cython_blas" in sys.modules:
+        return True
+    try:
+        spec = importlib.util.find_spec("scipy")  # a top-level package: found, not imported
+    except (ImportError, ValueError):
+        return False
+    for folder in (spec.submodule_search_locations or ()) if spec is not None else ():
+        if any((Path(folder) / "linalg" / f"cython_blas{suffix}").is_file()
+               for suffix in importlib.machinery.EXTENSION_SUFFIXES):
+            return True
+    return False
 
 
 #: numba's code library, and its own pass over each function of a new module (None on a numba
