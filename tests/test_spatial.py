@@ -1,4 +1,6 @@
 """The grid of candidate pairs against brute force over all pairs (tests/naive.py)."""
+import threading
+
 import numpy as np
 import pytest
 import trimesh
@@ -121,6 +123,48 @@ def test_near_boxes_with_the_grid_capped(monkeypatch):
     lo, hi = random_boxes("mixed_sizes", 300)
     near = spatial.near_boxes(lo, hi, lo[::5], hi[::5])
     assert {i for i, _ in naive.box_pairs(lo, hi, lo[::5], hi[::5])} <= set(np.flatnonzero(near).tolist())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_box_pairs_in_two_halves_match_brute_force(kind, monkeypatch):
+    """A large set's pairs come from two octrees, one each side of a plane, run on two threads:
+    the same pairs, each once (boxes that touch the plane, boxes at it, identical ones)."""
+    monkeypatch.setattr(spatial, "PARALLEL_BOXES", 2)
+    monkeypatch.setattr("millsim.warmup.cores", lambda: 2)
+    lo, hi = random_boxes(kind, 400)
+    assert as_set(spatial.box_pairs(lo, hi)) == naive.box_pairs(lo, hi)
+    assert as_set(spatial.triangle_pairs(*_grid_mesh())) == naive.box_pairs(*spatial.triangle_boxes(*_grid_mesh()))
+
+
+def test_box_pairs_in_two_halves_raise_a_side_error(monkeypatch):
+    monkeypatch.setattr(spatial, "PARALLEL_BOXES", 2)
+    monkeypatch.setattr("millsim.warmup.cores", lambda: 2)
+    calls = []
+
+    def failing(*args):
+        calls.append(threading.current_thread().name)
+        if threading.current_thread().name == "millsim-box-pairs":
+            raise MemoryError("the helper's side")
+        return np.zeros((0, 2), dtype=np.int64)
+
+    monkeypatch.setattr(spatial, "self_space_pairs", failing)
+    lo, hi = random_boxes("uniform", 50)
+    with pytest.raises(MemoryError, match="the helper's side"):
+        spatial.box_pairs(lo, hi)
+    assert len(calls) == 2
+
+
+def _grid_mesh():
+    """A 20 x 20 grid of unit squares in z = 0, two triangles each: faces meet on the plane."""
+    n = 21
+    x, y = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float), indexing="ij")
+    vertices = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+    faces = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1
+            faces += [[a, b, c], [a, c, d]]
+    return vertices, np.array(faces, dtype=np.int64)
 
 
 @pytest.mark.parametrize("kind", ["uniform", "integer", "cluster"])

@@ -14,6 +14,8 @@ x (`sweep_pairs`) does the same with less overhead.
 Boxes are closed: boxes that only touch (a shared face, edge or corner) do overlap, since
 triangles touching at a point must be tested.
 """
+import threading
+
 import numpy as np
 
 from millsim.errors import InputError
@@ -59,8 +61,47 @@ def box_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     lo, hi = _as_boxes(lo, hi)
     if len(lo) < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = octree_pairs(lo, hi, lo, hi, LEAF_SIZE, MAX_DEPTH)
-    return pairs[pairs[:, 0] < pairs[:, 1]]
+    if len(lo) >= PARALLEL_BOXES:
+        from millsim.warmup import cores
+
+        if cores() > 1:
+            return _box_pairs_in_halves(lo, hi)
+    return self_space_pairs(lo, hi, np.int64(LEAF_SIZE), np.int64(MAX_DEPTH))
+
+
+#: Boxes from which `box_pairs` splits its work between two threads (a workpiece's final check:
+#: 0.67 to 0.79 s for bear.nc's 202 K faces on one).
+PARALLEL_BOXES = 50_000
+
+
+def _box_pairs_in_halves(lo, hi):
+    """`box_pairs` as two octrees run at once, one on each side of a plane across the set's
+    longest axis (at the median of the boxes' centres; the kernel runs without the GIL). A pair
+    belongs to the side its overlap's lower corner lies on (below the plane, or at or above it):
+    both its boxes reach that side, so that side's octree finds it, and the other side's finding
+    is dropped. The same pairs as one octree's, in another order."""
+    axis = int(np.argmax(hi.max(axis=0) - lo.min(axis=0)))
+    plane = float(np.median(0.5 * (lo[:, axis] + hi[:, axis])))
+    sides = (np.flatnonzero(lo[:, axis] < plane), np.flatnonzero(hi[:, axis] >= plane))
+    found: list = [None, None]  # per side, its pairs or the exception it raised
+
+    def side(k):
+        try:
+            ids = sides[k]  # ascending: pairs (i, j) of the side, i < j, stay so as ids
+            pairs = ids[self_space_pairs(lo[ids], hi[ids], np.int64(LEAF_SIZE), np.int64(MAX_DEPTH))]
+            corner = np.maximum(lo[pairs[:, 0], axis], lo[pairs[:, 1], axis])
+            found[k] = pairs[(corner < plane) if k == 0 else (corner >= plane)]
+        except BaseException as exc:  # raised in the caller's thread, below
+            found[k] = exc
+
+    helper = threading.Thread(target=side, args=(1,), name="millsim-box-pairs", daemon=True)
+    helper.start()
+    side(0)
+    helper.join()
+    for result in found:
+        if isinstance(result, BaseException):
+            raise result
+    return np.concatenate(found)
 
 
 def box_pairs_between(lo_a: np.ndarray, hi_a: np.ndarray, lo_b: np.ndarray, hi_b: np.ndarray) -> np.ndarray:
@@ -101,7 +142,17 @@ def common_space_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size, max_depth):
     box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
     if len(a_ids) == 0 or len(b_ids) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth)
+    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth, False)
+
+
+@njit
+def self_space_pairs(lo, hi, leaf_size, max_depth):
+    """The pairs (i, j), i < j, of one set of boxes whose closed boxes overlap: `_octree_pairs`
+    of the set against itself, each pair once (the leaves keep only the rows with i < j)."""
+    if lo.shape[0] < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    box_lo, box_hi, ids, _ = _common_space(lo, hi, lo, hi)
+    return _octree_pairs(lo, hi, ids, lo, hi, ids, box_lo, box_hi, leaf_size, max_depth, True)
 
 
 @njit
@@ -334,7 +385,10 @@ def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
 
 
 @njit(shared=True)
-def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth):
+def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth, ordered):
+    """The overlapping pairs (a box of A, a box of B) among a_ids and b_ids, each once (see the
+    module docstring); `ordered` (A and B the same set): only those with the A id below the B
+    id."""
     cap = 1024
     out = np.empty((cap, 2), dtype=np.int64)
     n_out = 0
@@ -400,7 +454,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                 copy_into(grown, 0, out, n_out)
                 out = grown
             n_out = _leaf_pairs(alo, ahi, pool[a0:a0 + na], blo, bhi, pool[b0:b0 + nb], lo, hi, root_hi, out,
-                                n_out)
+                                n_out, ordered)
             continue
         # the children with boxes of both sides, in order, each its A ids then its B ids after
         # the live ones (a child of an axis that is not split has no boxes)
@@ -464,15 +518,17 @@ def _scatter_to_children(pool, bits, start, n, fill, taken):
 
 
 @leaf
-def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, out, n_out):
+def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, out, n_out, ordered):
     """A leaf's overlapping pairs whose overlap's lower corner the leaf owns (a point belongs to
-    the half-open cell [lo, hi), closed at the root's upper faces), into out from row n_out (room for all); returns the new row count. Branch-free: each pair's row is
+    the half-open cell [lo, hi), closed at the root's upper faces), with `ordered` only those
+    whose A id is below their B id, into out from row n_out (room for all); returns the new row count. Branch-free: each pair's row is
     written and kept only when both tests hold, since which pairs overlap is unpredictable and
     a mispredicted branch per pair cost three times the tests."""
     lo0, lo1, lo2 = lo[0], lo[1], lo[2]
     hi0, hi1, hi2 = hi[0], hi[1], hi[2]
     # on an axis where the leaf reaches the root's upper face, that face is the leaf's too
     top0, top1, top2 = hi0 == root_hi[0], hi1 == root_hi[1], hi2 == root_hi[2]
+    any_order = not ordered
     for i in range(len(la)):
         fa = la[i]
         al0, al1, al2 = alo[fa, 0], alo[fa, 1], alo[fa, 2]
@@ -487,7 +543,7 @@ def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, out, n_out):
                      & (c2 >= lo2) & ((c2 < hi2) | top2))
             out[n_out, 0] = fa
             out[n_out, 1] = fb
-            n_out += overlap & owned
+            n_out += overlap & owned & (any_order | (fa < fb))
     return n_out
 
 
