@@ -83,11 +83,11 @@ def _float(x) -> str:
 
 
 def _stats_row(record) -> str:
-    x0, y0, z0 = (_float(v) for v in record.start)
-    x1, y1, z1 = (_float(v) for v in record.end)
-    return ",".join((str(int(record.index)), str(int(record.line)), str(record.kind), x0, y0, z0, x1, y1, z1,
-                     str(int(record.triangles)), str(int(record.vertices)), _float(record.volume),
-                     _float(record.removed), f"{float(record.ms):.3f}")) + "\n"
+    """The row of `record` in stats.csv (STATS_COLUMNS), floats as `_float` writes them."""
+    (x0, y0, z0), (x1, y1, z1) = record.start, record.end
+    return "%d,%d,%s,%r,%r,%r,%r,%r,%r,%d,%d,%r,%r,%.3f\n" % (
+        record.index, record.line, record.kind, float(x0), float(y0), float(z0), float(x1), float(y1), float(z1),
+        record.triangles, record.vertices, float(record.volume), float(record.removed), float(record.ms))
 
 
 def _json_default(value):

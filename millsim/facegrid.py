@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from millsim.geometry.spatial import _cell_range
-from millsim.jit import leaf, njit
+from millsim.jit import inner, leaf, njit
 
 LARGE_FACE_CELLS = 4
 #: Upper bound on the number of cells: a tiny cutter over a large stock gets coarser cells.
@@ -48,14 +48,6 @@ class _Level:
         b = np.clip(np.floor((hi - self.origin) / self.cell), 0, last).astype(np.int64)
         return a, b
 
-    def insert_level(self, ids, a, b, level, k, need):
-        """Link the faces whose `level` is k into this level, `need` entries in all (FaceGrid.insert)."""
-        if self.used + need > len(self.item):
-            size = max(2 * len(self.item), self.used + need)
-            self.item = np.concatenate([self.item[:self.used], np.empty(size - self.used, dtype=np.int64)])
-            self.link = np.concatenate([self.link[:self.used], np.empty(size - self.used, dtype=np.int64)])
-        self.used, self.free = _insert_at_level(self.head, self.item, self.link, self.used, self.free, ids, a, b,
-                                                self.dims, level, np.int8(k))
 
 
 class FaceGrid:
@@ -91,22 +83,19 @@ class FaceGrid:
         if len(ids) == 0:
             return
         ids = np.ascontiguousarray(ids, dtype=np.int64)
-        top = int(ids.max()) + 1
+        fine, coarse = self.levels
+        # one kernel: each face's level (0 fine, 1 coarse, 2 large) and cells there, the
+        # entries each level needs (its arrays grown), then one insertion pass per level
+        (fine.item, fine.link, fine.used, fine.free, coarse.item, coarse.link, coarse.used, coarse.free, large,
+         top) = _insert_faces(ids, np.ascontiguousarray(lo, dtype=np.float64), np.ascontiguousarray(hi, dtype=np.float64),
+                              fine.origin, np.float64(fine.cell), fine.dims, fine.head, fine.item, fine.link, fine.used,
+                              fine.free, np.float64(coarse.cell), coarse.dims, coarse.head, coarse.item, coarse.link,
+                              coarse.used, coarse.free, LARGE_FACE_CELLS)
         if top > len(self.stamp):
             self.stamp = np.concatenate([self.stamp, np.zeros(max(top, 2 * len(self.stamp)) - len(self.stamp),
                                                                dtype=np.int64)])
-        fine, coarse = self.levels
-        # each face's level (0 fine, 1 coarse, 2 large) and cells there, and the entries each
-        # level needs: one pass (`_levels_and_cells`), then one insertion pass per level
-        level, a, b, need = _levels_and_cells(np.ascontiguousarray(lo, dtype=np.float64),
-                                              np.ascontiguousarray(hi, dtype=np.float64), fine.origin,
-                                              np.float64(fine.cell), fine.dims, np.float64(coarse.cell),
-                                              coarse.dims, LARGE_FACE_CELLS)
-        for k, grid_level in enumerate(self.levels):
-            if need[k]:
-                grid_level.insert_level(ids, a, b, level, k, int(need[k]))
-        if need[2]:
-            self.large.update(ids[level == 2].tolist())
+        if len(large):
+            self.large.update(large.tolist())
 
     def query_many(self, los, his, alive: np.ndarray, face_lo, face_hi, exclude) -> np.ndarray:
         """The live faces not in `exclude` whose closed boxes (face_lo, face_hi by id) meet at
@@ -186,6 +175,47 @@ def _levels_and_cells(lo, hi, origin, cell, dims, coarse_cell, coarse_dims, thre
         if level[i] == 2:
             need[2] += 1
     return level, a, b, need
+
+
+@njit
+def _insert_faces(ids, lo, hi, origin, cell0, dims0, head0, item0, link0, used0, free0, cell1, dims1, head1, item1,
+                  link1, used1, free1, threshold):
+    """`FaceGrid.insert` in one call: faces `ids` with boxes lo, hi ((k, 3), by position) into
+    the fine level (0) and the coarse one (1), each level's entry arrays grown first when they
+    lack room (to twice their size, or to what they need). Returns (the levels' item, link,
+    used and free, in that order: level 0's, then level 1's; the ids of the large faces, for
+    the caller's set; one past the highest id)."""
+    level, a, b, need = _levels_and_cells(lo, hi, origin, cell0, dims0, cell1, dims1, threshold)
+    item0, link0 = _room_for(item0, link0, used0, need[0])
+    item1, link1 = _room_for(item1, link1, used1, need[1])
+    if need[0] > 0:
+        used0, free0 = _insert_at_level(head0, item0, link0, used0, free0, ids, a, b, dims0, level, np.int8(0))
+    if need[1] > 0:
+        used1, free1 = _insert_at_level(head1, item1, link1, used1, free1, ids, a, b, dims1, level, np.int8(1))
+    large = np.empty(need[2], dtype=np.int64)
+    n = 0
+    top = 0
+    for r in range(len(ids)):
+        top = max(top, ids[r] + 1)
+        if level[r] == 2:
+            large[n] = ids[r]
+            n += 1
+    return item0, link0, used0, free0, item1, link1, used1, free1, large, top
+
+
+@inner
+def _room_for(item, link, used, need):
+    """A level's entry arrays with room for `need` more entries after its `used` ones: the same
+    arrays, or new ones of max(twice their size, used + need) holding their used entries."""
+    if used + need <= len(item):
+        return item, link
+    size = max(2 * len(item), used + need)
+    grown_item = np.empty(size, dtype=np.int64)
+    grown_link = np.empty(size, dtype=np.int64)
+    for e in range(used):
+        grown_item[e] = item[e]
+        grown_link[e] = link[e]
+    return grown_item, grown_link
 
 
 @njit

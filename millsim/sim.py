@@ -186,10 +186,28 @@ class Simulation:
 
     def linear_cuts(self):
         """(line, kind, p0, p1, tool) for every linear cut, points snapped to the grid."""
+        for line, kind, tool, points, _ in self._snapped_moves():
+            for i in range(len(points) - 1):
+                yield line, kind, points[i], points[i + 1], tool
+
+    def _snapped_moves(self):
+        """Per move: (line, kind, tool, its chords' points snapped to the grid ((k, 3) float64),
+        the same as tuples of floats), all snapped in one call."""
+        if not self._chords:
+            return
+        snapped = snap_to_grid(np.concatenate(self._chords))
+        rows = snapped.tolist()
+        at = 0
         for move, chords in zip(self.program.moves, self._chords):
-            pts = snap_to_grid(chords)
-            for p0, p1 in zip(pts[:-1], pts[1:]):
-                yield move.line, move.kind, p0, p1, self._tool(move)
+            k = len(chords)
+            yield move.line, move.kind, self._tool(move), snapped[at:at + k], [tuple(p) for p in rows[at:at + k]]
+            at += k
+
+    def _cuts(self):
+        """`linear_cuts` with each cut's points also as tuples: (line, kind, p0, p1, tool, start, end)."""
+        for line, kind, tool, points, tuples in self._snapped_moves():
+            for i in range(len(points) - 1):
+                yield line, kind, points[i], points[i + 1], tool, tuples[i], tuples[i + 1]
 
     def run(self, on_cut=None, resume=None) -> Summary:
         """Cut every linear move; `on_cut(record)` after each, with `self.summary` up to date.
@@ -265,16 +283,15 @@ class Simulation:
             complete(pending, removed)
 
         try:
-            for line, kind, p0, p1, tool in itertools.islice(self.linear_cuts(), summary.cuts, None):
+            for line, kind, p0, p1, tool, start_point, end_point in itertools.islice(self._cuts(), summary.cuts, None):
                 index = summary.cuts + 1 + (pending is not None)
                 if max_cuts is not None and index > max_cuts:
                     break
                 t0 = time.perf_counter()
                 solid = prepared = None
                 piped = pipelined and index > PIPELINE_AFTER
-                start_point, end_point = tuple(p0.tolist()), tuple(p1.tolist())
                 if start_point != end_point:
-                    solid = self.tool_plan(tool).sweep(p0, p1)
+                    solid = self.tool_plan(tool).sweep_between(p0, p1)
                     if solid is not None and piped:
                         try:
                             prepared = wp.prepare(solid)

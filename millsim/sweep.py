@@ -111,6 +111,11 @@ class SweepPlan:
         p1 = _point(p1, "p1")
         if np.array_equal(p0, p1):
             return None
+        return self.sweep_between(p0, p1)
+
+    def sweep_between(self, p0: np.ndarray, p1: np.ndarray) -> Mesh:
+        """`sweep` of two points it has checked: (3,) float64 arrays, finite, without -0.0, and
+        different (the simulation's snapped cut ends)."""
         # the signs and the solid in one kernel call when the float filter settles every sign
         ambiguous, vertices, faces = _sweep_kernel(
             self.normals, self.vertices, p0, p1, self.faces, self.edges, self.group_face, self.group_ptr,

@@ -444,7 +444,6 @@ class Workpiece:
         points = mesh.vertices  # the cleanup may append vertex copies (pinches)
         cleaned = np.ascontiguousarray(mesh.faces, dtype=np.int64)
         k = len(cleaned)
-        before = self._signed_volume(patch.faces)
         # room for every new row first: one kernel (`_commit_rows`) writes them in place
         spare = len(points) - len(patch.va)
         self.V._room(spare)
@@ -452,9 +451,10 @@ class Workpiece:
         for rows in (self.F, self.alive, self.lo, self.hi):
             rows._room(k)
         first = self.F.n
-        n_fresh, died, born = _commit_rows(points, cleaned, patch.used, patch.ids, self.V.data, np.int64(self.V.n),
-                                           self.refs.data, self.F.data, np.int64(first), self.alive.data,
-                                           self.lo.data, self.hi.data)
+        n_fresh, died, born, gone, made = _commit_rows(points, cleaned, patch.used, patch.ids, self.V.data,
+                                                       np.int64(self.V.n), self.refs.data, self.F.data,
+                                                       np.int64(first), self.alive.data, self.lo.data, self.hi.data,
+                                                       self.origin)
         self.V.n += n_fresh
         self.refs.n += n_fresh
         for rows in (self.F, self.alive, self.lo, self.hi):
@@ -463,8 +463,10 @@ class Workpiece:
         self.grid.remove(patch.ids)
         self.n_faces += k - len(patch.ids)
         if k:
-            self._insert(np.arange(first, first + k))
-        removed = before - self._signed_volume(self.F.data[first:first + k])
+            self.grid.insert(np.arange(first, first + k), self.lo.data[first:first + k], self.hi.data[first:first + k])
+        # (the signed volumes under the patch's faces and under the new ones, summed as
+        # `_signed_volume` sums them)
+        removed = float(gone.sum() / 6.0) - float(made.sum() / 6.0)
         self.volume -= removed
         return removed
 
@@ -1312,15 +1314,17 @@ def _merged_boxes(lo, hi, pad):
 
 
 @njit
-def _commit_rows(points, cleaned, used, killed, V, n_v, refs, F, n_f, alive, lo, hi):
+def _commit_rows(points, cleaned, used, killed, V, n_v, refs, F, n_f, alive, lo, hi, origin):
     """`Workpiece._commit`'s array work in one pass, into the arrays' spare rows (room made
     first): the cut patch's vertices beyond the patch's own (points[len(used):], those its faces
     use, ascending) appended to V from row n_v with zero references; the faces `killed` dead,
     their corners' references dropped; the cut patch's faces (`cleaned`, local ids: the patch's
     vertices are `used`) appended to F from row n_f, alive, with their boxes and references.
-    Returns (vertices appended, vertices that died, vertices that came alive): the killed faces'
-    references are dropped before the new faces' are added, so a vertex both use is counted
-    once in each."""
+    Returns (vertices appended, vertices that died, vertices that came alive, six times the
+    signed volume about `origin` under each killed face, the same under each new face): the
+    killed faces' references are dropped before the new faces' are added, so a vertex both use
+    is counted once in each."""
+    gone = _signed_volumes(V, F[killed], origin)
     na = len(used)
     n = points.shape[0]
     global_id = np.full(n, -1, dtype=np.int64)
@@ -1361,7 +1365,7 @@ def _commit_rows(points, cleaned, used, killed, V, n_v, refs, F, n_f, alive, lo,
         alive[row] = True
     end = n_f + cleaned.shape[0]
     _face_boxes(V, F[n_f:end], lo[n_f:end], hi[n_f:end])
-    return n_fresh, died, born
+    return n_fresh, died, born, gone, _signed_volumes(V, F[n_f:end], origin)
 
 
 @njit
