@@ -69,6 +69,7 @@ class FaceGrid:
         self.stamp = np.zeros(1024, dtype=np.int64)  # per face: the last query that took it
         self.query_count = 0
         self.large: set[int] = set()
+        self._large_ids = np.zeros(0, dtype=np.int64)  # the set as an array (None: to be made again)
 
     @property
     def head(self):
@@ -96,6 +97,7 @@ class FaceGrid:
                                                                dtype=np.int64)])
         if len(large):
             self.large.update(large.tolist())
+            self._large_ids = None
 
     def query_many(self, los, his, alive: np.ndarray, face_lo, face_hi, exclude) -> np.ndarray:
         """The live faces not in `exclude` whose closed boxes (face_lo, face_hi by id) meet at
@@ -107,7 +109,10 @@ class FaceGrid:
     def remove(self, ids: np.ndarray) -> None:
         """Forget faces `ids`; the caller has cleared their alive flags (grid entries go lazily)."""
         if self.large:
+            count = len(self.large)
             self.large.difference_update(ids.tolist())
+            if len(self.large) != count:
+                self._large_ids = None
 
     def query(self, lo, hi, alive: np.ndarray, face_lo=None, face_hi=None) -> np.ndarray:
         """Live faces in the cells the box [lo, hi] meets, and the large faces: a superset of
@@ -129,21 +134,13 @@ class FaceGrid:
         los = np.ascontiguousarray(los, dtype=np.float64)
         his = np.ascontiguousarray(his, dtype=np.float64)
         fine, coarse = self.levels
+        if self._large_ids is None:
+            self._large_ids = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
         found, fine.free, coarse.free = _walk_levels(
             fine.head, fine.item, fine.link, fine.free, np.float64(fine.cell), fine.dims,
             coarse.head, coarse.item, coarse.link, coarse.free, np.float64(coarse.cell), coarse.dims,
-            self.origin, alive, self.stamp, mark, exact, face_lo, face_hi, los, his)
-        if not self.large:
-            return found
-        large = np.fromiter(self.large, dtype=np.int64, count=len(self.large))
-        large = large[self.stamp[large] != mark]
-        if exact:
-            large_lo, large_hi = face_lo[large], face_hi[large]
-            meets = np.zeros(len(large), dtype=np.bool_)
-            for lo, hi in zip(los, his):
-                meets |= np.all(large_lo <= hi, axis=1) & np.all(large_hi >= lo, axis=1)
-            large = large[meets]
-        return np.concatenate([found, large])
+            self.origin, alive, self.stamp, mark, exact, face_lo, face_hi, los, his, self._large_ids)
+        return found
 
 
 @njit
@@ -244,12 +241,12 @@ def _insert_at_level(head, item, link, used, free, ids, a, b, dims, level, k):
 
 @njit
 def _walk_levels(head0, item0, link0, free0, cell0, dims0, head1, item1, link1, free1, cell1, dims1, origin, alive,
-                 stamp, mark, exact, face_lo, face_hi, los, his):
+                 stamp, mark, exact, face_lo, face_hi, los, his, large):
     """The live faces in the cells of the boxes [los[q], his[q]] of both levels (the fine one's
-    first), each once (stamped `mark`; faces stamped beforehand are left out), unsorted; with
-    `exact`, only those whose box (face_lo, face_hi by id) meets one of the boxes. Dead faces'
-    entries met on the way are unlinked and put on their level's free list. Returns (the
-    faces, the levels' new free list heads)."""
+    first), then the `large` faces (live, in no level), each once (stamped `mark`; faces stamped
+    beforehand are left out), unsorted; with `exact`, only those whose box (face_lo, face_hi by
+    id) meets one of the boxes. Dead faces' entries met on the way are unlinked and put on their
+    level's free list. Returns (the faces, the levels' new free list heads)."""
     # room for every face at once: growing an array inside the loop would make numba reload
     # (and reference count) it at every write; np.empty touches no memory it does not write
     out = np.empty(len(stamp), dtype=np.int64)
@@ -258,6 +255,19 @@ def _walk_levels(head0, item0, link0, free0, cell0, dims0, head1, item1, link1, 
                      los, his, out, 0, r)
     n, free1 = _walk(head1, item1, link1, free1, alive, origin, cell1, dims1, stamp, mark, exact, face_lo, face_hi,
                      los, his, out, n, r)
+    for f in large:
+        if stamp[f] == mark:
+            continue
+        meets = not exact
+        for q in range(los.shape[0]):
+            if meets:
+                break
+            meets = (face_lo[f, 0] <= his[q, 0] and face_lo[f, 1] <= his[q, 1] and face_lo[f, 2] <= his[q, 2]
+                     and face_hi[f, 0] >= los[q, 0] and face_hi[f, 1] >= los[q, 1] and face_hi[f, 2] >= los[q, 2])
+        if meets:
+            stamp[f] = mark
+            out[n] = f
+            n += 1
     return out[:n].copy(), free0, free1
 
 
