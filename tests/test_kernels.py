@@ -597,8 +597,11 @@ def test_commit_rows_match_the_numpy_steps():
         F = np.concatenate([m.faces, np.zeros((len(cleaned), 3), np.int64)])
         alive = np.concatenate([np.ones(nf, bool), np.zeros(len(cleaned), bool)])
         lo, hi = np.zeros((nf + len(cleaned), 3)), np.zeros((nf + len(cleaned), 3))
-        n_fresh, died, born = _commit_rows(points, cleaned, used, killed, V, np.int64(nv), R, F, np.int64(nf), alive,
-                                           lo, hi)
+        origin = m.vertices.min(axis=0)
+        faces_before = F[killed].copy()
+        V_before = V.copy()
+        n_fresh, died, born, gone, made = _commit_rows(points, cleaned, used, killed, V, np.int64(nv), R, F,
+                                                       np.int64(nf), alive, lo, hi, origin)
         fresh = np.unique(cleaned[cleaned >= len(used)])
         gid = np.full(len(points), -1)
         gid[:len(used)] = used
@@ -617,6 +620,10 @@ def test_commit_rows_match_the_numpy_steps():
         assert not alive[killed].any() and alive[nf:].all() and alive[np.setdiff1d(np.arange(nf), killed)].all()
         t = V[want_faces]
         assert np.array_equal(lo[nf:], t.min(axis=1)) and np.array_equal(hi[nf:], t.max(axis=1))
+        # six times the signed volume about `origin` under each killed face and each new one
+        for got, vertices, faces in ((gone, V_before, faces_before), (made, V, want_faces)):
+            a, b, c = (vertices[faces[:, k]] - origin for k in range(3))
+            assert np.allclose(got, np.einsum("ij,ij->i", a, np.cross(b, c)), rtol=1e-12, atol=1e-12)
 
 
 def test_patch_rows_are_the_three_steps_it_fuses():
