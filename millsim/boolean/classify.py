@@ -241,6 +241,33 @@ def _label_kernel(faces, own_lo, n_own, hit, uncrossed, seed_gid, seed_label, ro
     return clash, at, pending, face_label, root, lut, gid, span, status, i, key, count, piece_label
 
 
+@njit(shared=True)
+def _ray_labels(pending, face_label, root, lut, faces, own_lo, n_own, points, vo, fo, centre, s, gid, start, face_of,
+                n_faces, curves, span):
+    """`label_parts`' branch for the parts no crossing labels (`_label_kernel`'s `pending`),
+    with its ray queries against the other mesh (vo, fo) done here, as `point_in_solid` does
+    them for a point of the first mesh (`points`, by global id): each pending part (by root)
+    takes the parity of the ray from its root vertex, the faces waiting for it take its label
+    (face_label, lut are filled in place), then the pieces are labelled (`_label_pieces`).
+    Returns (_label_pieces' status, -1 when there are no pieces; the pieces' labels)."""
+    top = vo[:, 0].max()
+    q = np.empty(3)
+    for r in pending:
+        p = points[r + own_lo]
+        q[0] = max(top, p[0]) + 1.0
+        q[1] = p[1]
+        q[2] = p[2]
+        lut[r] = 1 if _ray_parity(p, q, False, vo, fo, centre, s) else 0
+    for f in range(faces.shape[0]):
+        if face_label[f] == -2:
+            face_label[f] = lut[root[faces[f, 0] - own_lo]]
+    if len(start) <= 1:
+        return np.int64(-1), np.full(0, -1, dtype=np.int8)
+    status, _, _, _, piece_label = _label_pieces(gid, start, face_of, n_faces, own_lo, n_own, root, lut,
+                                                 _curve_keys(curves, span), span)
+    return np.int64(status), piece_label
+
+
 def label_parts_reference(faces, own_lo, n_own, hit, uncrossed, seeds, pieces, ray_query):
     """label_parts with the pieces' labels grouped by numpy sorts (the reference of the kernel
     _label_pieces); the same arguments and result."""

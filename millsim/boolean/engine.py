@@ -16,7 +16,7 @@ import numpy as np
 from millsim import arrays, warmup
 
 from millsim.boolean import candidates, cleanup as cleanup_stage, classify as classify_stage
-from millsim.boolean.classify import _label_kernel
+from millsim.boolean.classify import _label_kernel, _ray_labels
 from millsim.boolean.crossings import DELTA, Crossings, _crossing_geometry, _crossing_keys, _pair_crossings, find_crossings
 from millsim.boolean.retriangulate import (_side_groups, _subdivide_kernel, _triangulate_kernel, edge_sequences,
                                            piece_scales, subdivide, triangulate_pieces)
@@ -479,10 +479,17 @@ def _faces_kernel(va, fa, vb, fb, centre, s, leaf_size, max_depth, delta, keep_a
     for i in range(fb.shape[0]):
         for k in range(3):
             fb_global[i, k] += na
-    (clash, _, pending, face_in_a, _, _, _, _, status, _, _, _, piece_in_a) = _label_kernel(
+    (clash, _, pending, face_in_a, root_a, lut_a, row_ids_a, span_a, status, _, _, _, piece_in_a) = _label_kernel(
         fa, np.int64(0), np.int64(na), hit_a, _uncrossed_kernel(fa, hit_a, n_a, keys_a, np.int64(0)), ids_a, seeds_a,
         gid_a, rows_a, pieces_a, face_of_a, np.int64(len(list_a)), curves_a)
-    if clash != 0 or len(pending) > 0 or status > 0:
+    if clash != 0:
+        return later
+    if len(pending) > 0:
+        # parts of A no crossing labels: their ray queries go against B, which is at hand
+        status, piece_in_a = _ray_labels(pending, face_in_a, root_a, lut_a, fa, np.int64(0), np.int64(na), va, vb, fb,
+                                         centre, s, row_ids_a, pieces_a, face_of_a, np.int64(len(list_a)), curves_a,
+                                         span_a)
+    if status > 0:
         return later
     (clash, _, pending, face_in_b, _, _, _, _, status, _, _, _, piece_in_b) = _label_kernel(
         fb_global, np.int64(na), np.int64(nbv), hit_b, _uncrossed_kernel(fb, hit_b, n_b, keys_b, np.int64(na)), ids_b,
