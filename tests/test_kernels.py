@@ -877,7 +877,8 @@ def _boolean_faces_both_ways(monkeypatch, a, b, op):
 
 
 @pytest.mark.parametrize("op", ["union", "intersection", "difference"])
-@pytest.mark.parametrize("case", ["spheres", "coplanar boxes", "box inside", "closed curve"])
+@pytest.mark.parametrize("case", ["spheres", "coplanar boxes", "box inside", "closed curve", "a part of A apart",
+                                  "a part of A inside B"])
 def test_faces_kernel_is_the_stages_one_by_one(monkeypatch, op, case):
     """engine._faces_kernel (the Boolean's stages in one kernel) gives what the stages give one
     by one, array for array, also where it hands over to them midway (a face with a closed
@@ -888,8 +889,16 @@ def test_faces_kernel_is_the_stages_one_by_one(monkeypatch, op, case):
         a, b = Mesh.box([0, 0, 0], [2, 2, 1]), Mesh.box([1, 1, 0], [3, 3, 1])
     elif case == "box inside":
         a, b = Mesh.box([0, 0, 0], [4, 4, 4]), Mesh.box([1, 1, 1], [2, 2, 2])
-    else:  # a thin box through one face of the other: a closed curve inside it
+    elif case == "closed curve":  # a thin box through one face of the other: a closed curve inside it
         a, b = Mesh.box([0, 0, 0], [4, 4, 4]), Mesh.box([0.5, 2, 3], [1, 2.5, 5])
+    else:
+        # A in two parts, one crossed by B and one that no crossing reaches: outside B, or inside
+        # it (the fused kernel labels it by a ray query against B, as the stages do)
+        crossed = Mesh.box([0, 0, 0], [2, 2, 2])
+        apart = Mesh.box([5, 5, 5], [6, 6, 6]) if case == "a part of A apart" else Mesh.box([3, 0.5, 0.5], [3.5, 1, 1])
+        a = Mesh(np.concatenate([crossed.vertices, apart.vertices]),
+                 np.concatenate([crossed.faces, apart.faces + len(crossed.vertices)]))
+        b = Mesh.box([1, -1, -1], [4, 3, 3])
     fused, staged = _boolean_faces_both_ways(monkeypatch, a, b, op)
     assert len(fused) == len(staged) == 4
     for x, y in zip(fused, staged):
