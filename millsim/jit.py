@@ -19,6 +19,7 @@ import threading
 from pathlib import Path
 
 import numba
+from llvmlite import binding as llvm_binding
 from llvmlite import ir
 from numba.core import base as numba_base
 from numba.core import cgutils, targetconfig, types
@@ -76,10 +77,46 @@ def _millsim_compile():
     if not _blas_probed:
         _probe_blas_without_scipy_linalg()
     _in_millsim_compile.depth = getattr(_in_millsim_compile, "depth", 0) + 1
+    _quiet_llvm_lock(+1)
     try:
         yield
     finally:
+        _quiet_llvm_lock(-1)
         _in_millsim_compile.depth -= 1
+
+
+#: llvmlite's lock around every LLVM call, whose callbacks numba uses (None where it differs).
+_LLVM_LOCK = getattr(getattr(getattr(llvm_binding, "ffi", None), "lib", None), "_lock", None)
+if not isinstance(getattr(_LLVM_LOCK, "_cblist", None), list):
+    _LLVM_LOCK = None
+_quiet_state = {"depth": 0, "saved": []}
+_quiet_guard = threading.Lock()
+
+
+def _quiet_llvm_lock(step: int):
+    """Take numba's callbacks off llvmlite's lock while any millsim compile or cache load runs
+    (step +1 on entering one, -1 on leaving it), and put them back after the last.
+
+    numba wraps every LLVM call in a "numba:llvm_lock" event, which only times the lock for the
+    compile's metadata; each event goes through numba's listeners in Python, several for nested
+    compiles. A warm process's cache loads make some 22,000 such calls (reading the symbols of
+    every module they load): the first cuts of bear.nc loaded in 0.55 to 0.85 s with the
+    callbacks and 0.48 to 0.56 s without (alternated). The metadata's llvm_lock time of
+    millsim's kernels reads 0; other code's compiles keep numba's events."""
+    if _LLVM_LOCK is None:
+        return
+    with _quiet_guard:
+        state = _quiet_state
+        if step > 0:
+            state["depth"] += 1
+            if state["depth"] == 1:
+                state["saved"] = list(_LLVM_LOCK._cblist)
+                _LLVM_LOCK._cblist.clear()
+        else:
+            state["depth"] -= 1
+            if state["depth"] == 0:
+                _LLVM_LOCK._cblist[:0] = state["saved"]
+                state["saved"] = []
 
 
 _blas_probed = False

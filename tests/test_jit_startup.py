@@ -1,5 +1,6 @@
 """A process's first compile or cache load (millsim.jit) answers numba's import-time BLAS
-question without importing scipy.linalg, and numba's linear algebra still works after it."""
+question without importing scipy.linalg, and numba's linear algebra still works after it;
+numba's LLVM-lock events are off only while millsim compiles or loads a kernel."""
 import importlib.util
 import json
 import os
@@ -49,3 +50,44 @@ def test_first_kernel_leaves_scipy_linalg_unimported_and_blas_working(tmp_path):
     assert result["linalg_after_kernel"] is False
     assert result["have_blas"] is True
     assert result["dot"] == [2.0, 2.0, 2.0]  # typed after the probe: numba imports BLAS as usual
+
+
+LOCK = textwrap.dedent('''
+    import json
+    import numpy as np
+    import numba
+    from millsim import jit
+    from millsim.geometry.check import volume
+
+    lock = jit._LLVM_LOCK
+    before = list(lock._cblist)
+    seen = []
+    with jit._millsim_compile():
+        seen.append(len(lock._cblist))
+        with jit._millsim_compile():  # nested: still off, and back only after the outer
+            seen.append(len(lock._cblist))
+        seen.append(len(lock._cblist))
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
+    faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], dtype=np.int64)
+    v = volume(vertices, faces)   # compiled or loaded under the context
+    timed = []
+
+    @numba.njit
+    def other(x):  # not millsim's: numba's own compile, with its llvm_lock events
+        return x + 1
+
+    from numba.core import event
+    with event.install_timer("numba:llvm_lock", timed.append):
+        other(1)
+    print(json.dumps({"before": len(before), "during": seen, "after": lock._cblist == before,
+                      "volume": v, "timed": timed}))
+''')
+
+
+def test_numbas_llvm_lock_events_are_off_only_while_millsim_compiles(tmp_path):
+    result = _run(tmp_path, LOCK)
+    assert result["before"] >= 1            # numba's own callbacks, registered at its import
+    assert result["during"] == [0, 0, 0]
+    assert result["after"] is True          # the same callbacks, in the same order
+    assert abs(result["volume"] - 1.0 / 6.0) < 1e-15
+    assert result["timed"] and result["timed"][0] > 0.0
