@@ -262,8 +262,7 @@ def _walk_levels(head0, item0, link0, free0, cell0, dims0, head1, item1, link1, 
         for q in range(los.shape[0]):
             if meets:
                 break
-            meets = (face_lo[f, 0] <= his[q, 0] and face_lo[f, 1] <= his[q, 1] and face_lo[f, 2] <= his[q, 2]
-                     and face_hi[f, 0] >= los[q, 0] and face_hi[f, 1] >= los[q, 1] and face_hi[f, 2] >= los[q, 2])
+            meets = _meets_query(face_lo, face_hi, f, los, his, q)
         if meets:
             stamp[f] = mark
             out[n] = f
@@ -297,13 +296,17 @@ def _walk(head, item, link, free, alive, origin, cell, dims, stamp, mark, exact,
                         else:
                             # stamped once taken: with several boxes, a face one box misses
                             # stays open for the others
-                            if stamp[f] != mark and (not exact or (
-                                    face_lo[f, 0] <= his[q, 0] and face_lo[f, 1] <= his[q, 1]
-                                    and face_lo[f, 2] <= his[q, 2] and face_hi[f, 0] >= los[q, 0]
-                                    and face_hi[f, 1] >= los[q, 1] and face_hi[f, 2] >= los[q, 2])):
+                            if stamp[f] != mark and (not exact or _meets_query(face_lo, face_hi, f, los, his, q)):
                                 stamp[f] = mark
                                 out[n] = f
                                 n += 1
                             prev = e
                         e = following
     return n, free
+
+
+@leaf(inlined=True)
+def _meets_query(face_lo, face_hi, f, los, his, q):
+    """Does face f's closed box (face_lo, face_hi by id) meet the query box [los[q], his[q]]?"""
+    return (face_lo[f, 0] <= his[q, 0] and face_lo[f, 1] <= his[q, 1] and face_lo[f, 2] <= his[q, 2]
+            and face_hi[f, 0] >= los[q, 0] and face_hi[f, 1] >= los[q, 1] and face_hi[f, 2] >= los[q, 2])

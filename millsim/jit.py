@@ -361,7 +361,6 @@ class _Entry:
     def build(self):
         if self.compiled is not None:
             return
-        from llvmlite import binding
         from numba.core import sigutils
         from numba.core.ccallback import CFunc
 
@@ -373,7 +372,7 @@ class _Entry:
         _package_stamped(_locked_saves(compiled))
         with _millsim_compile():
             compiled.compile()
-        binding.add_symbol(self.symbol, compiled.address)
+        llvm_binding.add_symbol(self.symbol, compiled.address)
         self.compiled = compiled
 
 
@@ -596,13 +595,11 @@ def _slot_target(name):
 
 def _slot(name):
     """The slot named `name`, made (empty) and registered with LLVM on first use."""
-    from llvmlite import binding
-
     with _slots_lock:
         slot = _slots.get(name)
         if slot is None:
             slot = _slots[name] = ctypes.c_void_p(0)
-            binding.add_symbol(name, ctypes.addressof(slot))
+            llvm_binding.add_symbol(name, ctypes.addressof(slot))
         return slot
 
 

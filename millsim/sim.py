@@ -186,28 +186,22 @@ class Simulation:
 
     def linear_cuts(self):
         """(line, kind, p0, p1, tool) for every linear cut, points snapped to the grid."""
-        for line, kind, tool, points, _ in self._snapped_moves():
-            for i in range(len(points) - 1):
-                yield line, kind, points[i], points[i + 1], tool
+        for line, kind, p0, p1, tool, _, _ in self._cuts():
+            yield line, kind, p0, p1, tool
 
-    def _snapped_moves(self):
-        """Per move: (line, kind, tool, its chords' points snapped to the grid ((k, 3) float64),
-        the same as tuples of floats), all snapped in one call."""
+    def _cuts(self):
+        """`linear_cuts` with each cut's points also as tuples of floats: (line, kind, p0, p1, tool,
+        start, end); every chord of the program snapped to the grid in one call."""
         if not self._chords:
             return
         snapped = snap_to_grid(np.concatenate(self._chords))
-        rows = snapped.tolist()
+        rows = [tuple(p) for p in snapped.tolist()]
         at = 0
         for move, chords in zip(self.program.moves, self._chords):
-            k = len(chords)
-            yield move.line, move.kind, self._tool(move), snapped[at:at + k], [tuple(p) for p in rows[at:at + k]]
-            at += k
-
-    def _cuts(self):
-        """`linear_cuts` with each cut's points also as tuples: (line, kind, p0, p1, tool, start, end)."""
-        for line, kind, tool, points, tuples in self._snapped_moves():
-            for i in range(len(points) - 1):
-                yield line, kind, points[i], points[i + 1], tool, tuples[i], tuples[i + 1]
+            line, kind, tool = move.line, move.kind, self._tool(move)
+            for i in range(at, at + len(chords) - 1):
+                yield line, kind, snapped[i], snapped[i + 1], tool, rows[i], rows[i + 1]
+            at += len(chords)
 
     def run(self, on_cut=None, resume=None) -> Summary:
         """Cut every linear move; `on_cut(record)` after each, with `self.summary` up to date.
@@ -292,7 +286,7 @@ class Simulation:
                 piped = pipelined and index > PIPELINE_AFTER
                 if start_point != end_point:
                     solid = self.tool_plan(tool).sweep_between(p0, p1)
-                    if solid is not None and piped:
+                    if piped:
                         try:
                             prepared = wp.prepare(solid)
                         except Exception as exc:

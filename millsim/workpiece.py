@@ -172,7 +172,7 @@ class Workpiece:
     def _signed_volume(self, faces: np.ndarray, vertices=None) -> float:
         """The signed volume under `faces`, of the workpiece's vertices or of `vertices`."""
         V = self.V.view if vertices is None else np.ascontiguousarray(vertices, dtype=np.float64)
-        return float(_signed_volumes(V, np.ascontiguousarray(faces, dtype=np.int64), self.origin).sum() / 6.0)
+        return _volume_of(_signed_volumes(V, np.ascontiguousarray(faces, dtype=np.int64), self.origin))
 
     def contains(self, p, centre, s) -> bool:
         """Is point p of the (perturbed) tool inside the workpiece? Exact ray parity along +x,
@@ -464,9 +464,7 @@ class Workpiece:
         self.n_faces += k - len(patch.ids)
         if k:
             self.grid.insert(np.arange(first, first + k), self.lo.data[first:first + k], self.hi.data[first:first + k])
-        # (the signed volumes under the patch's faces and under the new ones, summed as
-        # `_signed_volume` sums them)
-        removed = float(gone.sum() / 6.0) - float(made.sum() / 6.0)
+        removed = _volume_of(gone) - _volume_of(made)  # under the patch's faces, under the new ones
         self.volume -= removed
         return removed
 
@@ -1311,6 +1309,11 @@ def _merged_boxes(lo, hi, pad):
             out_lo[r, k] = m_lo[keep[r], k]
             out_hi[r, k] = m_hi[keep[r], k]
     return out_lo, out_hi
+
+
+def _volume_of(six_times) -> float:
+    """The signed volume under faces from their `_signed_volumes` (six times each tetrahedron's)."""
+    return float(six_times.sum() / 6.0)
 
 
 @njit
