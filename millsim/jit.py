@@ -63,6 +63,51 @@ def _faster_target_config_values():
 _faster_target_config_values()
 
 
+#: numba's typing of a call to a builtin or numpy function (None on a numba without it), and
+#: the answers millsim's compiles have had from it (`_remembered_call_types`).
+_FUNCTION_TYPE = getattr(types.functions, "BaseFunction", None)
+_numba_get_call_type = getattr(_FUNCTION_TYPE, "get_call_type", None)
+_call_types = {}
+
+
+def _remembered_call_types():
+    """numba types each call of a builtin or numpy function (an indexing, an arithmetic
+    operator, np.empty) by trying the function's templates in turn, every time it meets one:
+    some 26,500 times in a cold milling start, for about 700 distinct keys (the function, the
+    argument types, the compiler flags, the target), 0.1 to 0.4 ms each. A template's answer
+    depends on that key alone, so inside millsim's compiles the first answer is kept and given
+    again, with the implementation key it left for lowering (numba would set the same again).
+    Failures (raised, or no template matching) are not kept, and other code's compiles type as
+    numba does. The kernels' object code comes out byte for byte the same."""
+    stack = getattr(targetconfig, "ConfigStack", None)
+    if _numba_get_call_type is None or stack is None:
+        return  # a numba without these: nothing to remember
+    from numba.core.target_extension import get_local_target
+
+    def get_call_type(self, context, args, kws):
+        if not _compiling_millsim():
+            return _numba_get_call_type(self, context, args, kws)
+        try:
+            key = (self, id(context), get_local_target(context), tuple(args), tuple(sorted(kws.items())),
+                   stack.top_or_none())
+            answer = _call_types.get(key)
+        except TypeError:  # an unhashable argument type
+            return _numba_get_call_type(self, context, args, kws)
+        if answer is not None:
+            signature, impl_key = answer
+            self._impl_keys[signature.args] = impl_key
+            return signature
+        signature = _numba_get_call_type(self, context, args, kws)
+        if signature is not None:
+            _call_types[key] = signature, self._impl_keys[signature.args]
+        return signature
+
+    _FUNCTION_TYPE.get_call_type = get_call_type
+
+
+_remembered_call_types()
+
+
 #: Per thread: how many millsim compiles are in progress (`_scoped_compiles`); the callees and
 #: numpy implementations numba compiles for a kernel are compiled inside its compile.
 _in_millsim_compile = threading.local()

@@ -266,6 +266,55 @@ def test_target_config_values_as_numba_builds_them():
     assert flags != other
 
 
+def test_call_types_are_asked_once_per_key_inside_millsim_compiles(monkeypatch):
+    """Inside a millsim compile numba's templates type each (function, argument types, flags)
+    once and the answer is given again, with its implementation key; the kernel types and
+    computes as numba's own compile of the same function, which asks every time; a call that
+    fails to type is asked again (and fails again)."""
+    import numba
+    from numba.core.errors import TypingError
+    from numba.core.targetconfig import ConfigStack
+
+    jit.njit(lambda x: x + 1, cache=False)(1)  # the process's first compile sets up more
+    asked = []
+
+    def counting(self, context, args, kws):
+        asked.append((self, tuple(args), tuple(sorted(kws.items())), ConfigStack.top_or_none()))
+        return numba_get_call_type(self, context, args, kws)
+
+    numba_get_call_type = jit._numba_get_call_type
+    monkeypatch.setattr(jit, "_numba_get_call_type", counting)
+    monkeypatch.setattr(jit, "_call_types", {})
+
+    def body(a, i):
+        return a[i] + a[i + 1] + a[i] * a[i + 1] + a[i] - a[i + 1] + np.empty(3).size
+
+    ours = jit.njit(body, cache=False)
+    theirs = numba.njit(cache=False)(body)
+    a = np.array([3.0, 1.0, 2.5, -4.0])
+    assert ours(a, 1) == body(a, 1)
+    mine = list(asked)
+    assert mine and len(set(mine)) == len(mine)  # each key asked once in our compile
+    assert theirs(a, 1) == body(a, 1)
+    (ours_sig, ours_cres), = ours.overloads.items()
+    (theirs_sig, theirs_cres), = theirs.overloads.items()
+    assert ours_sig == theirs_sig
+    assert ({k: v for k, v in ours_cres.type_annotation.typemap.items()}
+            == {k: v for k, v in theirs_cres.type_annotation.typemap.items()})
+    # numba's own compile asked through the original typing, not through the kept answers
+    assert len(asked) > len(mine)
+    assert not jit._compiling_millsim()
+
+    def wrong(a):
+        return a + "text"
+
+    for _ in range(2):
+        before = len(asked)
+        with pytest.raises(TypingError):
+            jit.njit(wrong, cache=False)(a)
+        assert len(asked) > before  # asked again: failures are not kept
+
+
 def test_millsim_kernels_skip_numbas_per_function_passes(monkeypatch):
     """A kernel compiled through millsim.jit, with what numba compiles inside its compile, goes
     without numba's per-function -O3 pass (the module pass optimises it); other numba code in the
