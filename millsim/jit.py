@@ -88,7 +88,7 @@ def _remembered_call_types():
         if not _compiling_millsim():
             return _numba_get_call_type(self, context, args, kws)
         try:
-            key = (self, id(context), get_local_target(context), tuple(args), tuple(sorted(kws.items())),
+            key = (self, context, get_local_target(context), tuple(args), tuple(sorted(kws.items())),
                    stack.top_or_none())
             answer = _call_types.get(key)
         except TypeError:  # an unhashable argument type
