@@ -32,9 +32,9 @@ import time
 import numpy as np
 import manifold3d as m3d
 
-from millsim.config import load_job
-from millsim.sim import Simulation
-from millsim.sweep import prepare
+from millsim.job.config import load_job
+from millsim.milling.simulation import Simulation
+from millsim.milling.sweep import prepare
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

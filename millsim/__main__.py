@@ -1,4 +1,4 @@
 """`python -m millsim ...`: the same command line as the `millsim` entry point."""
-from millsim.cli import entry
+from millsim.job.cli import entry
 
 entry()

@@ -6,7 +6,7 @@ from typing import Callable, TextIO
 def write_atomic(path: str, write: Callable[[TextIO], None]) -> None:
     """Write a text file through `write(handle)` into a temporary name, then rename it into place.
 
-    The temporary name is `.name.tmpPID` beside `path` (millsim.cli clears ones a killed run left).
+    The temporary name is `.name.tmpPID` beside `path` (millsim.job.cli clears ones a killed run left).
     """
     tmp = os.path.join(os.path.dirname(path), f".{os.path.basename(path)}.tmp{os.getpid()}")
     try:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from millsim import cli
+from millsim.job import cli
 from millsim.geometry.mesh import Mesh
 
 GOOD_PROGRAM = "G21 G90\nG0 Z5\nG0 X5 Y5\nG1 Z-1 F300\nG1 X20\nG0 Z5\nM30\n"

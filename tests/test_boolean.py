@@ -6,7 +6,7 @@ import trimesh
 from hypothesis import given, settings, strategies as st, HealthCheck
 
 import millsim.boolean as mb
-from millsim.boolean.cleanup import zero_area_mask
+from millsim.engine.cleanup import zero_area_mask
 from millsim.errors import InputError
 from millsim.geometry.check import check
 from millsim.geometry.mesh import Mesh

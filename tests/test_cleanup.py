@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from millsim.boolean import cleanup as stage
-from millsim.boolean import cleanup_kernels
+from millsim.engine import cleanup as stage
+from millsim.engine import cleanup_kernels
 from millsim.geometry.mesh import Mesh
 
 # well inside the cleanup's slack (2**-40 times the coordinate scale) and far above rounding
@@ -190,9 +190,9 @@ def test_kernel_reports_overflow_and_cleanup_retries(monkeypatch):
 @pytest.fixture(scope="module")
 def milling_inputs():
     """The arguments of every cleanup call in the first 40 cuts of finish_1200."""
-    import millsim.workpiece as workpiece
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    import millsim.milling.workpiece as workpiece
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "finish_1200.yaml"))
     job = dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=40))
@@ -205,7 +205,7 @@ def milling_inputs():
                      first_new_vertex))
         return compiled(mesh, resolve_pinches, frozen, first_new_vertex)
 
-    from millsim import warmup
+    from millsim.compile import warmup
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(workpiece.cleanup_stage, "cleanup_sources", recording)
@@ -232,7 +232,7 @@ def test_milling_patches_without_frozen_vertices_or_first_new_vertex(milling_inp
 def test_boolean_results():
     """What the general engine passes: compacted results of Booleans with coplanar faces."""
     import millsim.boolean as boolean
-    from millsim.boolean import engine
+    from millsim.engine import pipeline as engine
 
     seen = []
     compiled = engine.cleanup_stage.cleanup_sources

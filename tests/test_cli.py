@@ -1,4 +1,4 @@
-"""The command line, against a stub of the simulation API (millsim.sim is replaced in sys.modules)."""
+"""The command line, against a stub of the simulation API (millsim.milling.simulation is replaced in sys.modules)."""
 from __future__ import annotations
 
 import csv
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
-from millsim import cli
+from millsim.job import cli
 from millsim.errors import GCodeError
 from millsim.geometry.mesh import Mesh
 
@@ -34,11 +34,11 @@ M30
 
 # ---------------------------------------------------------------------------------------- the stub
 # the real record types; only the Simulation itself is faked below
-from millsim.sim import CutRecord, Summary  # noqa: E402
+from millsim.milling.simulation import CutRecord, Summary  # noqa: E402
 
 
 class FakeSimulation:
-    """Follows the contract of millsim.sim.Simulation: one record per linear cut of the real program.
+    """Follows the contract of millsim.milling.simulation.Simulation: one record per linear cut of the real program.
 
     Class attributes configure faults: `fail_at` (cut index) raises `failure` there.
     """
@@ -86,11 +86,11 @@ class FakeSimulation:
 
 @pytest.fixture
 def fake_sim(monkeypatch):
-    module = types.ModuleType("millsim.sim")
+    module = types.ModuleType("millsim.milling.simulation")
     module.Simulation = FakeSimulation
     module.CutRecord = CutRecord
     module.Summary = Summary
-    monkeypatch.setitem(sys.modules, "millsim.sim", module)
+    monkeypatch.setitem(sys.modules, "millsim.milling.simulation", module)
     monkeypatch.setattr(FakeSimulation, "fail_at", None)
     monkeypatch.setattr(FakeSimulation, "instances", [])
     return FakeSimulation
@@ -240,7 +240,7 @@ def test_internal_error_exit_3_names_the_cut(job, fake_sim, capsys):
 
 
 def test_internal_error_while_rendering(job, fake_sim, capsys, monkeypatch):
-    from millsim import render
+    from millsim.job import render
 
     def broken(*args, **kwargs):
         raise MemoryError("no memory for the frame")

@@ -9,8 +9,8 @@ import pickle
 import pytest
 import yaml
 
-from millsim.config import FrozenDict, Job, load_job
-from millsim.cutter import Cutter
+from millsim.job.config import FrozenDict, Job, load_job
+from millsim.milling.cutter import Cutter
 from millsim.errors import ConfigError
 from millsim.geometry.mesh import Mesh
 

@@ -1,10 +1,10 @@
-"""Tests of millsim.cutter: closed, outward, strictly convex, grid-snapped cutter meshes."""
+"""Tests of millsim.milling.cutter: closed, outward, strictly convex, grid-snapped cutter meshes."""
 from fractions import Fraction
 
 import numpy as np
 import pytest
 
-from millsim.cutter import (
+from millsim.milling.cutter import (
     DEFAULT_SEGMENTS, GRID, MAX_SEGMENTS, MIN_CHORD_TOLERANCE, Cutter, ball_end, bull_nose,
     deviation_bound, flat_end, snap_to_grid)
 from millsim.errors import InputError
@@ -296,8 +296,8 @@ def test_the_shank_lies_inside_every_section_of_the_cutters_flank(spec):
     from booleans_oracle import to_manifold
 
     from millsim import check
-    from millsim.cutter import Cutter, shank
-    from millsim.sweep import prepare
+    from millsim.milling.cutter import Cutter, shank
+    from millsim.milling.sweep import prepare
 
     cutter = Cutter(**spec).mesh()
     levels = np.unique(cutter.vertices[:, 2])

@@ -1,9 +1,9 @@
-"""The workpiece's face grid (millsim/facegrid.py) against a brute-force box search, through
+"""The workpiece's face grid (millsim/milling/facegrid.py) against a brute-force box search, through
 inserts, lazy deletions and the recycling of their entries."""
 import numpy as np
 import pytest
 
-from millsim.facegrid import FaceGrid, MAX_CELLS
+from millsim.milling.facegrid import FaceGrid, MAX_CELLS
 
 
 def brute(lo, hi, alive, qlo, qhi):
@@ -69,7 +69,7 @@ def test_compiled_levels_and_cell_ranges_are_the_numpy_ones():
     """facegrid._levels_and_cells (each box's level and cells there, and the entries each level
     needs) against _Level.cells, boxes inside, across and outside the grid, on cell boundaries
     too, short ones, long ones and longer still."""
-    from millsim.facegrid import LARGE_FACE_CELLS, _levels_and_cells
+    from millsim.milling.facegrid import LARGE_FACE_CELLS, _levels_and_cells
 
     rng = np.random.default_rng(5)
     grid = FaceGrid(np.array([-1.0, 0.0, 2.0]), np.array([40.0, 30.5, 13.0]), 0.5)

@@ -24,12 +24,12 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 import millsim.boolean as mb
 from millsim import check
-from millsim.cutter import Cutter, snap_to_grid
+from millsim.milling.cutter import Cutter, snap_to_grid
 from millsim.errors import BooleanError, GCodeError
 from millsim.geometry.mesh import Mesh
-from millsim.sweep import sweep
+from millsim.milling.sweep import sweep
 from millsim.toolpath import linearize, parse_program
-from millsim.workpiece import Workpiece
+from millsim.milling.workpiece import Workpiece
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCALE = int(os.environ.get("MILLSIM_FUZZ_EXAMPLES", "0")) or None
@@ -321,8 +321,8 @@ def _breaking_subtract(monkeypatch, broken_at):
 
 @pytest.mark.parametrize("strict", [True, False])
 def test_strict_mode_names_the_cut_that_broke_the_workpiece(tmp_path, monkeypatch, strict):
-    from millsim.config import load_job
-    from millsim.sim import CutError, Simulation
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import CutError, Simulation
 
     (tmp_path / "prog.ngc").write_text(STRICT_PROGRAM)
     (tmp_path / "job.yaml").write_text(STRICT_JOB.format(strict=str(strict).lower()))

@@ -1,4 +1,4 @@
-"""Shared kernels (millsim.jit, `shared=True`): a kernel calls them through a slot, not a copy of
+"""Shared kernels (millsim.compile.jit, `shared=True`): a kernel calls them through a slot, not a copy of
 their code, whether it was compiled in this process or loaded from the cache by a process that
 has not loaded its callees yet.
 
@@ -16,7 +16,7 @@ import pytest
 KERNELS = textwrap.dedent('''
     import numpy as np
 
-    from millsim.jit import inner, njit
+    from millsim.compile.jit import inner, njit
 
 
     @njit(shared=True)
@@ -55,7 +55,7 @@ RUN = textwrap.dedent('''
     import json, sys
     import numpy as np
     import shared_kernels as k
-    from millsim import jit
+    from millsim.compile import jit
 
     first = sys.argv[1]
     out = {}
@@ -120,7 +120,7 @@ def test_shared_calls_compiled_then_loaded(kernels, tmp_path):
 def test_slot_names_round_trip():
     from numba.core import types
 
-    from millsim import jit
+    from millsim.compile import jit
     from millsim.geometry import spatial
 
     arguments = (types.Array(types.int64, 1, "C"),)

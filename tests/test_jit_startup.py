@@ -1,4 +1,4 @@
-"""A process's first compile or cache load (millsim.jit) answers numba's import-time BLAS
+"""A process's first compile or cache load (millsim.compile.jit) answers numba's import-time BLAS
 question without importing scipy.linalg, and numba's linear algebra still works after it;
 numba's LLVM-lock events are off only while millsim compiles or loads a kernel."""
 import importlib.util
@@ -14,7 +14,7 @@ PROBE = textwrap.dedent('''
     import json, sys
     import numpy as np
     import numba
-    from millsim import jit
+    from millsim.compile import jit, tweaks
     from millsim.geometry.check import volume
 
     vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
@@ -56,15 +56,15 @@ LOCK = textwrap.dedent('''
     import json
     import numpy as np
     import numba
-    from millsim import jit
+    from millsim.compile import jit, tweaks
     from millsim.geometry.check import volume
 
-    lock = jit._LLVM_LOCK
+    lock = tweaks.QUIET_LLVM_LOCK.lock()
     before = list(lock._cblist)
     seen = []
-    with jit._millsim_compile():
+    with tweaks.compiling():
         seen.append(len(lock._cblist))
-        with jit._millsim_compile():  # nested: still off, and back only after the outer
+        with tweaks.compiling():  # nested: still off, and back only after the outer
             seen.append(len(lock._cblist))
         seen.append(len(lock._cblist))
     vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)

@@ -4,11 +4,11 @@ import pytest
 import trimesh
 
 import naive
-from millsim.boolean import candidates
-from millsim.boolean.classify import point_in_solid
-from millsim.boolean.cleanup import zero_area_mask
-from millsim.boolean.crossings import _pair_crossings
-from millsim.boolean.topology import half_edge_status, vertex_components, vertex_faces
+from millsim.engine import candidates
+from millsim.engine.classify import point_in_solid
+from millsim.engine.cleanup import zero_area_mask
+from millsim.engine.crossings import _pair_crossings
+from millsim.engine.topology import half_edge_status, vertex_components, vertex_faces
 from millsim.geometry.mesh import Mesh
 
 rng = np.random.default_rng(11)
@@ -192,8 +192,8 @@ def test_point_in_solid_matches_plane_test_on_convex_mesh():
 
 
 def test_fold_kernel_matches_the_numpy_reference():
-    from millsim.boolean import cleanup
-    from millsim.boolean.topology import vertex_faces
+    from millsim.engine import cleanup
+    from millsim.engine.topology import vertex_faces
 
     rng = np.random.default_rng(3)
     m = sphere(2)
@@ -241,7 +241,7 @@ def _fin_count_reference(V, F, fresh, fin_cosine):
 def test_fins_and_signed_volume_match_references():
     """A box with a zero-thickness fin glued on (two faces back to back) and a sphere."""
     from millsim.geometry.check import _signed_volumes
-    from millsim.workpiece import FIN_COSINE, _fins
+    from millsim.milling.verdict import FIN_COSINE, _fins
 
     box = Mesh.box((0, 0, 0), (1, 1, 1))
     # a slit: a flap of two triangles back to back on the box's top edge
@@ -261,7 +261,7 @@ def test_fins_and_signed_volume_match_references():
 
 
 def test_count_references_matches_numpy():
-    from millsim.workpiece import _count_references
+    from millsim.milling.workpiece import _count_references
 
     refs = rng.integers(0, 3, 50).astype(np.int64)
     corners = rng.integers(0, 50, 200).astype(np.int64)
@@ -280,9 +280,9 @@ def test_crossing_geometry_matches_the_reference(case):
     """The fused crossing kernel gives the points and parameters of _crossing_points bit for bit
     and the motions of crossing_motion to rounding (numpy sums the dot products in its own order;
     the motions only break ties). Spheres; boxes with coplanar faces and axis-normal planes."""
-    from millsim.boolean import crossings
-    from millsim.boolean.engine import perturbation_centre
-    from millsim.boolean.topology import EdgeKeys
+    from millsim.engine import crossings
+    from millsim.engine.pipeline import perturbation_centre
+    from millsim.engine.topology import EdgeKeys
 
     if case == "spheres":
         a, b = sphere(3), sphere(3, (0.3, 0.2, 0.1))
@@ -306,7 +306,7 @@ def test_crossing_geometry_matches_the_reference(case):
 def test_copy_into_is_slice_assignment():
     """spatial.copy_into (the kernels' slice copy, a loop) against numpy's slice assignment."""
     from millsim.geometry.spatial import copy_into
-    from millsim.jit import njit
+    from millsim.compile.jit import njit
 
     @njit(cache=False)
     def call(dst, start, src, n):  # a helper without a Python wrapper: called from a kernel
@@ -322,9 +322,9 @@ def test_copy_into_is_slice_assignment():
 
 
 def test_endpoint_labels_match_the_numpy_reference():
-    """engine._endpoint_labels (one label per crossed edge's end, clashes found) against its
+    """classify._endpoint_labels (one label per crossed edge's end, clashes found) against its
     numpy version, on random ends with consistent and with contradicting labels."""
-    from millsim.boolean.engine import _endpoint_labels, _endpoint_labels_reference
+    from millsim.engine.classify import _endpoint_labels, _endpoint_labels_reference
 
     for t in range(300):
         n = int(rng.integers(1, 30))
@@ -341,12 +341,13 @@ def test_endpoint_labels_match_the_numpy_reference():
 
 @pytest.mark.parametrize("side", [0, 1])
 def test_edge_end_labels_match_the_numpy_steps(side):
-    """engine._edge_end_labels (a crossed edge's ends against the faces of its first and last
+    """classify._edge_end_labels (a crossed edge's ends against the faces of its first and last
     crossing, then one label per end) against those steps in numpy, on two spheres' crossings."""
-    from millsim.boolean.crossings import find_crossings
-    from millsim.boolean.engine import _behind, _edge_end_labels, _endpoint_labels_reference, perturbation_centre
-    from millsim.boolean.retriangulate import edge_sequences, flat_sequences
-    from millsim.boolean.topology import EdgeKeys
+    from millsim.engine.crossings import find_crossings
+    from millsim.engine.classify import _behind, _edge_end_labels, _endpoint_labels_reference
+    from millsim.engine.pipeline import perturbation_centre
+    from millsim.engine.retriangulate import edge_sequences, flat_sequences
+    from millsim.engine.topology import EdgeKeys
 
     a, b = sphere(2), sphere(2, (0.3, 0.2, 0.1))
     centre = perturbation_centre(b.vertices)
@@ -369,9 +370,9 @@ def test_edge_end_labels_match_the_numpy_steps(side):
 
 
 def test_uncrossed_edges_match_the_numpy_reference():
-    """engine._uncrossed_edges (compiled) gives its numpy reference's edges in the same order."""
-    from millsim.boolean.engine import _uncrossed_edges, _uncrossed_edges_reference
-    from millsim.boolean.topology import EdgeKeys
+    """classify._uncrossed_edges (compiled) gives its numpy reference's edges in the same order."""
+    from millsim.engine.classify import _uncrossed_edges, _uncrossed_edges_reference
+    from millsim.engine.topology import EdgeKeys
 
     m = sphere(2)
     keys = EdgeKeys(m.faces, len(m.vertices))
@@ -386,16 +387,16 @@ def test_uncrossed_edges_match_the_numpy_reference():
 
 def _dop_reference(vertices):
     """The 26-DOP directions and the support of `vertices` along each, in numpy."""
-    from millsim.workpiece import DOP
+    from millsim.milling.patch import DOP
 
     return DOP, (vertices @ DOP.T).max(axis=0)
 
 
 def test_escaping_faces_match_numpy():
-    """workpiece._escaping (the growth-control fans reaching past the patch's planes) and
+    """patch._escaping (the growth-control fans reaching past the patch's planes) and
     _dop_support against numpy: a box lies inside the planes when its farthest corner along
     every direction does."""
-    from millsim.workpiece import _dop_support, _escaping
+    from millsim.milling.patch import _dop_support, _escaping
 
     m = sphere(2)
     fresh = np.sort(rng.choice(len(m.faces), 150, replace=False))
@@ -414,7 +415,7 @@ def test_escaping_faces_match_numpy():
 @pytest.mark.parametrize("op", ["union", "intersection", "difference"])
 def test_assemble_matches_the_numpy_reference(op):
     """engine._assemble (stage 6: labelled faces and pieces into the result) against numpy."""
-    from millsim.boolean.engine import _assemble, _assemble_reference
+    from millsim.engine.pipeline import _assemble, _assemble_reference
 
     r = np.random.default_rng(len(op))
     na = 40
@@ -434,9 +435,9 @@ def test_assemble_matches_the_numpy_reference(op):
 def test_segment_keys_match_the_numpy_reference(shift):
     """crossings' segment-end keys and their distinct rows (_end_keys, one sort, _distinct_keys)
     against segment_keys_reference (numpy's lexsort); the lexsort path of the kernels too."""
-    from millsim.boolean.crossings import _crossing_keys, _distinct_keys, _end_keys, segment_keys_reference
-    from millsim.boolean.engine import perturbation_centre
-    from millsim.boolean.topology import EdgeKeys
+    from millsim.engine.crossings import _crossing_keys, _distinct_keys, _end_keys, segment_keys_reference
+    from millsim.engine.pipeline import perturbation_centre
+    from millsim.engine.topology import EdgeKeys
 
     a, b = sphere(2), sphere(2, shift)
     lo_a, hi_a = candidates.face_boxes(a.vertices, a.faces)
@@ -466,7 +467,7 @@ def test_segment_keys_match_the_numpy_reference(shift):
 def test_edge_groups_match_the_numpy_reference():
     """retriangulate._edge_groups (crossings ordered along their edges, unsettled groups found)
     against edge_groups_reference (numpy's lexsort), with ties, close and unbounded parameters."""
-    from millsim.boolean.retriangulate import _edge_groups, _side_groups, edge_groups_reference
+    from millsim.engine.retriangulate import _edge_groups, _side_groups, edge_groups_reference
 
     r = np.random.default_rng(9)
     for _ in range(100):
@@ -491,7 +492,7 @@ def test_edge_groups_match_the_numpy_reference():
 def test_face_segments_match_the_numpy_reference():
     """retriangulate._face_segments (segments grouped by face, faces by first segment) against
     face_segments_reference (numpy sorts)."""
-    from millsim.boolean.retriangulate import _face_segments, face_segments_reference
+    from millsim.engine.retriangulate import _face_segments, face_segments_reference
 
     r = np.random.default_rng(10)
     for n in (0, 1, 7, 200):
@@ -503,9 +504,10 @@ def test_face_segments_match_the_numpy_reference():
 
 
 def test_patch_boundary_matches_numpy():
-    """workpiece._patch_boundary (open directed edges of a patch and their vertices) against
+    """patch._patch_boundary (open directed edges of a patch and their vertices) against
     _open_half_edges and numpy, on patches cut from a sphere."""
-    from millsim.workpiece import _open_half_edges, _patch_boundary
+    from millsim.milling.verdict import _open_half_edges
+    from millsim.milling.patch import _patch_boundary
 
     m = sphere(2)
     for x in (-0.5, 0.0, 0.6, 2.0):
@@ -519,9 +521,10 @@ def test_patch_boundary_matches_numpy():
 
 
 def test_patch_edges_match_numpy():
-    """workpiece._patch_edges (a cut patch keeps its boundary, repeats no directed edge) against
+    """verdict._patch_edges (a cut patch keeps its boundary, repeats no directed edge) against
     its numpy reference, on patches kept, with a repeated edge, with a changed boundary."""
-    from millsim.workpiece import _patch_boundary, _patch_edges, _patch_edges_reference
+    from millsim.milling.patch import _patch_boundary
+    from millsim.milling.verdict import _patch_edges, _patch_edges_reference
 
     m = sphere(2)
     ids = np.flatnonzero(m.vertices[m.faces].mean(axis=1)[:, 0] < 0.2)
@@ -538,14 +541,15 @@ def test_patch_edges_match_numpy():
 
 
 def test_verdict_kernel_matches_its_reference():
-    """workpiece._verdict_counts (one kernel) against _verdict_reference (the Python steps): on cut
+    """verdict._verdict_counts (one kernel) against _verdict_reference (the Python steps): on cut
     patches of a real cut, on the same with a face repeated, with a boundary face dropped,
     with a fresh face flipped into its neighbours, and with a flap folded back (a fin)."""
     import dataclasses
 
-    from millsim.cutter import ball_end
-    from millsim.sweep import sweep
-    from millsim.workpiece import MILLING_GROWTH, Workpiece, _verdict_counts, _verdict_reference
+    from millsim.milling.cutter import ball_end
+    from millsim.milling.sweep import sweep
+    from millsim.milling.workpiece import MILLING_GROWTH, Workpiece
+    from millsim.milling.verdict import _verdict_counts, _verdict_reference
 
     wp = Workpiece(Mesh.box([0, 0, -5], [10, 10, 0]), cell_size=1.5, simplify_tolerance=1e-6)
     tool = ball_end(3.0, 10.0, segments=12)
@@ -577,7 +581,7 @@ def test_commit_rows_match_the_numpy_steps():
     """workpiece._commit_rows (a cut patch written into the workpiece's spare rows) against the
     numpy steps it fuses: fresh vertices appended ascending, the killed faces' references
     dropped, the new faces in workpiece ids with their boxes and references."""
-    from millsim.workpiece import _commit_rows
+    from millsim.milling.workpiece import _commit_rows
 
     m = sphere(2)
     nv, nf = len(m.vertices), len(m.faces)
@@ -627,8 +631,8 @@ def test_commit_rows_match_the_numpy_steps():
 
 
 def test_patch_rows_are_the_three_steps_it_fuses():
-    """workpiece._patch_rows gives what _split_by_dop, _local_rows and _patch_boundary give."""
-    from millsim.workpiece import DOP, _dop_support, _local_rows, _patch_boundary, _patch_rows, _split_by_dop
+    """patch._patch_rows gives what _split_by_dop, _local_rows and _patch_boundary give."""
+    from millsim.milling.patch import DOP, _dop_support, _local_rows, _patch_boundary, _patch_rows, _split_by_dop
 
     m = sphere(3)
     lo, hi = candidates.face_boxes(m.vertices, m.faces)
@@ -646,9 +650,9 @@ def test_patch_rows_are_the_three_steps_it_fuses():
 
 
 def test_outside_rows_and_box_test_match_numpy():
-    """workpiece._with_outside (the fans, then the outside faces on vertices of their own) and
+    """patch._with_outside (the fans, then the outside faces on vertices of their own) and
     _boxes_within against the numpy steps they replace."""
-    from millsim.workpiece import _boxes_within, _with_outside
+    from millsim.milling.patch import _boxes_within, _with_outside
 
     a, w = sphere(2), sphere(3, (0.5, 0, 0))
     fans = np.array([3, 1, 7], dtype=np.int64)
@@ -666,11 +670,11 @@ def test_outside_rows_and_box_test_match_numpy():
 
 
 def test_sweep_bounds_and_box_meets_match_numpy():
-    """workpiece._sweep_bounds (DOP support, the gathering box, the perturbation centre) gives
+    """patch._sweep_bounds (DOP support, the gathering box, the perturbation centre) gives
     the numpy steps' values to the bit, and _box_meets numpy's closed-box test."""
-    from millsim.boolean.engine import perturbation_centre
-    from millsim.workpiece import (_DOP_HIGH, _DOP_LOW, DOP, DOP_ROUNDING, PATCH_REACH, _box_meets, _dop_support,
-                                   _sweep_bounds)
+    from millsim.engine.pipeline import perturbation_centre
+    from millsim.milling.patch import (_DOP_HIGH, _DOP_LOW, DOP, DOP_ROUNDING, PATCH_REACH, _box_meets, _dop_support,
+                                       _sweep_bounds)
 
     r = np.random.default_rng(4)
     for n in (4, 17, 254, 1000):
@@ -691,8 +695,8 @@ def test_perturbation_motion_matches_the_numpy_steps():
     """engine.perturbation_motion (compiled: _motion_rows) against its rows written in numpy."""
     from types import SimpleNamespace
 
-    from millsim.boolean.crossings import DELTA
-    from millsim.boolean.engine import perturbation_motion
+    from millsim.engine.crossings import DELTA
+    from millsim.engine.pipeline import perturbation_motion
 
     r = np.random.default_rng(3)
     va, vb = r.normal(size=(7, 3)), r.normal(size=(5, 3))
@@ -705,10 +709,10 @@ def test_perturbation_motion_matches_the_numpy_steps():
 
 
 def test_option_rows_match_the_numpy_steps():
-    """workpiece._made_rows, _simplified_rows and _candidates_and_mask (a cut's option rows)
+    """verdict._made_rows, _simplified_rows and _candidates_and_mask (a cut's option rows)
     against the numpy expressions they replace."""
-    from millsim.boolean.engine import MADE, WHOLE_A, WHOLE_B
-    from millsim.workpiece import _candidates_and_mask, _corners, _made_rows, _simplified_rows
+    from millsim.engine.pipeline import MADE, WHOLE_A, WHOLE_B
+    from millsim.milling.verdict import _candidates_and_mask, _corners, _made_rows, _simplified_rows
 
     r = np.random.default_rng(8)
     for _ in range(20):
@@ -735,9 +739,9 @@ def test_option_rows_match_the_numpy_steps():
 
 
 def test_local_rows_are_numpys_unique_with_inverse():
-    """workpiece._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
+    """patch._local_rows (a patch's rows, their distinct vertices and local ids, by marks)
     against np.unique(F[ids], return_inverse=True); the marks are left as they were."""
-    from millsim.workpiece import _local_rows
+    from millsim.milling.patch import _local_rows
 
     m = sphere(3)
     marks = np.full(len(m.vertices) + 5, -1, dtype=np.int64)
@@ -751,7 +755,7 @@ def test_local_rows_are_numpys_unique_with_inverse():
 
 
 def test_corner_sets_are_numpys_unique():
-    from millsim.workpiece import _corners
+    from millsim.milling.verdict import _corners
 
     m = sphere(2)
     for rows in (np.arange(0), np.array([3]), rng.choice(len(m.faces), 50, replace=False)):
@@ -760,9 +764,9 @@ def test_corner_sets_are_numpys_unique():
 
 
 def test_box_splits_match_numpy():
-    """workpiece._split_by_dop and _meeting_any (the patch and the faces around it, the faces
+    """patch._split_by_dop and _meeting_any (the patch and the faces around it, the faces
     near growth control's fans) against numpy box tests, touching boxes included."""
-    from millsim.workpiece import _meeting_any, _split_by_dop
+    from millsim.milling.patch import _meeting_any, _split_by_dop
 
     lo = np.round(rng.uniform(0, 10, (300, 3)) * 4) / 4
     hi = lo + np.round(rng.uniform(0, 2, (300, 3)) * 4) / 4
@@ -784,7 +788,7 @@ def test_box_splits_match_numpy():
 
 
 def _merged_boxes_reference(lo, hi, pad):
-    """workpiece._merged_boxes in Python: the greedy merge, pass after pass."""
+    """patch._merged_boxes in Python: the greedy merge, pass after pass."""
     boxes = [[a.copy(), b.copy()] for a, b in zip(lo, hi)]
     alive = [True] * len(boxes)
     measure = lambda a, b: float(np.prod(b - a + pad))
@@ -804,9 +808,9 @@ def _merged_boxes_reference(lo, hi, pad):
 
 
 def test_merged_boxes_cover_the_boxes_and_match_the_reference():
-    """workpiece._merged_boxes (growth control's escaping fans walked as fewer boxes): every box
+    """patch._merged_boxes (growth control's escaping fans walked as fewer boxes): every box
     lies in a merged one, nearly equal boxes become one, far apart ones stay apart."""
-    from millsim.workpiece import _merged_boxes
+    from millsim.milling.patch import _merged_boxes
 
     strip = np.array([[0.0, 15.0, 0.0], [64.0, 80.0, 0.0]])
     for trial in range(20):
@@ -834,7 +838,7 @@ def test_split_long_edges_keeps_the_solid_and_bounds_the_edges():
     same closed solid exactly, no edge longer than asked, shapes kept (Rivara's bisection), and
     the mesh itself back when nothing is longer."""
     from millsim.geometry.check import check
-    from millsim.workpiece import split_long_edges
+    from millsim.milling.refine import split_long_edges
 
     box = Mesh.box([0, 0, -20], [80, 80, 0])
     for length in (30.0, 6.35):
@@ -866,8 +870,8 @@ def test_split_long_edges_keeps_the_solid_and_bounds_the_edges():
 
 
 def _boolean_faces_both_ways(monkeypatch, a, b, op):
-    from millsim import warmup
-    from millsim.boolean.engine import boolean_faces
+    from millsim.compile import warmup
+    from millsim.engine.pipeline import boolean_faces
 
     fused = boolean_faces(a.vertices, a.faces, b.vertices, b.faces, op, whole_pairs=True)
     monkeypatch.setattr(warmup, "_fusing", False)
@@ -907,14 +911,14 @@ def test_faces_kernel_is_the_stages_one_by_one(monkeypatch, op, case):
 
 
 def test_cut_options_is_the_python_path(monkeypatch):
-    """workpiece._cut_options (the cleanup, the new rows and growth control in one kernel) cuts
+    """verdict._cut_options (the cleanup, the new rows and growth control in one kernel) cuts
     the demo's first cuts as its Python path does, mesh and records bit for bit."""
     import dataclasses
     from pathlib import Path
 
-    from millsim import warmup
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    from millsim.compile import warmup
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     job = load_job(str(Path(__file__).resolve().parent.parent / "configs" / "demo.yaml"))
     job = dataclasses.replace(job, simulation=dataclasses.replace(job.simulation, max_cuts=24))
@@ -934,7 +938,7 @@ def test_cut_options_is_the_python_path(monkeypatch):
 
 
 def test_cleanup_helpers_match_numpy():
-    from millsim.boolean.cleanup import ROUNDING_SLACK, frozen_mask_of, slack_kernel
+    from millsim.engine.cleanup import ROUNDING_SLACK, frozen_mask_of, slack_kernel
 
     V = rng.normal(size=(50, 3)) * 1e3
     assert slack_kernel(V) == ROUNDING_SLACK * max(float(np.abs(V).max()), 1.0)

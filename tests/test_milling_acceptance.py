@@ -17,7 +17,7 @@ import pytest
 
 from millsim import check
 from millsim.geometry.mesh import Mesh
-from millsim.sweep import prepare
+from millsim.milling.sweep import prepare
 from booleans_oracle import to_manifold
 import gcode_reference
 

@@ -10,10 +10,10 @@ import numba
 import numpy as np
 import pytest
 
-import millsim.workpiece as W
-from millsim.config import load_job
-from millsim.jit import compare_exchange
-from millsim.sim import PIPELINE_AFTER, Simulation
+import millsim.milling.workpiece as W
+from millsim.job.config import load_job
+from millsim.compile.jit import compare_exchange
+from millsim.milling.simulation import PIPELINE_AFTER, Simulation
 
 CUTS = 300
 
@@ -64,7 +64,7 @@ def test_a_check_that_fails_undoes_the_cut_and_cuts_it_again(sequential, monkeyp
     """Every fifth check of the check thread says the cut failed (or left a fin): the cut is
     undone (its rows dropped, the patch alive again, the next cut's preparation stale) and cut
     again by `subtract`, whose own checks are the real ones."""
-    from millsim.checker import Checker
+    from millsim.milling.checker import Checker
 
     real = Checker.result
     calls = []
@@ -126,8 +126,8 @@ def test_subtract_refuses_while_a_cut_is_pending():
 
 
 def test_the_check_thread_stops_after_a_run_and_on_one_core(monkeypatch):
-    from millsim import warmup
-    from millsim.checker import checker
+    from millsim.compile import warmup
+    from millsim.milling.checker import checker
 
     sim, _ = _run(True, job=_job(PIPELINE_AFTER))
     assert sim.workpiece.overlapped == 0  # a short job is not pipelined
@@ -141,8 +141,8 @@ def test_the_check_thread_stops_after_a_run_and_on_one_core(monkeypatch):
 def test_a_failing_check_thread_is_a_cut_error(monkeypatch):
     """An exception in the check thread's kernel reaches the main thread as the CutError of the
     pending cut; the workpiece is left as the last record has it."""
-    from millsim import checker as C
-    from millsim.sim import CutError
+    from millsim.milling import checker as C
+    from millsim.milling.simulation import CutError
 
     take = numba.njit(lambda header: compare_exchange(header, C._STATE, C.READY, C.RUNNING))
 
@@ -166,7 +166,7 @@ def test_a_failing_check_thread_is_a_cut_error(monkeypatch):
 def test_checks_the_thread_has_not_taken_are_run_by_the_main_thread(sequential, monkeypatch):
     """A check thread that never gets to run (its core taken by the host): the main thread,
     needing each result, takes the check itself; the results are the same, bit for bit."""
-    from millsim import checker as C
+    from millsim.milling import checker as C
 
     def unscheduled(header, floats, ints, flags, cosine):
         while header[C._STATE] != C.STOP:

@@ -154,7 +154,7 @@ def test_orient3d_sum_sign_matches_fractions():
 
 def test_orient3d_sos_rows_is_orient3d_sos():
     """The in-place filter of orient3d_sos_rows gives orient3d_sos's sign, ties included."""
-    from millsim.jit import njit
+    from millsim.compile.jit import njit
 
     @njit
     def on_rows(A, B, nb, centre, s):
@@ -188,7 +188,7 @@ def test_exact_stages_by_symbol_after_a_load_from_the_cache():
     centres = np.vstack([points[3] * 0.5 + points[0] * 0.5, points[4]])
     program = f"""
 import numpy as np
-from millsim import jit
+from millsim.compile import jit
 from millsim.geometry import predicates as P
 p = np.array({points.tolist()!r})
 centres = np.array({centres.tolist()!r})

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from millsim import render
+from millsim.job import render
 from millsim.geometry.mesh import Mesh
 
 SIZE = (240, 180)

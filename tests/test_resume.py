@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from millsim.limits import Limits, growth_bytes
+from millsim.milling.limits import Limits, growth_bytes
 
 JOB = """
 stock:
@@ -208,7 +208,7 @@ def test_resume_refuses_a_changed_job_or_a_missing_checkpoint(tmp_path, referenc
 
 def test_memory_guard_stops_before_the_workpiece_outgrows_the_machine():
     from millsim.geometry.mesh import Mesh
-    from millsim.workpiece import Workpiece
+    from millsim.milling.workpiece import Workpiece
 
     wp = Workpiece(Mesh.box([0, 0, 0], [1, 1, 1]), cell_size=1.0)
     need = growth_bytes(wp)
@@ -237,9 +237,9 @@ def test_a_background_checkpoint_holds_the_state_it_was_taken_in(tmp_path, monke
     written only once the run has ended."""
     import threading
 
-    from millsim import checkpoint
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    from millsim.job import checkpoint
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     sim = Simulation(load_job(str(write_job(tmp_path))))
     in_line, behind = tmp_path / "in_line", tmp_path / "behind"
@@ -278,9 +278,9 @@ def test_a_background_checkpoint_holds_the_state_it_was_taken_in(tmp_path, monke
 
 
 def test_a_failed_background_checkpoint_is_raised_by_wait(tmp_path):
-    from millsim import checkpoint
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    from millsim.job import checkpoint
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     sim = Simulation(load_job(str(write_job(tmp_path))))
     summary = sim.run()
@@ -310,7 +310,7 @@ def test_a_checkpoint_that_cannot_be_written_stops_the_run_with_one_line(tmp_pat
 def test_checkpoints_wait_for_their_minimum_interval(tmp_path, monkeypatch, min_seconds, expected):
     """checkpoint_every cuts, and only once checkpoint_min_seconds have passed since the last one
     (the run's start before the first): a fast run writes few, however small checkpoint_every."""
-    from millsim import checkpoint, cli
+    from millsim.job import checkpoint, cli
 
     job = write_job(tmp_path)
     job.write_text(job.read_text().replace("checkpoint_min_seconds: 0", f"checkpoint_min_seconds: {min_seconds}"))

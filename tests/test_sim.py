@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from millsim import check
-from millsim.config import load_job
-from millsim.sim import Simulation
-from millsim.sweep import sweep
+from millsim.job.config import load_job
+from millsim.milling.simulation import Simulation
+from millsim.milling.sweep import sweep
 from booleans_oracle import to_manifold
 
 JOB = """
@@ -89,7 +89,7 @@ def test_compacting_the_workpiece_changes_nothing(monkeypatch):
     compacting; and it keeps the arrays at the live rows."""
     import os
 
-    import millsim.workpiece as wp
+    import millsim.milling.workpiece as wp
 
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
 
@@ -136,7 +136,7 @@ def test_material_above_the_cutting_length_is_warned_with_its_volume(tmp_path):
     the cutter leaves (warned on the slot's line, with manifold3d's volume of what is left there
     inside the shank's sweep); the plunge before it cleared its own column (no warning), and the
     rapid out of the slot cuts through the top layer (the rapid warning)."""
-    from millsim.cutter import shank
+    from millsim.milling.cutter import shank
 
     program = "G21 G90\nG0 Z5\nG0 X10 Y30\nG1 Z-35 F300\nG1 X40\nG0 Z50\nM30\n"
     sim, summary, records = run_shank_program(tmp_path, program)

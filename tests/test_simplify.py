@@ -1,11 +1,11 @@
-"""Growth control (millsim.boolean.simplify): flat and crease vertex removal within a tolerance,
+"""Growth control (millsim.engine.simplify): flat and crease vertex removal within a tolerance,
 the compiled kernel against the Python reference."""
 import numpy as np
 import pytest
 import trimesh
 
 from millsim import Mesh, check
-from millsim.boolean import simplify as S
+from millsim.engine import simplify as S
 
 rng = np.random.default_rng(7)
 

@@ -130,7 +130,7 @@ def test_box_pairs_in_two_halves_match_brute_force(kind, monkeypatch):
     """A large set's pairs come from two octrees, one each side of a plane, run on two threads:
     the same pairs, each once (boxes that touch the plane, boxes at it, identical ones)."""
     monkeypatch.setattr(spatial, "PARALLEL_BOXES", 2)
-    monkeypatch.setattr("millsim.warmup.cores", lambda: 2)
+    monkeypatch.setattr("millsim.compile.warmup.cores", lambda: 2)
     lo, hi = random_boxes(kind, 400)
     assert as_set(spatial.box_pairs(lo, hi)) == naive.box_pairs(lo, hi)
     assert as_set(spatial.triangle_pairs(*_grid_mesh())) == naive.box_pairs(*spatial.triangle_boxes(*_grid_mesh()))
@@ -138,7 +138,7 @@ def test_box_pairs_in_two_halves_match_brute_force(kind, monkeypatch):
 
 def test_box_pairs_in_two_halves_raise_a_side_error(monkeypatch):
     monkeypatch.setattr(spatial, "PARALLEL_BOXES", 2)
-    monkeypatch.setattr("millsim.warmup.cores", lambda: 2)
+    monkeypatch.setattr("millsim.compile.warmup.cores", lambda: 2)
     calls = []
 
     def failing(*args):

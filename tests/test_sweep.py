@@ -1,4 +1,4 @@
-"""Tests of millsim.sweep: the swept solid of a convex cutter along a line is exactly the convex
+"""Tests of millsim.milling.sweep: the swept solid of a convex cutter along a line is exactly the convex
 hull of its two placements.
 
 Exactness argument used by `assert_exact_hull`: the result is closed and oriented, every one of
@@ -16,10 +16,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from manifold3d import Manifold
 
-from millsim.cutter import GRID, ball_end, bull_nose, flat_end, snap_to_grid
+from millsim.milling.cutter import GRID, ball_end, bull_nose, flat_end, snap_to_grid
 from millsim.errors import InputError
 from millsim.geometry.mesh import Mesh
-from millsim.sweep import prepare, sweep
+from millsim.milling.sweep import prepare, sweep
 
 # ---------------------------------------------------------------------------------------- naive
 O3D_ERRBOUND = 8.0e-16  # Shewchuk's o3derrboundA = (7 + 56 eps) eps, eps = 2**-53, rounded up
@@ -339,7 +339,7 @@ def test_face_signs_match_naive_reference(ball):
 def test_sweep_kernel_is_the_signs_and_the_assembly(ball):
     """sweep._sweep_kernel (signs and solid in one call) gives _assemble's solid from the exact
     signs, or says a sign is ambiguous (the sweep then takes the exact path)."""
-    from millsim.sweep import _assemble, _sweep_kernel
+    from millsim.milling.sweep import _assemble, _sweep_kernel
 
     plan = prepare(ball)
     rng = np.random.default_rng(5)

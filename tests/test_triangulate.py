@@ -4,8 +4,8 @@ import pytest
 
 import trimesh
 
-from millsim import warmup
-from millsim.boolean.triangulate import (PerturbedPlane, _bridge_crosses, _segments_cross, bridge_holes, ear_clip,
+from millsim.compile import warmup
+from millsim.engine.triangulate import (PerturbedPlane, _bridge_crosses, _segments_cross, bridge_holes, ear_clip,
                                          ear_clip_fast)
 from millsim.geometry.mesh import Mesh
 
@@ -104,7 +104,9 @@ def compare_triangulations(monkeypatch):
     reference, and assert that they agree triangle for triangle; returns the counts seen."""
     import copy
 
-    from millsim.boolean import engine, retriangulate
+    from millsim.engine import retriangulate
+
+    from millsim.engine import pipeline as engine
 
     seen = {"calls": 0, "steiner": 0}
     monkeypatch.setattr(warmup, "_fusing", False)  # the Boolean's stages one by one, each called from Python
@@ -133,8 +135,8 @@ def test_batched_triangulation_is_the_per_piece_reference(monkeypatch):
     import dataclasses
     import os
 
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     seen = compare_triangulations(monkeypatch)
     job = load_job(os.path.join(os.path.dirname(__file__), "..", "configs", "demo.yaml"))
@@ -164,9 +166,11 @@ def test_compiled_subdivide_is_the_python_reference(monkeypatch):
     import dataclasses
     import os
 
-    from millsim.boolean import engine, retriangulate
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    from millsim.engine import retriangulate
+
+    from millsim.engine import pipeline as engine
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     seen = {"calls": 0, "pieces": 0}
     monkeypatch.setattr(warmup, "_fusing", False)  # the Boolean's stages one by one, each called from Python
@@ -210,9 +214,9 @@ def test_piece_labels_kernel_matches_the_reference(monkeypatch):
     import os
 
     import millsim.boolean as mb
-    from millsim.boolean import classify
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    from millsim.engine import classify
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     seen = {"calls": 0, "pieces": 0}
     monkeypatch.setattr(warmup, "_fusing", False)  # the Boolean's stages one by one, each called from Python
@@ -242,7 +246,7 @@ def test_label_propagation_kernel_matches_a_breadth_first_search():
     piece graphs, consistent (a tree with extra edges of the right parity) and contradictory."""
     from collections import deque
 
-    from millsim.boolean.classify import _propagate
+    from millsim.engine.classify import _propagate
 
     rng = np.random.default_rng(7)
     for trial in range(200):
@@ -287,8 +291,8 @@ def test_label_propagation_kernel_matches_a_breadth_first_search():
 def test_edge_registry_is_a_set():
     """triangulate's registry (an open-addressing hash set in an array) answers as a Python set
     through inserts of new and repeated keys, up to the room it was made with."""
-    from millsim.boolean.triangulate import _register, _registered, new_edge_registry
-    from millsim.jit import njit
+    from millsim.engine.triangulate import _register, _registered, new_edge_registry
+    from millsim.compile.jit import njit
 
     @njit(cache=False)
     def run(table, adds, asks):

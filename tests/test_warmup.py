@@ -1,4 +1,4 @@
-"""The cold-start warm-up (millsim.warmup) and the locked cache saves it relies on (millsim.jit)."""
+"""The cold-start warm-up (millsim.compile.warmup) and the locked cache saves it relies on (millsim.compile.jit)."""
 import contextlib
 import json
 import os
@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from numba.core import types
 
-from millsim import jit, warmup
+from millsim.compile import jit, signatures, tweaks, warmup
+from millsim.job import record_plan
 
 pytestmark = pytest.mark.skipif(jit.fcntl is None, reason="no POSIX file locks: no warm-up")
 
@@ -32,23 +33,23 @@ def test_type_codec_round_trip():
                types.UniTuple(types.int64, 3), types.Tuple([types.int64, types.float64]),
                types.IntegerLiteral(3), types.BooleanLiteral(True)]
     for t in samples:
-        assert warmup.decode_type(json.loads(json.dumps(warmup.encode_type(t)))) == t
+        assert signatures.decode_type(json.loads(json.dumps(signatures.encode_type(t)))) == t
     with pytest.raises(TypeError):
-        warmup.encode_type(types.unicode_type)
+        signatures.encode_type(types.unicode_type)
 
 
-@pytest.mark.parametrize("name", sorted(warmup.WORKLOADS))
+@pytest.mark.parametrize("name", sorted(record_plan.WORKLOADS))
 def test_plan_is_current(name):
     """Every kernel of the plan exists and the workload still compiles it with that signature
     (a renamed kernel or a changed signature would make the warm-up compile the wrong thing):
-    re-record with `python -m millsim.warmup --record`."""
+    re-record with `python -m millsim.job.record_plan`."""
     kernels, order = warmup.load_plan(name)
     assert kernels
     assert len(set(order)) == len(order) and all(0 <= k < len(kernels) for k in order)
     with open(warmup.PLAN_FILE) as f:
         top = [entry["top"] for entry in json.load(f)["plans"][name]["kernels"]]
     assert any(top)
-    warmup.WORKLOADS[name]()
+    record_plan.WORKLOADS[name]()
     for process in warmup._processes:  # on a cold cache, the fused kernels are the warm-up process's
         process.wait(timeout=600)
     # loaded or compiled in this process, or cached by a compile of its caller (a kernel only
@@ -62,17 +63,17 @@ def test_simulation_of_two_processes():
     # four independent kernels of 1 s: alone 4 s; the warm-up taking the last two halves it
     entries = [{"links": [i]} for i in range(4)]
     costs = [1.0] * 4
-    assert warmup.simulate_two(entries, costs, []) == (4.0, 0.0)
-    caller, other = warmup.simulate_two(entries, costs, [3, 2], load=0.0)
+    assert record_plan.simulate_two(entries, costs, []) == (4.0, 0.0)
+    caller, other = record_plan.simulate_two(entries, costs, [3, 2], load=0.0)
     assert (caller, other) == (2.0, 2.0)
     # a helper (node 0, 2 s) both kernels link in: both processes compile it at once, so the
     # warm-up saves the caller only the second kernel's own second
     entries = [{"links": [1, 0]}, {"links": [2, 0]}]
     costs = [2.0, 1.0, 1.0]
-    assert warmup.simulate_two(entries, costs, [], load=0.0)[0] == 4.0
-    assert warmup.simulate_two(entries, costs, [1], load=0.0)[0] == 3.0
-    order = warmup.best_child_order([{"links": [i]} for i in range(10)], [1.0] * 10, rounds=2000)
-    assert warmup.simulate_two([{"links": [i]} for i in range(10)], [1.0] * 10, order)[0] <= 5.2
+    assert record_plan.simulate_two(entries, costs, [], load=0.0)[0] == 4.0
+    assert record_plan.simulate_two(entries, costs, [1], load=0.0)[0] == 3.0
+    order = record_plan.best_child_order([{"links": [i]} for i in range(10)], [1.0] * 10, rounds=2000)
+    assert record_plan.simulate_two([{"links": [i]} for i in range(10)], [1.0] * 10, order)[0] <= 5.2
 
 
 def test_cache_saves_wait_for_the_lock(tmp_path):
@@ -80,7 +81,7 @@ def test_cache_saves_wait_for_the_lock(tmp_path):
     fresh process cannot finish; once released, both signatures are in the index and load."""
     (tmp_path / "locked_kernel.py").write_text(textwrap.dedent("""
         import sys
-        from millsim.jit import njit
+        from millsim.compile.jit import njit
 
         @njit
         def twice(x):
@@ -118,8 +119,8 @@ def test_cached_code_goes_stale_with_any_module(tmp_path):
     import shutil
 
     shutil.copytree(ROOT / "millsim", tmp_path / "millsim", ignore=shutil.ignore_patterns("__pycache__"))
-    script = ("from millsim.jit import package_stamp\n"
-              "from millsim.boolean import triangulate\n"
+    script = ("from millsim.compile.jit import package_stamp\n"
+              "from millsim.engine import triangulate\n"
               "print(package_stamp(), triangulate.side_registry._cache._cache_file._source_stamp[1])")
     env = {**os.environ, "PYTHONPATH": str(tmp_path), "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
 
@@ -148,7 +149,7 @@ def test_cold_start_with_warmup(tmp_path):
                 if ev.data["dispatcher"].py_func.__module__.startswith("millsim"):
                     compiled.append(ev.data["dispatcher"].py_func.__qualname__)
         event.register("numba:compile", Listener())
-        from millsim import warmup
+        from millsim.compile import warmup
         from millsim.boolean import difference
         from millsim.geometry.mesh import Mesh
         import millsim
@@ -162,7 +163,7 @@ def test_cold_start_with_warmup(tmp_path):
     assert cold[:3] == ["24", "0.875", "True"] and int(cold[3]) > 0 and cold[4] == "None"
     # the warm-up process may still be compiling the kernels the caller did not need
     deadline = time.time() + 300
-    while time.time() < deadline and subprocess.run(["pgrep", "-f", "millsim.warmup boolean"],
+    while time.time() < deadline and subprocess.run(["pgrep", "-f", "millsim.compile.warmup boolean"],
                                                     capture_output=True).returncode == 0:
         time.sleep(0.5)
     warm = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
@@ -244,8 +245,8 @@ def test_plan_file_is_in_its_written_form():
     """The plan file reads as JSON and is exactly what `--record` writes (one kernel a line)."""
     text = warmup.PLAN_FILE.read_text()
     document = json.loads(text)
-    assert warmup.plan_text(document) == text
-    assert json.loads(warmup.plan_text(document)) == document
+    assert record_plan.plan_text(document) == text
+    assert json.loads(record_plan.plan_text(document)) == document
 
 
 def test_target_config_values_as_numba_builds_them():
@@ -269,7 +270,7 @@ def test_target_config_values_as_numba_builds_them():
 def test_call_types_are_asked_once_per_key_inside_millsim_compiles(monkeypatch):
     """Inside a millsim compile numba's templates type each (function, argument types, flags)
     once and the answer is given again, with its implementation key; the kernel types and
-    computes as numba's own compile of the same function, which asks every time; a call that
+    computes as numba's own compile of the same function, which never meets the memo; a call that
     fails to type is asked again (and fails again)."""
     import numba
     from numba.core.errors import TypingError
@@ -282,9 +283,9 @@ def test_call_types_are_asked_once_per_key_inside_millsim_compiles(monkeypatch):
         asked.append((self, tuple(args), tuple(sorted(kws.items())), ConfigStack.top_or_none()))
         return numba_get_call_type(self, context, args, kws)
 
-    numba_get_call_type = jit._numba_get_call_type
-    monkeypatch.setattr(jit, "_numba_get_call_type", counting)
-    monkeypatch.setattr(jit, "_call_types", {})
+    numba_get_call_type = tweaks.TYPING_MEMO.original
+    monkeypatch.setattr(tweaks.TYPING_MEMO, "original", counting)
+    monkeypatch.setattr(tweaks, "_call_types", {})
 
     def body(a, i):
         return a[i] + a[i + 1] + a[i] * a[i + 1] + a[i] - a[i + 1] + np.empty(3).size
@@ -301,9 +302,9 @@ def test_call_types_are_asked_once_per_key_inside_millsim_compiles(monkeypatch):
     assert ours_sig == theirs_sig
     assert ({k: v for k, v in ours_cres.type_annotation.typemap.items()}
             == {k: v for k, v in theirs_cres.type_annotation.typemap.items()})
-    # numba's own compile asked through the original typing, not through the kept answers
-    assert len(asked) > len(mine)
-    assert not jit._compiling_millsim()
+    # numba's own compile types through numba's function: the memo is not even in place then
+    assert len(asked) == len(mine)
+    assert not tweaks.compiling_millsim()
 
     def wrong(a):
         return a + "text"
@@ -316,9 +317,9 @@ def test_call_types_are_asked_once_per_key_inside_millsim_compiles(monkeypatch):
 
 
 def test_millsim_kernels_skip_numbas_per_function_passes(monkeypatch):
-    """A kernel compiled through millsim.jit, with what numba compiles inside its compile, goes
+    """A kernel compiled through millsim.compile.jit, with what numba compiles inside its compile, goes
     without numba's per-function -O3 pass (the module pass optimises it); other numba code in the
-    process keeps it; both compute the same."""
+    process keeps it (the replacement is not in place then); both compute the same."""
     import numba
 
     ran = []
@@ -326,7 +327,8 @@ def test_millsim_kernels_skip_numbas_per_function_passes(monkeypatch):
     def counting(library, module):
         ran.append(library.name)
 
-    monkeypatch.setattr(jit, "_numba_optimize_functions", counting)
+    assert tweaks.MODULE_PASSES.usable()  # checked now: the check sets `original` at first use
+    monkeypatch.setattr(tweaks.MODULE_PASSES, "original", counting)
 
     def body(a):
         return np.sort(a)[::-1].sum() * 2.0 + a.max()
@@ -335,9 +337,12 @@ def test_millsim_kernels_skip_numbas_per_function_passes(monkeypatch):
     theirs = numba.njit(cache=False)(body)
     a = np.array([3.0, 1.0, 2.5, -4.0])
     assert ours(a) == body(a)
-    assert ran == [] and not jit._compiling_millsim()
+    assert ran == [] and not tweaks.compiling_millsim()
+    # outside millsim's compiles numba's own pass is in place, and the replacement defers to it
+    assert numba.core.codegen.CPUCodeLibrary._optimize_functions is tweaks.MODULE_PASSES.numba
+    tweaks.MODULE_PASSES.replacement(pytypes.SimpleNamespace(name="other"), None)
+    assert ran == ["other"]
     assert theirs(a) == body(a)
-    assert ran  # numba's pass ran for the plain numba function and what it compiled inside
 
 
 def test_one_process_builds_the_shared_entries_at_a_time(tmp_path):
@@ -346,7 +351,7 @@ def test_one_process_builds_the_shared_entries_at_a_time(tmp_path):
     and then builds (or loads) them."""
     holder = textwrap.dedent("""
         import fcntl, os, sys, time, numba.core.caching
-        from millsim import jit
+        from millsim.compile import jit, tweaks
         from millsim.geometry import predicates
         cache_dir = numba.core.caching.FunctionCache(jit._entries[0].function)._cache_path
         os.makedirs(cache_dir, exist_ok=True)
@@ -357,7 +362,7 @@ def test_one_process_builds_the_shared_entries_at_a_time(tmp_path):
         """)
     waiter = textwrap.dedent("""
         import time
-        from millsim import jit
+        from millsim.compile import jit, tweaks
         from millsim.geometry import predicates
         t = time.monotonic()
         free = jit.ensure_entries(wait=False)

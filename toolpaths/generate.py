@@ -42,7 +42,7 @@ coincide_1200.ngc  1,200 moves of coincidences, five rounds of the same passes (
                    reverse, the same line again, lifted and deepened; crossing slots at the same
                    depth; pocket laps repeated at one depth and reversed; repeated plunges; the
                    flank exactly tangent to the walls x = 60 and y = 0 (the cutter mesh's outermost
-                   vertex on the face: the placement is computed from millsim.cutter for
+                   vertex on the face: the placement is computed from millsim.milling.cutter for
                    REGRESSION_SEGMENTS and written to 10 decimals, which the grid snapping
                    recovers exactly); cuts ending exactly on stock edges and corners; two slots
                    whose flanks touch exactly
@@ -268,7 +268,7 @@ REGRESSION_SEGMENTS = 16
 
 def exact(x: float) -> str:
     """A grid coordinate (a multiple of 2**-20 mm) with 10 decimals: millsim's snapping to the
-    grid (millsim/cutter.py) recovers it exactly, as the error is far below half a grid step."""
+    grid (millsim/milling/cutter.py) recovers it exactly, as the error is far below half a grid step."""
     text = f"{x:.10f}".rstrip("0").rstrip(".")
     return "0" if text in ("-0", "") else text
 
@@ -622,7 +622,7 @@ def coincide_1200() -> Program:
         "skimmed at Z0, the flank tangent to the walls x = 60 and y = 0, cuts ending on stock",
         "edges, slots whose flanks touch exactly",
     ])
-    from millsim.cutter import ball_end  # the walls are touched by the very mesh the jobs cut with
+    from millsim.milling.cutter import ball_end  # the walls are touched by the very mesh the jobs cut with
 
     tool = ball_end(6.0, 30.0, segments=REGRESSION_SEGMENTS).vertices
     path = Path(p)

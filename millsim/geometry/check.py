@@ -34,12 +34,25 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import prange
 
+from millsim.compile.jit import inner, leaf, njit
 from millsim.errors import BooleanError, InputError
-from millsim.geometry.predicates import (O3D_ERRBOUND, _rows_equal, orient2d, orient3d_exact_shared, orient3d_filter,
-                                        orient3d_filter_of)
-from millsim.geometry.spatial import (_face_boxes, near_boxes, stable_order, sweep_axis, sweep_pairs, sweep_pairs_sorting,
-                                     triangle_pairs)
-from millsim.jit import inner, leaf, njit
+from millsim.geometry.predicates import (
+    O3D_ERRBOUND,
+    _rows_equal,
+    orient2d,
+    orient3d_exact_shared,
+    orient3d_filter,
+    orient3d_filter_of,
+)
+from millsim.geometry.spatial import (
+    _face_boxes,
+    near_boxes,
+    stable_order,
+    sweep_axis,
+    sweep_pairs,
+    sweep_pairs_sorting,
+    triangle_pairs,
+)
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ MAX_MAGNITUDE = 2.0 ** 200
 
 from numba import carray, types
 
-from millsim.jit import inner, leaf, njit, shared_entry, stack_doubles
+from millsim.compile.jit import inner, leaf, njit, shared_entry, stack_doubles
 
 EPS = 2.0 ** -53
 SPLITTER = 2.0 ** 27 + 1.0

@@ -7,7 +7,7 @@ intersection of its two boxes (cells are half-open, closed at the root's upper f
 pair comes out exactly once without a set of pairs. Large boxes overlap every child: a split
 that would leave the fullest child with nearly all of a node's boxes is not made, so a few long
 triangles (stock faces) among many small ones (cut detail) cannot make the work quadratic.
-The engine (`millsim.boolean.candidates`) and the checker (`millsim.geometry.check`) share it.
+The engine (`millsim.engine.candidates`) and the checker (`millsim.geometry.check`) share it.
 For the checker's small per-cut queries (the faces a cut made against its patch) a sweep along
 x (`sweep_pairs`) does the same with less overhead.
 
@@ -18,8 +18,8 @@ import threading
 
 import numpy as np
 
+from millsim.compile.jit import inner, leaf, njit
 from millsim.errors import InputError
-from millsim.jit import inner, leaf, njit
 
 
 @leaf(inlined=True)
@@ -62,7 +62,7 @@ def box_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     if len(lo) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     if len(lo) >= PARALLEL_BOXES:
-        from millsim.warmup import cores
+        from millsim.compile.warmup import cores
 
         if cores() > 1:
             return _box_pairs_in_halves(lo, hi)

@@ -40,7 +40,11 @@ from typing import Literal, Mapping, Sequence
 from millsim.errors import GCodeError, InputError
 from millsim.toolpath import arcs
 from millsim.toolpath.expressions import (
-    Parameters, as_integer, read_integer_value, read_parameter_setting, read_real_value,
+    Parameters,
+    as_integer,
+    read_integer_value,
+    read_parameter_setting,
+    read_real_value,
 )
 
 __all__ = ["Move", "ToolChange", "Program", "parse_program", "normalize_line", "COORDINATE_SYSTEMS"]

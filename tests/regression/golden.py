@@ -22,9 +22,9 @@ import pickle
 from dataclasses import dataclass, field
 
 import millsim
-from millsim.config import load_job
-from millsim.sim import CutError, Simulation
-from millsim.workpiece import Workpiece
+from millsim.job.config import load_job
+from millsim.milling.simulation import CutError, Simulation
+from millsim.milling.workpiece import Workpiece
 
 ROOT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))
 DATA_DIR = os.path.join(ROOT, "tests", "data", "regression")

@@ -28,7 +28,7 @@ import pytest
 
 import golden
 
-from millsim.sim import CutError
+from millsim.milling.simulation import CutError
 
 #: Jobs the engine cannot finish yet: name -> reason (the cut, the line and the message). The
 #: test expects a CutError or an invalid workpiece at a checkpoint (and still checks every cut
@@ -109,8 +109,8 @@ def test_coincide_program_touches_the_walls_exactly():
     y = 0 for the job's tessellation; a change of the cutter mesh or the job breaks that."""
     import numpy as np
 
-    from millsim.config import load_job
-    from millsim.sim import Simulation
+    from millsim.job.config import load_job
+    from millsim.milling.simulation import Simulation
 
     sim = Simulation(load_job(golden.job_path("coincide_1200")))
     tool = sim.job.tools[1].mesh().vertices
