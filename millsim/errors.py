@@ -13,6 +13,17 @@ class BooleanError(MillsimError, RuntimeError):
     """The Boolean engine failed internally; no broken mesh is returned."""
 
 
+class FinalCheckError(BooleanError):
+    """A run's final workpiece failed its exact check, or the check itself failed, after cut `cut`
+    (the last). The workpiece is that of a complete run, fit for a checkpoint."""
+
+    def __init__(self, message: str, cut: int):
+        super().__init__(f"the final check of the workpiece (after cut {cut}, the last): {message}")
+        self.message = message
+        self.cut = cut
+        self.line = None
+
+
 class LimitError(MillsimError):
     """A run stopped at a resource limit (simulation.max_triangles, the machine's memory) after a
     complete cut; carries the cut and the program line. Not bad input and not a bug: the run can

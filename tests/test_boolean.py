@@ -163,7 +163,7 @@ def test_random_convex_polytopes(seed, op):
 
 
 # The examples are derandomized (tests/conftest.py); 4,000 seeds x 3 operations of this generator
-# and 3,000 x 3 of a coarser one (3 x 3 x 3 grid, 8 points) all pass (session 6).
+# and 3,000 x 3 of a coarser one (3 x 3 x 3 grid, 8 points) all pass.
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**31 - 1), st.sampled_from(OPS))
 def test_random_grid_polytopes(seed, op):

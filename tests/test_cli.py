@@ -66,6 +66,7 @@ class FakeSimulation:
 
     def run(self, on_cut):
         volume0 = volume = self.mesh.volume
+        self.summary = Summary(volume_initial=volume0)  # up to date at each on_cut
         limit = self.job.simulation.max_cuts or len(self.cuts)
         for index, (move, p0, p1) in enumerate(self.cuts[:limit], start=1):
             if index == self.fail_at:
@@ -76,6 +77,7 @@ class FakeSimulation:
             record = CutRecord(index, move.line, move.kind, tuple(p0 + 1e-17), tuple(p1 * (1 + 2**-50)),
                                1, 12 + 10 * index, 8 + 5 * index, volume, removed, 0.25)
             self.records.append(record)
+            self.summary.cuts, self.summary.volume_final = index, volume
             on_cut(record)
         return Summary(cuts=len(self.records), air_moves=sum(r.removed == 0 for r in self.records),
                        triangles_final=self.records[-1].triangles if self.records else 12,
@@ -360,3 +362,59 @@ def test_a_run_shows_its_first_warnings_and_counts_the_rest(tmp_path, capsys):
     assert lines[0].startswith(f"{tmp_path / 'prog.ngc'}:5: warning: the tool above its cutting length")
     assert lines[-1] == (f"{tmp_path / 'prog.ngc'}: warning: 5 more warnings, every one in "
                          f"{tmp_path / 'out' / 'summary.json'}")
+
+
+def test_a_run_reports_the_programs_own_warnings(tmp_path, capsys):
+    """A program that ends without M2 or M30: `run` warns as `check` does, on stderr with the
+    program's last line, and summary.json keeps the warning."""
+    (tmp_path / "prog.ngc").write_text("G21 G90\nG0 Z5\nG0 X10 Y5\nG1 Z-1 F300\nG1 X40\n")
+    (tmp_path / "job.yaml").write_text(
+        "stock:\n  box: {min: [0, 0, -10], max: [60, 40, 0]}\n"
+        "tools:\n  1: {type: flat, diameter: 6, length: 30, segments: 16}\n"
+        "toolpath: prog.ngc\noutput:\n  dir: out\n  frames_every: 0\n")
+    code, out, err = run(["run", str(tmp_path / "job.yaml"), "--no-render"], capsys)
+    assert code == 0, err
+    assert f"{tmp_path / 'prog.ngc'}:5: warning: file ended without a program end (M2 or M30)" in err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [w["line"] for w in summary["warnings"] if "program end" in w["message"]] == [5]
+    code, out, err = run(["check", str(tmp_path / "job.yaml")], capsys)
+    assert code == 0 and f"{tmp_path / 'prog.ngc'}:5: warning: file ended without" in err
+
+
+def test_an_error_in_the_final_check_leaves_the_records_and_a_checkpoint(tmp_path, capsys, monkeypatch):
+    """A failure of the final exact check (here a MemoryError injected into it) exits 3 with a
+    message naming the final check, not a cut; stats.csv and summary.json hold the cuts made and
+    say how the run ended, beside a checkpoint from which --resume finishes the run."""
+    import millsim.geometry.check as check_module
+
+    (tmp_path / "prog.ngc").write_text("G21 G90\nG0 Z5\nG0 X10 Y5\nG1 Z-1 F300\nG1 X40\nG1 Y20\nM30\n")
+    (tmp_path / "job.yaml").write_text(
+        "stock:\n  box: {min: [0, 0, -10], max: [60, 40, 0]}\n"
+        "tools:\n  1: {type: flat, diameter: 6, length: 30, segments: 16}\n"
+        "toolpath: prog.ngc\noutput:\n  dir: out\n  frames_every: 0\n")
+    real_check = check_module.check
+
+    def failing(mesh, *args, **kwargs):
+        raise MemoryError("Allocation failed (probably too large).")
+
+    monkeypatch.setattr(check_module, "check", failing)
+    code, out, err = run(["run", str(tmp_path / "job.yaml"), "--no-render"], capsys)
+    assert code == cli.EXIT_INTERNAL
+    [line] = err.splitlines()
+    assert line.startswith("millsim: internal error: the final check of the workpiece (after cut 5, the last): "
+                           "MemoryError: Allocation failed")
+    folder = tmp_path / "out"
+    assert (folder / "checkpoint.npz").exists() and not (folder / "final.ply").exists()
+    with open(folder / "stats.csv") as f:
+        assert [row["cut"] for row in csv.DictReader(f)] == ["1", "2", "3", "4", "5"]
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["cuts"] == 5 and summary["outcome"]["status"] == "internal error"
+    assert summary["outcome"]["exit_code"] == 3 and line.startswith(summary["outcome"]["error"])
+    assert summary["outcome"]["after_cut"] == 5 and summary["outcome"]["checkpoint"]
+    assert not [n for n in os.listdir(folder) if ".tmp" in n]
+    monkeypatch.setattr(check_module, "check", real_check)
+    code, out, err = run(["run", str(tmp_path / "job.yaml"), "--no-render", "--resume"], capsys)
+    assert code == 0, err
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["outcome"] == {"status": "done", "exit_code": 0} and summary["resumed_after_cut"] == 5
+    assert (folder / "final.ply").exists() and not (folder / "checkpoint.npz").exists()

@@ -322,6 +322,7 @@ def _breaking_subtract(monkeypatch, broken_at):
 @pytest.mark.parametrize("strict", [True, False])
 def test_strict_mode_names_the_cut_that_broke_the_workpiece(tmp_path, monkeypatch, strict):
     from millsim.job.config import load_job
+    from millsim.errors import FinalCheckError
     from millsim.milling.simulation import CutError, Simulation
 
     (tmp_path / "prog.ngc").write_text(STRICT_PROGRAM)
@@ -329,7 +330,7 @@ def test_strict_mode_names_the_cut_that_broke_the_workpiece(tmp_path, monkeypatc
     sim = Simulation(load_job(tmp_path / "job.yaml"))
     _breaking_subtract(monkeypatch, broken_at=4)   # cut 4: G1 X10 at line 5 (moves in air count)
     records = []
-    with pytest.raises(CutError) as failure:
+    with pytest.raises(CutError if strict else FinalCheckError) as failure:
         sim.run(on_cut=records.append)
     if strict:   # caught right after the cut that broke it, before its record
         assert (failure.value.cut, failure.value.line) == (4, 5)
@@ -337,4 +338,5 @@ def test_strict_mode_names_the_cut_that_broke_the_workpiece(tmp_path, monkeypatc
         assert "not oriented" in str(failure.value)
     else:        # only the final check sees it, after every cut
         assert len(records) == 7
-        assert "final workpiece is invalid" in str(failure.value)
+        assert "the final check of the workpiece (after cut 7, the last): the workpiece is invalid" in str(
+            failure.value)

@@ -306,8 +306,8 @@ def test_percent_delimited_program():
 def test_missing_program_end_is_a_warning():
     program = run("G0 X1\nG0 X2\n")
     assert (program.end, program.end_line) == ("EOF", 2)
-    assert program.warnings and program.warnings[0].startswith("t.ngc:2:")
-    assert "closing percent" in run("%\nG0 X1\n").warnings[0]
+    assert program.warnings and program.warnings[0][0] == 2
+    assert "closing percent" in run("%\nG0 X1\n").warnings[0][1]
 
 
 def test_nothing_after_m2_is_read():

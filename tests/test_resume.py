@@ -3,6 +3,7 @@ resumed ends with the same final.ply, byte for byte, and the same stats.csv (but
 timing column) as a run never interrupted. Every run here is the real CLI in a subprocess."""
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -183,6 +184,7 @@ def test_max_triangles_stops_with_a_checkpoint_then_resumes(tmp_path, reference)
     result = run(job, "--resume")
     assert result.returncode == 0, result.stderr
     assert_same_as_reference(out, reference)
+    assert json.loads((out / "summary.json").read_text())["resumed_after_cut"] == first
 
 
 def test_resume_refuses_a_changed_job_or_a_missing_checkpoint(tmp_path, reference):

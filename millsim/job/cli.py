@@ -54,7 +54,7 @@ import time
 import traceback
 from typing import Any, TextIO
 
-from millsim.errors import BooleanError, InputError, LimitError, MillsimError
+from millsim.errors import BooleanError, FinalCheckError, InputError, LimitError, MillsimError
 from millsim.files import write_atomic
 from millsim.milling.program import check_program
 
@@ -191,7 +191,7 @@ def _tool_mesh(job, number: int):
 
 # ---------------------------------------------------------------------------------------- check
 def _cmd_check(args, status: _Status, out: TextIO, err: TextIO) -> int:
-    from millsim.job.config import load_job
+    from millsim.job.config import display_path, load_job
     from millsim.toolpath import linearize, parse_program
 
     status.stage = "loading the job"
@@ -214,8 +214,8 @@ def _cmd_check(args, status: _Status, out: TextIO, err: TextIO) -> int:
         mesh = _tool_mesh(job, number)
         c = job.tools[number]
         tool_text.append(f"T{number} {c.type} {c.diameter:g} mm ({len(mesh.faces)} triangles)")
-    for warning in program.warnings:
-        err.write(_one_line(warning) + "\n")
+    for line, message in program.warnings:
+        err.write(f"{display_path(program.filename)}:{line}: warning: {_one_line(message)}\n")
     lo, hi = stock.bounds
     size = " x ".join(f"{b - a:g}" for a, b in zip(lo, hi))
     out.write(f"{job.file}: ok\n"
@@ -347,6 +347,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
             raise CheckpointError(f"{display_path(resumed.path)}: the checkpoint is after cut "
                                   f"{resumed.cuts}, beyond max_cuts ({job.simulation.max_cuts})")
         checkpoint.restore(sim, resumed)
+    resumed_after = None if resumed is None else resumed.cuts  # the run carries its summary on
     os.makedirs(frames_dir if render else out_dir, exist_ok=True)
     for folder in (out_dir, frames_dir):
         _remove_leftover_temporaries(folder)
@@ -419,17 +420,65 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
             write_checkpoint(wait=True)
             raise KeyboardInterrupt
 
+    def write_stats() -> None:
+        def lines(handle):
+            handle.write(",".join(STATS_COLUMNS) + "\n")
+            handle.writelines(rows)
+
+        write_atomic(os.path.join(out_dir, "stats.csv"), lines)
+
+    def write_summary(summary, outcome: dict, extra: dict) -> dict:
+        data = _summary_dict(summary)
+        data.update({
+            "outcome": outcome,
+            "job": os.path.abspath(job.file),
+            "toolpath": job.toolpath,
+            "output_dir": out_dir,
+            "started": started,
+            "resumed_after_cut": resumed_after,
+            "records": len(rows),
+            **extra,
+            "frames": frames,
+            "warning_count": len(data["warnings"]),
+        })
+        write_atomic(os.path.join(out_dir, "summary.json"),
+                     lambda h: (json.dump(data, h, indent=2, default=_json_default), h.write("\n")))
+        return data
+
+    def stopped(exc: Exception) -> None:
+        """stats.csv and summary.json for the cuts the run made, saying how it ended, beside its
+        checkpoint: after a limit or a failed final check the workpiece is that of a complete
+        cut, and a checkpoint of it is written; after another internal error the last periodic
+        checkpoint stays (the failed cut was undone, but nothing else is trusted)."""
+        code, line = _failure(exc, status)
+        if isinstance(exc, (LimitError, FinalCheckError)):
+            write_checkpoint(wait=True)
+        else:
+            with contextlib.suppress(Exception):  # the run's own error is the one to report
+                checkpointing(writer.wait)
+        if code != EXIT_INTERNAL:
+            return  # bad input found on the way: as before the run, nothing more is written
+        stage, status.stage = status.stage, "writing stats.csv and summary.json after the error"
+        write_stats()
+        write_summary(sim.summary, {
+            "status": "stopped at a limit" if isinstance(exc, LimitError) else "internal error",
+            "exit_code": code, "error": line, "stage": stage,
+            "after_cut": status.record.index if status.record is not None else 0,
+            "checkpoint": status.checkpoint[0] if status.checkpoint else None,
+        }, {"times": {"simulation": float(sim.summary.seconds), "total": time.perf_counter() - wall_start}})
+        status.stage = stage
+
     status.stage = "simulating"
     try:
         with interrupt:
             summary = (sim.run(on_cut=on_cut) if resumed is None else
                        sim.run(on_cut=on_cut, resume=resumed.summary))
-    except LimitError:
-        write_checkpoint(wait=True)   # the limit is checked after a complete cut: the state is whole
-        raise
-    except BaseException:
-        with contextlib.suppress(Exception):  # the run's own error is the one to report
+    except KeyboardInterrupt:
+        with contextlib.suppress(Exception):  # the interrupt is the one to report
             checkpointing(writer.wait)
+        raise
+    except Exception as exc:
+        stopped(exc)
         raise
     finally:
         progress.finish()
@@ -445,12 +494,7 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         name = f"tool_T{int(number)}.ply"
         mesh.save(os.path.join(out_dir, name))
         tool_files[int(number)] = name
-
-    def write_stats(handle):
-        handle.write(",".join(STATS_COLUMNS) + "\n")
-        handle.writelines(rows)
-
-    write_atomic(os.path.join(out_dir, "stats.csv"), write_stats)
+    write_stats()
     write_seconds = time.perf_counter() - t_write
 
     if render:
@@ -463,27 +507,16 @@ def _cmd_run(args, status: _Status, out: TextIO, err: TextIO) -> int:
         render_seconds += time.perf_counter() - t0
 
     status.stage = "writing summary.json"
-    data = _summary_dict(summary)
-    warnings = data["warnings"]
-    data.update({
-        "job": os.path.abspath(job.file),
-        "toolpath": job.toolpath,
-        "output_dir": out_dir,
-        "started": started,
-        "resumed_after_cut": None if resumed is None else resumed.cuts,
-        "records": len(rows),
+    data = write_summary(summary, {"status": "done", "exit_code": EXIT_OK}, {
         "triangles_final_mesh": len(final.faces),
         "vertices_final_mesh": len(final.compact().vertices),
         "tools": {f"T{n}": {**dataclasses.asdict(job.tools[n]), "file": f,
                             "triangles": len(sim.tool_meshes[n].faces)}
                   for n, f in tool_files.items() if n in job.tools},
-        "frames": frames,
         "times": {"simulation": float(summary.seconds), "render": render_seconds,
                   "write": write_seconds, "total": time.perf_counter() - wall_start},
-        "warning_count": len(warnings),
     })
-    write_atomic(os.path.join(out_dir, "summary.json"),
-                  lambda h: (json.dump(data, h, indent=2, default=_json_default), h.write("\n")))
+    warnings = data["warnings"]
     # every output is complete: the checkpoint would only resume a finished run
     if os.path.exists(os.path.join(out_dir, checkpoint.FILE_NAME)):
         os.remove(os.path.join(out_dir, checkpoint.FILE_NAME))
@@ -574,6 +607,22 @@ def entry() -> None:
     os._exit(code)
 
 
+def _failure(exc: BaseException, status: _Status) -> tuple[int, str]:
+    """(exit code, the one line on stderr) for an error that ends a command."""
+    if isinstance(exc, LimitError):  # a resource limit after a complete cut: stopped with a checkpoint
+        saved = f"; checkpoint {status.checkpoint[0]}" if status.checkpoint else ""
+        return EXIT_INTERNAL, _one_line(f"millsim: stopped at {exc}{saved} (raise the limit or free memory, "
+                                        "then run again with --resume)")
+    if isinstance(exc, BooleanError):  # the engine failed, or the final check: internal
+        return EXIT_INTERNAL, _one_line(f"millsim: internal error: {exc}")
+    if isinstance(exc, MillsimError) and not isinstance(exc, BooleanError):
+        return EXIT_INPUT, _one_line(str(exc))
+    if isinstance(exc, OSError):
+        where = exc.filename if exc.filename is not None else "millsim"
+        return EXIT_INPUT, _one_line(f"{where}: {exc.strerror or exc} (while {status.stage})")
+    return EXIT_INTERNAL, _one_line(f"millsim: internal error {status.where(exc)}: {type(exc).__name__}: {exc}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the millsim command line; return the exit code (see the module docstring)."""
     out, err = sys.stdout, sys.stderr
@@ -589,30 +638,6 @@ def main(argv: list[str] | None = None) -> int:
     status = _Status()
     try:
         return args.handler(args, status, out, err)
-    except LimitError as exc:  # a resource limit after a complete cut: stopped with a checkpoint
-        if args.debug:
-            traceback.print_exc(file=err)
-        saved = f"; checkpoint {status.checkpoint[0]}" if status.checkpoint else ""
-        err.write(_one_line(f"millsim: stopped at {exc}{saved} (raise the limit or free memory, "
-                            "then run again with --resume)") + "\n")
-        return EXIT_INTERNAL
-    except BooleanError as exc:  # the engine failed: internal, not the user's input
-        if args.debug:
-            traceback.print_exc(file=err)
-        hint = "" if args.debug else " (run with --debug for the traceback)"
-        err.write(_one_line(f"millsim: internal error: {exc}") + hint + "\n")
-        return EXIT_INTERNAL
-    except MillsimError as exc:
-        if args.debug:
-            traceback.print_exc(file=err)
-        err.write(_one_line(str(exc)) + "\n")
-        return EXIT_INPUT
-    except OSError as exc:
-        if args.debug:
-            traceback.print_exc(file=err)
-        where = exc.filename if exc.filename is not None else "millsim"
-        err.write(_one_line(f"{where}: {exc.strerror or exc} (while {status.stage})") + "\n")
-        return EXIT_INPUT
     except KeyboardInterrupt:
         done = f" after cut {status.record.index}" if status.record is not None else ""
         saved = ""
@@ -622,13 +647,14 @@ def main(argv: list[str] | None = None) -> int:
         err.write(f"\nmillsim: interrupted{done}{saved}\n")
         # 130 for Ctrl-C, 128 + n for another signal n (143 for SIGTERM), as shells report them
         return EXIT_INTERRUPTED if status.signal in (None, signal.SIGINT) else 128 + int(status.signal)
-    except Exception as exc:  # noqa: BLE001 - the one place internal errors become an exit code
+    except Exception as exc:  # noqa: BLE001 - the one place errors become an exit code
         if args.debug:
             traceback.print_exc(file=err)
-        hint = "" if args.debug else " (run with --debug for the traceback)"
-        err.write(_one_line(f"millsim: internal error {status.where(exc)}: "
-                            f"{type(exc).__name__}: {exc}") + hint + "\n")
-        return EXIT_INTERNAL
+        code, line = _failure(exc, status)
+        hint = ("" if args.debug or code != EXIT_INTERNAL or isinstance(exc, LimitError)
+                else " (run with --debug for the traceback)")
+        err.write(line + hint + "\n")
+        return code
     finally:
         out.flush()
         err.flush()

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from millsim.compile import warmup
-from millsim.errors import BooleanError, LimitError, MillsimError
+from millsim.errors import BooleanError, ConfigError, FinalCheckError, InputError, LimitError, MillsimError
 from millsim.geometry.mesh import Mesh
 from millsim.milling.cutter import shank, snap_to_grid
 from millsim.milling.limits import Limits
@@ -133,6 +133,11 @@ class Simulation:
         self.tool_meshes: dict[int, Mesh] = {}
         self._plans = {}
         self._shank_plans = {}  # per tool, the sweep plan of what is above its cutting length
+        for tool in dict.fromkeys(self._tool(m) for m in self.program.moves):
+            try:  # every cutter the program uses, before any cut: a bad one is the job's error
+                self.tool_plan(tool)
+            except InputError as exc:
+                raise ConfigError(str(exc), job.file, f"tools.{tool}") from exc
         self.total_cuts = sum(len(c) - 1 for c in chords)
         if job.simulation.max_cuts is not None:
             self.total_cuts = min(self.total_cuts, job.simulation.max_cuts)
@@ -223,7 +228,8 @@ class Simulation:
         job = self.job
         wp = self.workpiece
         if resume is None:
-            summary = Summary(volume_initial=self.volume_initial, triangles_peak=wp.n_faces)
+            summary = Summary(volume_initial=self.volume_initial, triangles_peak=wp.n_faces,
+                              warnings=list(self.program.warnings))  # a resumed summary has them
         else:
             summary = resume
         self.summary = summary
@@ -322,10 +328,12 @@ class Simulation:
         # The engine promises a valid workpiece; a broken one is an internal failure, never a result.
         from millsim.geometry.check import check
 
-        report = check(wp.mesh())
+        try:
+            report = check(wp.mesh())
+        except Exception as exc:  # the check itself failed (memory, a bug): not a result either
+            raise FinalCheckError(f"{type(exc).__name__}: {exc}", summary.cuts) from exc
         summary.final_check = report.summary()
         if not report.is_valid:
-            raise CutError(f"the final workpiece is invalid ({report.summary()}); run with "
-                           "simulation.strict: true to find the first cut that breaks it",
-                           summary.cuts, 0)
+            raise FinalCheckError(f"the workpiece is invalid ({report.summary()}); run with "
+                                  "simulation.strict: true to find the first cut that breaks it", summary.cuts)
         return summary

@@ -120,8 +120,8 @@ class Program:
     tools_used : distinct `Move.effective_tool` values of the moves (tool 0 left out), in order of use
     end : what ended the program: "M2", "M30", "%" (closing percent line) or "EOF"
     end_line : 1-based line of the end (for "EOF" the number of lines)
-    warnings : one-line messages naming file and line for things LinuxCNC would reject but that
-        lose nothing (a file that ends without M2/M30 or without its closing `%`)
+    warnings : (line, message) of things LinuxCNC would reject but that lose nothing (a file
+        that ends without M2/M30 or without its closing `%`: the last line, 0 for an empty file)
     """
 
     filename: str
@@ -130,7 +130,7 @@ class Program:
     tools_used: tuple[int, ...]
     end: str
     end_line: int
-    warnings: list[str] = field(default_factory=list)
+    warnings: list[tuple[int, str]] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -410,7 +410,7 @@ class _Interpreter:
     def run(self, lines: list[str]) -> Program:
         percent = _starts_with_percent(lines)
         end, end_line = "EOF", len(lines)
-        warnings: list[str] = []
+        warnings: list[tuple[int, str]] = []
         first = percent + 1 if percent is not None else 0
         for index in range(first, len(lines)):
             self.line = index + 1
@@ -425,9 +425,8 @@ class _Interpreter:
                 break
         else:
             missing = "the closing percent sign" if percent is not None else "a program end (M2 or M30)"
-            where = f"{self.filename}:{len(lines)}" if lines else self.filename
-            warnings.append(f"{where}: file ended without {missing}; "
-                            f"LinuxCNC reports this as an error, the program is taken as ended here")
+            warnings.append((len(lines), f"file ended without {missing}; "
+                                         f"LinuxCNC reports this as an error, the program is taken as ended here"))
         tools_used: list[int] = []
         for move in self.moves:
             tool = move.effective_tool
