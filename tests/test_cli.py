@@ -342,16 +342,22 @@ def test_the_command_exits_with_its_output_flushed():
     assert done.stderr == "configs/no_such_job.yaml: no such job file\n" and done.stdout == ""
 
 
+def _flat_tool_job(folder, depth):
+    """folder/job.yaml: a 60 x 40 x depth mm box cut by a 6 mm flat end mill 30 mm long along
+    folder/prog.ngc, into folder/out, no frames."""
+    (folder / "job.yaml").write_text(
+        f"stock:\n  box: {{min: [0, 0, -{depth}], max: [60, 40, 0]}}\n"
+        "tools:\n  1: {type: flat, diameter: 6, length: 30, segments: 16}\n"
+        "toolpath: prog.ngc\noutput:\n  dir: out\n  frames_every: 0\n")
+
+
 def test_a_run_shows_its_first_warnings_and_counts_the_rest(tmp_path, capsys):
     """A 30 mm cutter in a raster 35 mm deep warns on every one of its 25 passes (the stock's
     top 5 mm above its cutting length): stderr shows the first SHOWN_WARNINGS and one line for
     the rest, summary.json holds them all. The real simulation, not a fake one."""
     rows = "".join(f"G1 Y{5 + row}\nG1 X{10 if row % 2 else 40}\n" for row in range(1, 13))
     (tmp_path / "prog.ngc").write_text("G21 G90\nG0 Z5\nG0 X10 Y5\nG1 Z-35 F300\nG1 X40\n" + rows + "G1 Z50\nM30\n")
-    (tmp_path / "job.yaml").write_text(
-        "stock:\n  box: {min: [0, 0, -40], max: [60, 40, 0]}\n"
-        "tools:\n  1: {type: flat, diameter: 6, length: 30, segments: 16}\n"
-        "toolpath: prog.ngc\noutput:\n  dir: out\n  frames_every: 0\n")
+    _flat_tool_job(tmp_path, depth=40)
     code, out, err = run(["run", str(tmp_path / "job.yaml"), "--no-render"], capsys)
     assert code == 0, err
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
@@ -368,10 +374,7 @@ def test_a_run_reports_the_programs_own_warnings(tmp_path, capsys):
     """A program that ends without M2 or M30: `run` warns as `check` does, on stderr with the
     program's last line, and summary.json keeps the warning."""
     (tmp_path / "prog.ngc").write_text("G21 G90\nG0 Z5\nG0 X10 Y5\nG1 Z-1 F300\nG1 X40\n")
-    (tmp_path / "job.yaml").write_text(
-        "stock:\n  box: {min: [0, 0, -10], max: [60, 40, 0]}\n"
-        "tools:\n  1: {type: flat, diameter: 6, length: 30, segments: 16}\n"
-        "toolpath: prog.ngc\noutput:\n  dir: out\n  frames_every: 0\n")
+    _flat_tool_job(tmp_path, depth=10)
     code, out, err = run(["run", str(tmp_path / "job.yaml"), "--no-render"], capsys)
     assert code == 0, err
     assert f"{tmp_path / 'prog.ngc'}:5: warning: file ended without a program end (M2 or M30)" in err
@@ -388,10 +391,7 @@ def test_an_error_in_the_final_check_leaves_the_records_and_a_checkpoint(tmp_pat
     import millsim.geometry.check as check_module
 
     (tmp_path / "prog.ngc").write_text("G21 G90\nG0 Z5\nG0 X10 Y5\nG1 Z-1 F300\nG1 X40\nG1 Y20\nM30\n")
-    (tmp_path / "job.yaml").write_text(
-        "stock:\n  box: {min: [0, 0, -10], max: [60, 40, 0]}\n"
-        "tools:\n  1: {type: flat, diameter: 6, length: 30, segments: 16}\n"
-        "toolpath: prog.ngc\noutput:\n  dir: out\n  frames_every: 0\n")
+    _flat_tool_job(tmp_path, depth=10)
     real_check = check_module.check
 
     def failing(mesh, *args, **kwargs):
