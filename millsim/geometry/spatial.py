@@ -142,7 +142,7 @@ def common_space_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size, max_depth):
     box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
     if len(a_ids) == 0 or len(b_ids) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth, False)
+    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth, False)[0]
 
 
 @njit
@@ -152,7 +152,24 @@ def self_space_pairs(lo, hi, leaf_size, max_depth):
     if lo.shape[0] < 2:
         return np.zeros((0, 2), dtype=np.int64)
     box_lo, box_hi, ids, _ = _common_space(lo, hi, lo, hi)
-    return _octree_pairs(lo, hi, ids, lo, hi, ids, box_lo, box_hi, leaf_size, max_depth, True)
+    return _octree_pairs(lo, hi, ids, lo, hi, ids, box_lo, box_hi, leaf_size, max_depth, True)[0]
+
+
+def octree_stats(lo_a, hi_a, lo_b=None, hi_b=None, leaf_size=LEAF_SIZE, max_depth=MAX_DEPTH):
+    """The octree's pairs and its figures (`_octree_pairs`' stats: `STAT_OUT_ROWS` ...), for
+    tests and benchmarks: of one set of boxes (lo_b, hi_b None; pairs i < j, as
+    `self_space_pairs`) or between two (as `common_space_pairs`). Not validated here.
+    Returns ((k, 2) int64 pairs, (N_STATS,) int64 stats)."""
+    ordered = lo_b is None
+    if ordered:
+        lo_b, hi_b = lo_a, hi_a
+    if len(lo_a) == 0 or len(lo_b) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(N_STATS, dtype=np.int64)
+    box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
+    if len(a_ids) == 0 or len(b_ids) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(N_STATS, dtype=np.int64)
+    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, np.int64(leaf_size),
+                         np.int64(max_depth), ordered)
 
 
 @njit
@@ -384,11 +401,36 @@ def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
             counts[child] += (b >> child) & 1
 
 
+#: A node is crowded when testing its boxes pairwise would take more than CROWDED times the
+#: tests of a full leaf ((leaf_size / 2) ** 2 pairs): a crowded leaf (at the depth limit, or
+#: one that no split separates) is swept instead (`_sweep_leaf`), in time and memory about
+#: linear in its boxes and the pairs that really overlap, where a pairwise test would take the
+#: square of its boxes in both (issue 33: a 118,399-box leaf asked for a 224 GB pair buffer).
+CROWDED = 16
+#: A crowded node whose fullest child would keep at least 90 % of its boxes is split all the
+#: same when its children hold at most SPLIT_COPIES / 2 copies of each box on average (the
+#: boxes are concentrated in one child, not spanning them all): the split then makes progress
+#: (the child's cell is an eighth of the node's) at a linear cost.
+SPLIT_COPIES = 3
+#: Per-call figures `_octree_pairs` keeps in its `stats` (for tests and benchmarks): the most
+#: rows its pair buffer had, the most ids its pool had, the most entries a sweep's scratch had
+#: at once, the leaves swept, the crowded nodes split that the 90 % rule alone would have kept
+#: whole, and the box pairs tested in leaves tested pairwise.
+STAT_OUT_ROWS, STAT_POOL, STAT_SWEEP_SCRATCH, STAT_SWEPT, STAT_SPLIT_CROWDED, STAT_LEAF_TESTS = range(6)
+N_STATS = 6
+
+
 @njit(shared=True)
 def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth, ordered):
     """The overlapping pairs (a box of A, a box of B) among a_ids and b_ids, each once (see the
     module docstring); `ordered` (A and B the same set): only those with the A id below the B
-    id."""
+    id. Returns (pairs, stats): stats as `N_STATS` int64 (`STAT_OUT_ROWS` ...).
+
+    Memory is linear in the boxes and the pairs found: a leaf tested pairwise holds at most
+    CROWDED * (leaf_size / 2) ** 2 pairs of boxes (so room for all of them is a bounded
+    reserve), and a crowded one is swept into the buffer grown as it fills (`_sweep_leaf`)."""
+    stats = np.zeros(N_STATS, dtype=np.int64)
+    crowded = max(np.int64(1), CROWDED * leaf_size * leaf_size // 4)
     cap = 1024
     out = np.empty((cap, 2), dtype=np.int64)
     n_out = 0
@@ -427,6 +469,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         used = b0 + nb
         if na == 0 or nb == 0:
             continue
+        is_crowded = na * nb > crowded
         is_leaf = na + nb <= leaf_size or depth >= max_depth
         # an axis without room to split (zero or one-ulp extent) keeps one child, so that the
         # half-open ownership rule still gives every point exactly one cell
@@ -439,13 +482,26 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             _child_bits(alo, ahi, pool, a0, na, mid, split, count_a, bits)
             _child_bits(blo, bhi, pool, b0, nb, mid, split, count_b, bits)
             # large triangles overlap every child: when a split would not separate the node's
-            # triangles (the fullest child keeps nearly all of them), it only multiplies work
+            # triangles (the fullest child keeps nearly all of them), it only multiplies work;
+            # unless the node is crowded and its boxes only lie in one child (then the split
+            # shrinks their cell and the next ones separate them)
             fullest = 0
+            copies = 0
             for child in range(8):
                 fullest = max(fullest, count_a[child] + count_b[child])
+                copies += count_a[child] + count_b[child]
             if fullest * 10 >= 9 * (na + nb):
-                is_leaf = True
+                if is_crowded and copies * 2 <= SPLIT_COPIES * (na + nb):
+                    stats[STAT_SPLIT_CROWDED] += 1
+                else:
+                    is_leaf = True
         if is_leaf:
+            if is_crowded:
+                out, n_out = _sweep_leaf(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi, root_hi, out, n_out,
+                                         ordered, stats)
+                cap = out.shape[0]
+                stats[STAT_SWEPT] += 1
+                continue
             # room for every pair of the leaf first (an array reassigned in the loop below
             # would be reloaded and reference counted at every write)
             if n_out + na * nb > cap:
@@ -453,6 +509,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
                 grown = np.empty((cap, 2), dtype=np.int64)
                 copy_into(grown, 0, out, n_out)
                 out = grown
+            stats[STAT_LEAF_TESTS] += na * nb
             n_out = _leaf_pairs(alo, ahi, pool[a0:a0 + na], blo, bhi, pool[b0:b0 + nb], lo, hi, root_hi, out,
                                 n_out, ordered)
             continue
@@ -499,7 +556,9 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         # the node's order)
         _scatter_to_children(pool, bits, a0, na, fill_a, taken)
         _scatter_to_children(pool, bits, b0, nb, fill_b, taken)
-    return out[:n_out]
+    stats[STAT_OUT_ROWS] = max(stats[STAT_OUT_ROWS], out.shape[0])
+    stats[STAT_POOL] = len(pool)
+    return out[:n_out], stats
 
 
 @leaf
@@ -545,6 +604,146 @@ def _leaf_pairs(alo, ahi, la, blo, bhi, lb, lo, hi, root_hi, out, n_out, ordered
             out[n_out, 1] = fb
             n_out += overlap & owned & (any_order | (fa < fb))
     return n_out
+
+
+@inner
+def _sweep_leaf(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi, root_hi, out, n_out, ordered, stats):
+    """A crowded leaf's pairs, those `_leaf_pairs` would give, by a sweep along one axis (the
+    one `_leaf_axis` picks): the boxes in the order of their lower ends on it, each tested
+    against the boxes of the other set still open there (with `ordered`, A and B the same set:
+    against the boxes of the set still open). Only pairs the leaf owns are written: since a
+    box is tested against those that start at or before it on the axis, the lower corner of
+    their overlap lies at its lower end on that axis, so a box starting outside the cell's
+    half-open extent there is only opened. Time about linear in the boxes and the pairs
+    overlapping on the axis, memory in the boxes and the pairs written: into out from row
+    n_out, grown (doubled) as it fills. Returns (out, n_out)."""
+    ax = _leaf_axis(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi)
+    start = lo[ax]
+    stop = hi[ax]
+    last = stop == root_hi[ax]  # the cell owns its upper face there too
+    keys_a = np.empty(na)
+    for i in range(na):
+        keys_a[i] = alo[pool[a0 + i], ax]
+    order_a = stable_order(keys_a)
+    open_a = np.empty(na, dtype=np.int64)
+    n_open_a = 0
+    if ordered:
+        stats[STAT_SWEEP_SCRATCH] = max(stats[STAT_SWEEP_SCRATCH], 4 * na)
+        for r in range(na):
+            f = pool[a0 + order_a[r]]
+            x = alo[f, ax]
+            if x >= start and (x < stop or last):
+                if n_out + n_open_a > out.shape[0]:
+                    out = _grown_rows(out, n_out, n_open_a)
+                n_open_a, n_out = _scan_owned(alo, ahi, f, alo, ahi, open_a, n_open_a, True, True, out, n_out, ax,
+                                              lo, hi, root_hi)
+            open_a[n_open_a] = f
+            n_open_a += 1
+        return out, n_out
+    stats[STAT_SWEEP_SCRATCH] = max(stats[STAT_SWEEP_SCRATCH], 4 * (na + nb))
+    keys_b = np.empty(nb)
+    for j in range(nb):
+        keys_b[j] = blo[pool[b0 + j], ax]
+    order_b = stable_order(keys_b)
+    open_b = np.empty(nb, dtype=np.int64)
+    n_open_b = 0
+    i = 0
+    j = 0
+    while i < na or j < nb:
+        # a box of A goes first on an equal lower end: the box of B after it still sees it open
+        if j >= nb or (i < na and alo[pool[a0 + order_a[i]], ax] <= blo[pool[b0 + order_b[j]], ax]):
+            f = pool[a0 + order_a[i]]
+            i += 1
+            x = alo[f, ax]
+            if x >= start and (x < stop or last):
+                if n_out + n_open_b > out.shape[0]:
+                    out = _grown_rows(out, n_out, n_open_b)
+                n_open_b, n_out = _scan_owned(alo, ahi, f, blo, bhi, open_b, n_open_b, True, False, out, n_out, ax,
+                                              lo, hi, root_hi)
+            open_a[n_open_a] = f
+            n_open_a += 1
+        else:
+            f = pool[b0 + order_b[j]]
+            j += 1
+            x = blo[f, ax]
+            if x >= start and (x < stop or last):
+                if n_out + n_open_a > out.shape[0]:
+                    out = _grown_rows(out, n_out, n_open_a)
+                n_open_a, n_out = _scan_owned(blo, bhi, f, alo, ahi, open_a, n_open_a, False, False, out, n_out, ax,
+                                              lo, hi, root_hi)
+            open_b[n_open_b] = f
+            n_open_b += 1
+    return out, n_out
+
+
+@inner
+def _grown_rows(out, n_out, more):
+    """A copy of out's first n_out rows in a buffer of twice its rows and `more`."""
+    grown = np.empty((2 * out.shape[0] + more, 2), dtype=np.int64)
+    copy_into(grown, 0, out, n_out)
+    return grown
+
+
+@leaf
+def _leaf_axis(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi):
+    """The axis `_sweep_leaf` sweeps a leaf along: the one where the boxes, cut to the cell,
+    cover the least of the cell's extent on average (so two boxes overlap there least often);
+    among axes where the cell has an extent (0 when it has none)."""
+    best = 0
+    best_cover = np.inf
+    for k in range(3):
+        extent = hi[k] - lo[k]
+        if not extent > 0.0:
+            continue
+        total = 0.0
+        for i in range(a0, a0 + na):
+            f = pool[i]
+            total += min(ahi[f, k], hi[k]) - max(alo[f, k], lo[k])
+        for i in range(b0, b0 + nb):
+            f = pool[i]
+            total += min(bhi[f, k], hi[k]) - max(blo[f, k], lo[k])
+        cover = total / extent
+        if cover < best_cover:
+            best, best_cover = k, cover
+    return best
+
+
+@leaf
+def _scan_owned(lo_me, hi_me, f, lo_other, hi_other, opened, n_opened, f_is_a, ordered, out, n_out, ax, lo, hi,
+                root_hi):
+    """Box f, whose lower end on axis ax is at or after those of the open boxes and inside the
+    cell's extent there, against the open boxes of the other set (`_sweep_leaf`): drops those
+    closed before f's lower end and writes the overlapping pairs whose overlap's lower corner
+    the cell [lo, hi) owns on the two other axes (closed at the root's upper faces) into out
+    from row n_out (room for n_opened more): A's id first, with `ordered` the lower id first.
+    Branch-free, as `_leaf_pairs`. Returns (open count, n_out)."""
+    x = lo_me[f, ax]
+    u = 1 if ax == 0 else 0  # the two other axes
+    w = 1 if ax == 2 else 2
+    lo_u, lo_w, hi_u, hi_w = lo[u], lo[w], hi[u], hi[w]
+    top_u, top_w = hi_u == root_hi[u], hi_w == root_hi[w]
+    fl_u, fh_u, fl_w, fh_w = lo_me[f, u], hi_me[f, u], lo_me[f, w], hi_me[f, w]
+    kept = 0
+    for k in range(n_opened):
+        g = opened[k]
+        still_open = hi_other[g, ax] >= x  # else closed before x: it meets no later box
+        opened[kept] = g
+        kept += still_open
+        gl_u, gl_w = lo_other[g, u], lo_other[g, w]
+        overlap = still_open & (fl_u <= hi_other[g, u]) & (gl_u <= fh_u) & (fl_w <= hi_other[g, w]) & (gl_w <= fh_w)
+        c_u, c_w = max(fl_u, gl_u), max(fl_w, gl_w)
+        owned = (c_u >= lo_u) & ((c_u < hi_u) | top_u) & (c_w >= lo_w) & ((c_w < hi_w) | top_w)
+        if ordered:
+            out[n_out, 0] = min(f, g)
+            out[n_out, 1] = max(f, g)
+        elif f_is_a:
+            out[n_out, 0] = f
+            out[n_out, 1] = g
+        else:
+            out[n_out, 0] = g
+            out[n_out, 1] = f
+        n_out += overlap & owned
+    return kept, n_out
 
 
 @leaf(inlined=True)
