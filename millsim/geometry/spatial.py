@@ -142,7 +142,7 @@ def common_space_pairs(lo_a, hi_a, lo_b, hi_b, leaf_size, max_depth):
     box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
     if len(a_ids) == 0 or len(b_ids) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth, False)[0]
+    return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, leaf_size, max_depth, False, 0.0)[0]
 
 
 @njit
@@ -152,24 +152,26 @@ def self_space_pairs(lo, hi, leaf_size, max_depth):
     if lo.shape[0] < 2:
         return np.zeros((0, 2), dtype=np.int64)
     box_lo, box_hi, ids, _ = _common_space(lo, hi, lo, hi)
-    return _octree_pairs(lo, hi, ids, lo, hi, ids, box_lo, box_hi, leaf_size, max_depth, True)[0]
+    return _octree_pairs(lo, hi, ids, lo, hi, ids, box_lo, box_hi, leaf_size, max_depth, True, SELF_ASPECT)[0]
 
 
-def octree_stats(lo_a, hi_a, lo_b=None, hi_b=None, leaf_size=LEAF_SIZE, max_depth=MAX_DEPTH):
+def octree_stats(lo_a, hi_a, lo_b=None, hi_b=None, leaf_size=LEAF_SIZE, max_depth=MAX_DEPTH, aspect=None):
     """The octree's pairs and its figures (`_octree_pairs`' stats: `STAT_OUT_ROWS` ...), for
     tests and benchmarks: of one set of boxes (lo_b, hi_b None; pairs i < j, as
-    `self_space_pairs`) or between two (as `common_space_pairs`). Not validated here.
-    Returns ((k, 2) int64 pairs, (N_STATS,) int64 stats)."""
+    `self_space_pairs`) or between two (as `common_space_pairs`); aspect None: as those use
+    it. Not validated here. Returns ((k, 2) int64 pairs, (N_STATS,) int64 stats)."""
     ordered = lo_b is None
     if ordered:
         lo_b, hi_b = lo_a, hi_a
+    if aspect is None:
+        aspect = SELF_ASPECT if ordered else 0.0
     if len(lo_a) == 0 or len(lo_b) == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(N_STATS, dtype=np.int64)
     box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
     if len(a_ids) == 0 or len(b_ids) == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(N_STATS, dtype=np.int64)
     return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, np.int64(leaf_size),
-                         np.int64(max_depth), ordered)
+                         np.int64(max_depth), ordered, np.float64(aspect))
 
 
 @njit
@@ -418,13 +420,22 @@ SPLIT_COPIES = 3
 #: whole, and the box pairs tested in leaves tested pairwise.
 STAT_OUT_ROWS, STAT_POOL, STAT_SWEEP_SCRATCH, STAT_SWEPT, STAT_SPLIT_CROWDED, STAT_LEAF_TESTS = range(6)
 N_STATS = 6
+#: `self_space_pairs` splits a node only along the axes at least 1 / SELF_ASPECT as long as
+#: its longest one, so that cells stay about cubic: split along every axis, a flat stock's
+#: cells become far thinner than its faces and each face lands in many leaves (cameo's final
+#: check: 287 M pairwise tests against 89 M). The Boolean's candidates (`common_space_pairs`)
+#: split along every axis (aspect 0): its results depend on the order of the pairs, which the
+#: octree's shape decides, and the milling goldens (tests/regression) hold that order.
+SELF_ASPECT = 2.0
 
 
 @njit(shared=True)
-def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth, ordered):
+def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth, ordered, aspect):
     """The overlapping pairs (a box of A, a box of B) among a_ids and b_ids, each once (see the
     module docstring); `ordered` (A and B the same set): only those with the A id below the B
-    id. Returns (pairs, stats): stats as `N_STATS` int64 (`STAT_OUT_ROWS` ...).
+    id. aspect > 0: a node is split only along the axes whose extent times `aspect` is at least
+    its longest (0: along every axis with room). Returns (pairs, stats): stats as `N_STATS`
+    int64 (`STAT_OUT_ROWS` ...).
 
     Memory is linear in the boxes and the pairs found: a leaf tested pairwise holds at most
     CROWDED * (leaf_size / 2) ** 2 pairs of boxes (so room for all of them is a bounded
@@ -472,10 +483,12 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         is_crowded = na * nb > crowded
         is_leaf = na + nb <= leaf_size or depth >= max_depth
         # an axis without room to split (zero or one-ulp extent) keeps one child, so that the
-        # half-open ownership rule still gives every point exactly one cell
+        # half-open ownership rule still gives every point exactly one cell; so does, with an
+        # aspect, an axis shorter than the node's longest one over the aspect
+        longest = max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
         for k in range(3):
             mid[k] = 0.5 * (lo[k] + hi[k])
-            split[k] = lo[k] < mid[k] < hi[k]
+            split[k] = lo[k] < mid[k] < hi[k] and (aspect == 0.0 or (hi[k] - lo[k]) * aspect >= longest)
         if not is_leaf:
             count_a[:] = 0
             count_b[:] = 0
