@@ -6,8 +6,16 @@ a leaf are tested pairwise. A pair is reported only by the leaf that owns the lo
 intersection of its two boxes (cells are half-open, closed at the root's upper faces), so every
 pair comes out exactly once without a set of pairs. Large boxes overlap every child: a split
 that would leave the fullest child with nearly all of a node's boxes is not made, so a few long
-triangles (stock faces) among many small ones (cut detail) cannot make the work quadratic.
-The engine (`millsim.boolean.candidates`) and the checker (`millsim.geometry.check`) share it.
+triangles (stock faces) among many small ones (cut detail) cannot make the work quadratic;
+unless the node is crowded (pairwise tests far beyond a full leaf's) and its boxes merely lie in
+one child, which the split then shrinks. A crowded leaf (at the depth limit, or one no split
+separates) is swept along an axis instead of tested pairwise, into a pair buffer that grows as
+it fills: time and memory stay about linear in the boxes and the pairs that overlap (issue 33).
+The engine (`millsim.boolean.candidates`) and the checker (`millsim.geometry.check`) share it;
+the checker's octree (`self_space_pairs`) is adaptive: it splits a node only along the axes that
+separate its boxes, about cubic cells (see STRADDLE and ASPECT), while the engine's keeps the
+shape its results were recorded with (the order of the pairs decides some of them), but for not
+splitting a crowded node along an axis nearly all its boxes straddle (STRADDLE_CROWDED).
 For the checker's small per-cut queries (the faces a cut made against its patch) a sweep along
 x (`sweep_pairs`) does the same with less overhead.
 
@@ -152,26 +160,26 @@ def self_space_pairs(lo, hi, leaf_size, max_depth):
     if lo.shape[0] < 2:
         return np.zeros((0, 2), dtype=np.int64)
     box_lo, box_hi, ids, _ = _common_space(lo, hi, lo, hi)
-    return _octree_pairs(lo, hi, ids, lo, hi, ids, box_lo, box_hi, leaf_size, max_depth, True, SELF_ASPECT)[0]
+    return _octree_pairs(lo, hi, ids, lo, hi, ids, box_lo, box_hi, leaf_size, max_depth, True, True)[0]
 
 
-def octree_stats(lo_a, hi_a, lo_b=None, hi_b=None, leaf_size=LEAF_SIZE, max_depth=MAX_DEPTH, aspect=None):
+def octree_stats(lo_a, hi_a, lo_b=None, hi_b=None, leaf_size=LEAF_SIZE, max_depth=MAX_DEPTH, adaptive=None):
     """The octree's pairs and its figures (`_octree_pairs`' stats: `STAT_OUT_ROWS` ...), for
     tests and benchmarks: of one set of boxes (lo_b, hi_b None; pairs i < j, as
-    `self_space_pairs`) or between two (as `common_space_pairs`); aspect None: as those use
-    it. Not validated here. Returns ((k, 2) int64 pairs, (N_STATS,) int64 stats)."""
+    `self_space_pairs`) or between two (as `common_space_pairs`); adaptive None: as those
+    choose it. Not validated here. Returns ((k, 2) int64 pairs, (N_STATS,) int64 stats)."""
     ordered = lo_b is None
     if ordered:
         lo_b, hi_b = lo_a, hi_a
-    if aspect is None:
-        aspect = SELF_ASPECT if ordered else 0.0
+    if adaptive is None:
+        adaptive = ordered
     if len(lo_a) == 0 or len(lo_b) == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(N_STATS, dtype=np.int64)
     box_lo, box_hi, a_ids, b_ids = _common_space(lo_a, hi_a, lo_b, hi_b)
     if len(a_ids) == 0 or len(b_ids) == 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(N_STATS, dtype=np.int64)
     return _octree_pairs(lo_a, hi_a, a_ids, lo_b, hi_b, b_ids, box_lo, box_hi, np.int64(leaf_size),
-                         np.int64(max_depth), ordered, np.float64(aspect))
+                         np.int64(max_depth), ordered, bool(adaptive))
 
 
 @njit
@@ -403,6 +411,17 @@ def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
             counts[child] += (b >> child) & 1
 
 
+@leaf
+def _straddles(flo, fhi, pool, start, n, mid, split, straddle):
+    """Adds to straddle[k] the faces pool[start:start + n] that meet both halves of a node
+    split at mid along axis k (those that start at or below mid and end at or above it), for
+    the axes `split` (`_child_bits`' rule)."""
+    for i in range(start, start + n):
+        f = pool[i]
+        for k in range(3):
+            straddle[k] += np.int64(split[k] & (flo[f, k] <= mid[k]) & (fhi[f, k] >= mid[k]))
+
+
 #: A node is crowded when testing its boxes pairwise would take more than CROWDED times the
 #: tests of a full leaf ((leaf_size / 2) ** 2 pairs): a crowded leaf (at the depth limit, or
 #: one that no split separates) is swept instead (`_sweep_leaf`), in time and memory about
@@ -420,21 +439,30 @@ SPLIT_COPIES = 3
 #: whole, and the box pairs tested in leaves tested pairwise.
 STAT_OUT_ROWS, STAT_POOL, STAT_SWEEP_SCRATCH, STAT_SWEPT, STAT_SPLIT_CROWDED, STAT_LEAF_TESTS = range(6)
 N_STATS = 6
-#: `self_space_pairs` splits a node only along the axes at least 1 / SELF_ASPECT as long as
-#: its longest one, so that cells stay about cubic: split along every axis, a flat stock's
-#: cells become far thinner than its faces and each face lands in many leaves (cameo's final
-#: check: 287 M pairwise tests against 89 M). The Boolean's candidates (`common_space_pairs`)
-#: split along every axis (aspect 0): its results depend on the order of the pairs, which the
-#: octree's shape decides, and the milling goldens (tests/regression) hold that order.
-SELF_ASPECT = 2.0
+#: The adaptive octree (`self_space_pairs`, the final check's) splits a node only along the
+#: axes that separate its boxes: those that more than STRADDLE of its boxes do not straddle
+#: (a box across the middle goes to both halves: splitting an axis most boxes span, such as
+#: the length of 100,000 strips of a face, only copies them, a million copies at depth 10),
+#: and of those the ones at least 1 / ASPECT as long as the longest, so that cells stay about
+#: cubic (split along every axis, a flat stock's cells become far thinner than its faces and
+#: each face lands in many leaves: cameo's final check took 287 M pairwise tests, against 89 M
+#: with cubic cells). A node with no such axis is a leaf. The Boolean's candidates
+#: (`common_space_pairs`) split along every axis with room: its results depend on the order
+#: of the pairs, which the octree's shape decides, and the milling goldens (tests/regression)
+#: hold that order.
+ASPECT = 2.0
+STRADDLE = 0.5
+#: The other octree (`common_space_pairs`) does so only in crowded nodes, along the axes more
+#: than STRADDLE_CROWDED of their boxes straddle.
+STRADDLE_CROWDED = 0.9
 
 
 @njit(shared=True)
-def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth, ordered, aspect):
+def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth, ordered, adaptive):
     """The overlapping pairs (a box of A, a box of B) among a_ids and b_ids, each once (see the
     module docstring); `ordered` (A and B the same set): only those with the A id below the B
-    id. aspect > 0: a node is split only along the axes whose extent times `aspect` is at least
-    its longest (0: along every axis with room). Returns (pairs, stats): stats as `N_STATS`
+    id. `adaptive`: a node is split only along the axes that separate its boxes (see STRADDLE
+    and ASPECT); else along every axis with room. Returns (pairs, stats): stats as `N_STATS`
     int64 (`STAT_OUT_ROWS` ...).
 
     Memory is linear in the boxes and the pairs found: a leaf tested pairwise holds at most
@@ -467,6 +495,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     hi = np.empty(3)
     mid = np.empty(3)
     split = np.empty(3, dtype=np.bool_)
+    straddle = np.zeros(3, dtype=np.int64)  # per axis, the boxes across the node's middle
     count_a = np.zeros(8, dtype=np.int64)  # per child, the boxes of each side that meet it
     count_b = np.zeros(8, dtype=np.int64)
     fill_a = np.empty(8, dtype=np.int64)  # per child taken, where its ids go in the pool
@@ -483,12 +512,28 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         is_crowded = na * nb > crowded
         is_leaf = na + nb <= leaf_size or depth >= max_depth
         # an axis without room to split (zero or one-ulp extent) keeps one child, so that the
-        # half-open ownership rule still gives every point exactly one cell; so does, with an
-        # aspect, an axis shorter than the node's longest one over the aspect
-        longest = max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2])
+        # half-open ownership rule still gives every point exactly one cell
         for k in range(3):
             mid[k] = 0.5 * (lo[k] + hi[k])
-            split[k] = lo[k] < mid[k] < hi[k] and (aspect == 0.0 or (hi[k] - lo[k]) * aspect >= longest)
+            split[k] = lo[k] < mid[k] < hi[k]
+        if not is_leaf and (adaptive or is_crowded):
+            # so does an axis that does not separate the boxes (ordered: B's are A's)
+            straddle[:] = 0
+            _straddles(alo, ahi, pool, a0, na, mid, split, straddle)
+            boxes = na
+            if not ordered:
+                _straddles(blo, bhi, pool, b0, nb, mid, split, straddle)
+                boxes += nb
+            limit = STRADDLE if adaptive else STRADDLE_CROWDED
+            longest = 0.0
+            for k in range(3):
+                split[k] = split[k] and straddle[k] <= limit * boxes
+                if split[k]:
+                    longest = max(longest, hi[k] - lo[k])
+            if adaptive:
+                for k in range(3):
+                    split[k] = split[k] and (hi[k] - lo[k]) * ASPECT >= longest
+            is_leaf = not (split[0] or split[1] or split[2])
         if not is_leaf:
             count_a[:] = 0
             count_b[:] = 0
