@@ -196,6 +196,58 @@ def box_pairs(lo, hi, lo_b=None, hi_b=None):
     return {(int(i), int(j)) for i, j in zip(*np.nonzero(overlap))}
 
 
+def box_partners(lo, hi, i, lo_b=None, hi_b=None):
+    """Brute force for one box i of A: the boxes j of B (of A itself, j != i, when lo_b is None)
+    whose closed boxes overlap box i, as a set."""
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    within = lo_b is None
+    lo_b, hi_b = (lo, hi) if within else (np.asarray(lo_b), np.asarray(hi_b))
+    meets = np.all((lo[i] <= hi_b) & (lo_b <= hi[i]), axis=1)
+    if within:
+        meets[i] = False
+    return set(np.flatnonzero(meets).tolist())
+
+
+def leaf_pairs(lo, hi, ids_a, lo_b, hi_b, ids_b, cell_lo, cell_hi, root_hi, ordered):
+    """Brute force of one octree leaf: the pairs (a in ids_a, b in ids_b) whose closed boxes
+    overlap and whose overlap's lower corner the cell owns (it lies in [cell_lo, cell_hi), closed
+    on the axes where cell_hi is the root's upper face); `ordered`: only those with a < b. A set."""
+    a, b = np.asarray(ids_a, dtype=np.int64), np.asarray(ids_b, dtype=np.int64)
+    la, ha = np.asarray(lo)[a][:, None, :], np.asarray(hi)[a][:, None, :]
+    lb, hb = np.asarray(lo_b)[b][None, :, :], np.asarray(hi_b)[b][None, :, :]
+    overlap = np.all((la <= hb) & (lb <= ha), axis=2)
+    corner = np.maximum(la, lb)
+    cell_lo, cell_hi, root_hi = (np.asarray(x, dtype=float) for x in (cell_lo, cell_hi, root_hi))
+    owned = np.all((corner >= cell_lo) & ((corner < cell_hi) | (cell_hi == root_hi)), axis=2)
+    keep = overlap & owned
+    if ordered:
+        keep &= a[:, None] < b[None, :]
+    return {(int(a[i]), int(b[j])) for i, j in zip(*np.nonzero(keep))}
+
+
+def leaf_axis_overlaps(lo, hi, ids_a, lo_b, hi_b, ids_b, cell_lo, cell_hi):
+    """Per axis, the pairs (a in ids_a, b in ids_b, a == b included) whose boxes, cut to the
+    cell, overlap on that axis alone (None where the cell has no extent): a leaf's sweep along
+    the axis tests about these."""
+    counts = []
+    for k in range(3):
+        if not cell_hi[k] > cell_lo[k]:
+            counts.append(None)
+            continue
+        a0 = np.maximum(np.asarray(lo)[ids_a, k], cell_lo[k])
+        a1 = np.minimum(np.asarray(hi)[ids_a, k], cell_hi[k])
+        b0 = np.maximum(np.asarray(lo_b)[ids_b, k], cell_lo[k])
+        b1 = np.minimum(np.asarray(hi_b)[ids_b, k], cell_hi[k])
+        counts.append(int(np.sum((a0[:, None] <= b1[None, :]) & (b0[None, :] <= a1[:, None]))))
+    return counts
+
+
+def straddles(lo, hi, ids, mid, split):
+    """Per axis k that is split, the boxes of ids across mid[k] (starting at or below it and
+    ending at or above it); 0 on the others."""
+    return [sum(1 for i in ids if lo[i][k] <= mid[k] <= hi[i][k]) if split[k] else 0 for k in range(3)]
+
+
 def mesh_topology(faces):
     """Reference for check's topology: dict of boundary_edges, nonmanifold_edges, closed,
     oriented (no directed edge twice), components (faces joined by shared edges), genus

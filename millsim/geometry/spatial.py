@@ -434,8 +434,8 @@ CROWDED = 16
 #: (the child's cell is an eighth of the node's) at a linear cost.
 SPLIT_COPIES = 3
 #: Per-call figures `_octree_pairs` keeps in its `stats` (for tests and benchmarks): the most
-#: rows its pair buffer had, the most ids its pool had, the most entries a sweep's scratch had
-#: at once, the leaves swept, the crowded nodes split that the 90 % rule alone would have kept
+#: rows its pair buffer had, the most ids its pool had, the most entries (ids or floats) a
+#: sweep's scratch had at once (a bound: 8 a box of the leaf, its axis's sorted ends included), the leaves swept, the crowded nodes split that the 90 % rule alone would have kept
 #: whole, and the box pairs tested in leaves tested pairwise.
 STAT_OUT_ROWS, STAT_POOL, STAT_SWEEP_SCRATCH, STAT_SWEPT, STAT_SPLIT_CROWDED, STAT_LEAF_TESTS = range(6)
 N_STATS = 6
@@ -460,8 +460,8 @@ STRADDLE_CROWDED = 0.9
 @njit(shared=True)
 def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size, max_depth, ordered, adaptive):
     """The overlapping pairs (a box of A, a box of B) among a_ids and b_ids, each once (see the
-    module docstring); `ordered` (A and B the same set): only those with the A id below the B
-    id. `adaptive`: a node is split only along the axes that separate its boxes (see STRADDLE
+    module docstring); `ordered` (A and B the same set, b_ids a_ids): only those with the A id
+    below the B id, each node's ids held once for both sides. `adaptive`: a node is split only along the axes that separate its boxes (see STRADDLE
     and ASPECT); else along every axis with room. Returns (pairs, stats): stats as `N_STATS`
     int64 (`STAT_OUT_ROWS` ...).
 
@@ -481,15 +481,17 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     f_lo = np.empty((frames, 3))
     f_hi = np.empty((frames, 3))
     f_info = np.empty((frames, 5), dtype=np.int64)  # depth, A start, A count, B start, B count
-    pool = np.empty(max(1024, 2 * (len(a_ids) + len(b_ids))), dtype=np.int64)
+    # (ordered: B's ids are A's, held once; a node's B range is its A range)
+    pool = np.empty(max(1024, 2 * (len(a_ids) + (0 if ordered else len(b_ids)))), dtype=np.int64)
     bits = np.empty(len(pool), dtype=np.uint8)  # per pool entry, the children its box meets
     copy_into(pool, 0, a_ids, len(a_ids))
-    copy_into(pool, len(a_ids), b_ids, len(b_ids))
+    if not ordered:
+        copy_into(pool, len(a_ids), b_ids, len(b_ids))
     for k in range(3):
         f_lo[0, k] = root_lo[k]
         f_hi[0, k] = root_hi[k]
     f_info[0, 0], f_info[0, 1], f_info[0, 2] = 0, 0, len(a_ids)
-    f_info[0, 3], f_info[0, 4] = len(a_ids), len(b_ids)
+    f_info[0, 3], f_info[0, 4] = 0 if ordered else len(a_ids), len(b_ids)
     top = 1
     lo = np.empty(3)
     hi = np.empty(3)
@@ -506,7 +508,7 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             lo[k] = f_lo[top, k]
             hi[k] = f_hi[top, k]
         depth, a0, na, b0, nb = f_info[top, 0], f_info[top, 1], f_info[top, 2], f_info[top, 3], f_info[top, 4]
-        used = b0 + nb
+        used = a0 + na if ordered else b0 + nb
         if na == 0 or nb == 0:
             continue
         is_crowded = na * nb > crowded
@@ -538,7 +540,11 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             count_a[:] = 0
             count_b[:] = 0
             _child_bits(alo, ahi, pool, a0, na, mid, split, count_a, bits)
-            _child_bits(blo, bhi, pool, b0, nb, mid, split, count_b, bits)
+            if ordered:
+                for child in range(8):
+                    count_b[child] = count_a[child]
+            else:
+                _child_bits(blo, bhi, pool, b0, nb, mid, split, count_b, bits)
             # large triangles overlap every child: when a split would not separate the node's
             # triangles (the fullest child keeps nearly all of them), it only multiplies work;
             # unless the node is crowded and its boxes only lie in one child (then the split
@@ -582,8 +588,12 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
             if count_a[child] > 0 and count_b[child] > 0:
                 taken |= 1 << child
                 fill_a[child] = end
-                fill_b[child] = end + count_a[child] + 1
-                end += count_a[child] + count_b[child] + 2
+                if ordered:
+                    fill_b[child] = end
+                    end += count_a[child] + 1
+                else:
+                    fill_b[child] = end + count_a[child] + 1
+                    end += count_a[child] + count_b[child] + 2
         for child in range(8):
             if not (taken >> child) & 1:
                 fill_a[child] = end
@@ -613,7 +623,8 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         # one pass a side hands each box to its children (in order, so each child's ids keep
         # the node's order)
         _scatter_to_children(pool, bits, a0, na, fill_a, taken)
-        _scatter_to_children(pool, bits, b0, nb, fill_b, taken)
+        if not ordered:
+            _scatter_to_children(pool, bits, b0, nb, fill_b, taken)
     stats[STAT_OUT_ROWS] = max(stats[STAT_OUT_ROWS], out.shape[0])
     stats[STAT_POOL] = len(pool)
     return out[:n_out], stats
@@ -675,7 +686,7 @@ def _sweep_leaf(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi, root_hi, out, 
     half-open extent there is only opened. Time about linear in the boxes and the pairs
     overlapping on the axis, memory in the boxes and the pairs written: into out from row
     n_out, grown (doubled) as it fills. Returns (out, n_out)."""
-    ax = _leaf_axis(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi)
+    ax = _leaf_axis(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi, ordered)
     start = lo[ax]
     stop = hi[ax]
     last = stop == root_hi[ax]  # the cell owns its upper face there too
@@ -686,7 +697,7 @@ def _sweep_leaf(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi, root_hi, out, 
     open_a = np.empty(na, dtype=np.int64)
     n_open_a = 0
     if ordered:
-        stats[STAT_SWEEP_SCRATCH] = max(stats[STAT_SWEEP_SCRATCH], 4 * na)
+        stats[STAT_SWEEP_SCRATCH] = max(stats[STAT_SWEEP_SCRATCH], 8 * na)
         for r in range(na):
             f = pool[a0 + order_a[r]]
             x = alo[f, ax]
@@ -698,7 +709,7 @@ def _sweep_leaf(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi, root_hi, out, 
             open_a[n_open_a] = f
             n_open_a += 1
         return out, n_out
-    stats[STAT_SWEEP_SCRATCH] = max(stats[STAT_SWEEP_SCRATCH], 4 * (na + nb))
+    stats[STAT_SWEEP_SCRATCH] = max(stats[STAT_SWEEP_SCRATCH], 8 * (na + nb))
     keys_b = np.empty(nb)
     for j in range(nb):
         keys_b[j] = blo[pool[b0 + j], ax]
@@ -742,28 +753,55 @@ def _grown_rows(out, n_out, more):
     return grown
 
 
-@leaf
-def _leaf_axis(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi):
-    """The axis `_sweep_leaf` sweeps a leaf along: the one where the boxes, cut to the cell,
-    cover the least of the cell's extent on average (so two boxes overlap there least often);
-    among axes where the cell has an extent (0 when it has none)."""
+@inner
+def _leaf_axis(alo, ahi, pool, a0, na, blo, bhi, b0, nb, lo, hi, ordered):
+    """The axis `_sweep_leaf` sweeps a leaf along: the one where the fewest pairs of its boxes
+    (a box of A and one of B; ordered: two of A), cut to the cell, overlap, which are the pairs
+    the sweep tests. Counted from the sorted ends: for each box of A, the boxes of B starting at
+    or below its upper end less those ending below its lower end. Among the axes where the cell
+    has an extent (0 when it has none). Boxes that coincide on an axis (a plane of coplanar
+    faces, on the axis across it) all overlap there, however little of the cell they cover."""
     best = 0
-    best_cover = np.inf
+    best_count = np.int64(-1)
+    a_lo = np.empty(na)
+    a_hi = np.empty(na)
+    m = na if ordered else nb
+    b_lo = np.empty(m)
+    b_hi = np.empty(m)
     for k in range(3):
-        extent = hi[k] - lo[k]
-        if not extent > 0.0:
+        if not hi[k] > lo[k]:
             continue
-        total = 0.0
-        for i in range(a0, a0 + na):
-            f = pool[i]
-            total += min(ahi[f, k], hi[k]) - max(alo[f, k], lo[k])
-        for i in range(b0, b0 + nb):
-            f = pool[i]
-            total += min(bhi[f, k], hi[k]) - max(blo[f, k], lo[k])
-        cover = total / extent
-        if cover < best_cover:
-            best, best_cover = k, cover
+        for i in range(na):
+            f = pool[a0 + i]
+            a_lo[i] = max(alo[f, k], lo[k])
+            a_hi[i] = min(ahi[f, k], hi[k])
+        for j in range(m):
+            if ordered:
+                b_lo[j] = a_lo[j]
+                b_hi[j] = a_hi[j]
+            else:
+                g = pool[b0 + j]
+                b_lo[j] = max(blo[g, k], lo[k])
+                b_hi[j] = min(bhi[g, k], hi[k])
+        starts = _sorted_values(b_lo)
+        ends = _sorted_values(b_hi)
+        count = np.int64(0)
+        for i in range(na):
+            # B's boxes starting at or below a_hi[i], less those ending below a_lo[i]
+            count += lower_bound(starts, 0, m, np.nextafter(a_hi[i], np.inf)) - lower_bound(ends, 0, m, a_lo[i])
+        if best_count < 0 or count < best_count:
+            best, best_count = k, count
     return best
+
+
+@inner
+def _sorted_values(values):
+    """values in ascending order (through `stable_order`, whose merge sort is compiled anyway)."""
+    order = stable_order(values)
+    out = np.empty(len(values))
+    for i in range(len(values)):
+        out[i] = values[order[i]]
+    return out
 
 
 @leaf
