@@ -19,7 +19,19 @@ within minutes, and runs one after the other compared the drift more than the st
 came out anywhere from 0.95 to 1.67 in single runs of the same code). The results of every
 round are the same; manifold3d runs once.
 
-    python benchmarks/bench_mill.py [JOB.yaml] [--max-cuts N] [--growth-off] [--tessellated N] [--rounds R]
+    python benchmarks/bench_mill.py [JOB.yaml | NAME] [--max-cuts N] [--growth-off] [--tessellated N] [--rounds R]
+                                    [--manifold cuts|batch] [--from-run DIR]
+
+JOB may be a job's name (`JOBS`: configs/NAME.yaml); bear and cameo (CAMotics' bear.nc and
+cameo.nc, whole) run one round, and manifold3d subtracts their cuts in one batch (--manifold
+batch): each cut's sweep as the hull of the cutter's vertices placed at its two ends (the sweep
+of a convex cutter along a segment), all subtracted from the stock at once, which gives the same
+solid as cut by cut (24 minutes on bear's 15,159 cuts; hours for cameo's 35,283). Its median
+cut and peak triangles are then not measured (the peak shown is its final count). With
+--from-run DIR millsim does not run here: the cuts are the rows of DIR/stats.csv and the cutter
+DIR/tool_T<n>.ply of a finished `millsim run JOB` (one tool), millsim's figures its
+summary.json; manifold3d then subtracts the hulls in one batch, for the volume. Exits 1 when
+millsim stops or its volume differs from manifold3d's by more than VOLUME_RTOL.
 
 A run that millsim cannot finish is reported with the cut and the reason, not hidden.
 """
@@ -37,6 +49,29 @@ from millsim.sim import Simulation
 from millsim.sweep import prepare
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+#: Jobs by name (configs/<name>.yaml) and the options that suit them (command-line options
+#: given override them).
+JOBS = {
+    "finish_1200": {}, "3d_chips": {}, "arcs": {},
+    "bear": {"rounds": 1, "manifold": "batch"},
+    "cameo": {"rounds": 1, "manifold": "batch"},
+}
+#: The most millsim's final volume may differ from manifold3d's, relative.
+VOLUME_RTOL = 1e-6
+
+
+def job_file(job: str) -> str:
+    """A job file's path: JOB itself, or configs/JOB.yaml for a name."""
+    if os.path.exists(job):
+        return job
+    named = os.path.join(HERE, "..", "configs", f"{job}.yaml")
+    if os.path.exists(named):
+        return named
+    raise SystemExit(f"bench_mill: no job file {job} (nor configs/{job}.yaml; names: {', '.join(JOBS)})")
+
+
+def job_name(path: str) -> str:
+    return os.path.splitext(os.path.basename(path))[0]
 
 
 def to_manifold(mesh):
@@ -93,6 +128,67 @@ def run_manifold(sim, records):
     return stock, time.perf_counter() - start, cut_times, triangles
 
 
+def hull_solid(tool_vertices, start, end):
+    """The solid a convex cutter sweeps from start to end, in manifold3d: the hull of its
+    vertices placed at both ends (millsim's sweep has those vertices, millsim.sweep)."""
+    return m3d.Manifold.hull_points(np.concatenate([tool_vertices + np.asarray(start), tool_vertices + np.asarray(end)]))
+
+
+def run_manifold_batch(stock_mesh, cuts, tool_vertices):
+    """manifold3d's stock after every cut at once: the hulls of the cuts (tool, start, end),
+    tool_vertices[tool] the cutter's (n, 3) vertices, subtracted from stock_mesh in one batch.
+    Returns (the Manifold, seconds)."""
+    start = time.perf_counter()
+    solids = [hull_solid(tool_vertices[tool], a, b) for tool, a, b in cuts if tuple(a) != tuple(b)]
+    stock = m3d.Manifold.batch_boolean([to_manifold(stock_mesh)] + solids, m3d.OpType.Subtract)
+    stock.num_tri()  # forces evaluation
+    return stock, time.perf_counter() - start
+
+
+def cuts_of_run(folder):
+    """The cuts of a finished `millsim run` (its stats.csv rows, whose points read back bit for
+    bit), its cutter's vertices (tool_T<n>.ply: one tool) and its summary.json:
+    ([(tool, start, end)], {tool: (n, 3) vertices}, summary)."""
+    import csv
+    import glob
+    import json
+
+    from millsim.geometry.mesh import Mesh
+
+    tools = sorted(glob.glob(os.path.join(folder, "tool_T*.ply")))
+    if len(tools) != 1:
+        raise SystemExit(f"bench_mill --from-run: {folder} has {len(tools)} tool_T<n>.ply files; stats.csv "
+                         "does not say which tool made each cut, so one tool only")
+    number = int(os.path.basename(tools[0])[len("tool_T"):-len(".ply")])
+    with open(os.path.join(folder, "summary.json")) as f:
+        summary = json.load(f)
+    with open(os.path.join(folder, "stats.csv"), newline="") as f:
+        cuts = [(number, tuple(float(row[k]) for k in ("x0", "y0", "z0")), tuple(float(row[k]) for k in ("x1", "y1", "z1")))
+                for row in csv.DictReader(f)]
+    return cuts, {number: Mesh.load(tools[0]).vertices}, summary
+
+
+def compare_run(job_path, folder):
+    """--from-run: millsim's finished run in `folder` against manifold3d's batch of its cuts."""
+    job = load_job(job_path)
+    cuts, tool_vertices, summary = cuts_of_run(folder)
+    if summary.get("cuts") != len(cuts):
+        raise SystemExit(f"bench_mill --from-run: {folder}: stats.csv has {len(cuts)} rows, summary.json "
+                         f"{summary.get('cuts')} cuts (an unfinished run?)")
+    stock, seconds = run_manifold_batch(job.stock.build(), cuts, tool_vertices)
+    ours, theirs = summary["volume_final"], stock.volume()
+    rel = abs(ours - theirs) / abs(theirs)
+    print(f"job: {job_path}  run: {folder}  cuts: {len(cuts)}")
+    print(f"{'':24} {'millsim':>16} {'manifold3d':>16}")
+    print(f"{'final triangles':24} {summary['triangles_final']:>16,d} {stock.num_tri():>16,d}")
+    print(f"{'final volume, mm^3':24} {ours:>16.6f} {theirs:>16.6f}")
+    print(f"{'time, s':24} {summary['seconds']:>16.2f} {seconds:>16.2f}   (millsim: its run's simulation; "
+          "manifold3d: the hulls and one batch subtraction)")
+    print(f"volume relative difference: {rel:.2e} (at most {VOLUME_RTOL:g})")
+    print(f"millsim's final check: {summary.get('final_check', '?')}")
+    return 0 if rel <= VOLUME_RTOL else 1
+
+
 def tessellated_box(lo, hi, triangles):
     """A closed box [lo, hi] whose sides are uniform grids of about `triangles` triangles in
     all, with the vertices of neighbouring sides shared (welded on an integer lattice)."""
@@ -145,17 +241,29 @@ def with_simulation(job, **changes):
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("job", nargs="?", default=os.path.join(HERE, "..", "configs", "finish_1200.yaml"))
+    ap.add_argument("job", nargs="?", default=os.path.join(HERE, "..", "configs", "finish_1200.yaml"),
+                    help="a job file, or a job's name (configs/NAME.yaml)")
     ap.add_argument("--max-cuts", type=int, default=None)
     ap.add_argument("--growth-off", action="store_true",
                     help="also run millsim with simulation.simplify_tolerance 0")
     ap.add_argument("--tessellated", type=int, default=None, metavar="N",
                     help="also run millsim on the stock box tessellated into about N triangles")
-    ap.add_argument("--rounds", type=int, default=3, metavar="R",
-                    help="run millsim's columns R times, interleaved; each cut's fastest round counts")
+    ap.add_argument("--rounds", type=int, default=None, metavar="R",
+                    help="run millsim's columns R times, interleaved; each cut's fastest round counts "
+                         "(default 3; bear and cameo 1)")
+    ap.add_argument("--manifold", choices=("cuts", "batch"), default=None,
+                    help="manifold3d cut by cut (default) or all cuts in one batch (default for bear, cameo)")
+    ap.add_argument("--from-run", metavar="DIR", default=None,
+                    help="compare the finished `millsim run JOB` in DIR with manifold3d (no millsim run here)")
     args = ap.parse_args(argv)
+    args.job = job_file(args.job)
+    defaults = JOBS.get(job_name(args.job), {})
+    args.rounds = args.rounds if args.rounds is not None else defaults.get("rounds", 3)
+    args.manifold = args.manifold or defaults.get("manifold", "cuts")
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
+    if args.from_run:
+        return compare_run(args.job, args.from_run)
     job = load_job(args.job)
     if args.max_cuts is not None:
         job = with_simulation(job, max_cuts=args.max_cuts)
@@ -177,7 +285,13 @@ def main(argv=None):
     runs = [(label, fastest([r[i] for r in rounds])) for i, (label, _) in enumerate(jobs)]
     sim, records = runs[0][1][0], runs[0][1][1]
     t_cli = run_cli(args.job, args.max_cuts)
-    stock, t_mf, mf_cuts, mf_tris = run_manifold(sim, records)
+    if args.manifold == "batch":
+        tool_vertices = {tool: mesh.vertices for tool, mesh in sim.tool_meshes.items()}
+        stock, t_mf = run_manifold_batch(sim.job.stock.build(), [(r.tool, r.start, r.end) for r in records],
+                                         tool_vertices)
+        mf_cuts, mf_tris = [], [stock.num_tri()]
+    else:
+        stock, t_mf, mf_cuts, mf_tris = run_manifold(sim, records)
 
     print(f"job: {args.job}  cuts: {len(records)}")
     for label, (_, _, _, _, error) in runs:
@@ -209,7 +323,10 @@ def main(argv=None):
         print(f"median cut, growth control on / off: {columns[0]['median'] / columns[1]['median']:.2f}")
     if args.tessellated:
         print(f"median cut, tessellated stock / box stock: {columns[len(runs) - 1]['median'] / columns[0]['median']:.2f}")
-    return 0 if all(error is None for _, (_, _, _, _, error) in runs) else 1
+    rel = abs(columns[0]["volume"] - columns[-1]["volume"]) / abs(columns[-1]["volume"])
+    print(f"final volume, millsim against manifold3d ({args.manifold}): relative difference {rel:.2e} "
+          f"(at most {VOLUME_RTOL:g})")
+    return 0 if all(error is None for _, (_, _, _, _, error) in runs) and rel <= VOLUME_RTOL else 1
 
 
 if __name__ == "__main__":
