@@ -442,10 +442,11 @@ ERRORS = [
     ("G92 X1\nM2", 1, "G92 (coordinate offset) is not supported", False),
     ("G93\nM2", 1, "G93 (inverse-time feed) is not supported", False),
     ("G0 A1\nM2", 1, "A axis words are not supported", False),
-    ("o100 sub\nM2", 1, "O-word", False),
+    ("o100 sub\nM2", 1, "'o100 sub' has no matching 'o100 endsub'", False),
     ("M62 P1\nM2", 1, "M62 (digital output) is not supported", False),
     ("#5300=1\nM2", 1, "system parameter #5300 is not supported", False),
-    ("G0 X#5420\nM2", 1, "system parameter #5420 is not supported", False),
+    ("#5420=1\nM2", 1, "system parameter #5420 is not supported", False),
+    ("G0 X#5221\nM2", 1, "system parameter #5221 is not supported", False),
     ("G4 P-2\nM2", 1, "negative dwell", False),
     ("G0 X1\nG20 G0 X[10**307*9]\nM2", 2, "coordinate out of range", False),
 ]

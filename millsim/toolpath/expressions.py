@@ -26,11 +26,12 @@ import re
 
 from millsim.errors import GCodeError
 
-__all__ = ["Parameters", "read_real_value", "read_integer_value", "USER_PARAMETERS"]
+__all__ = ["Parameters", "read_real_value", "read_integer_value", "read_expression", "USER_PARAMETERS"]
 
-#: Numbered parameters a program may use freely (LinuxCNC: #1-#30 subroutine arguments, #31-#5000
-#: global). LinuxCNC's system parameters (#5001 and up: offsets, current position, tool data)
-#: are not modelled here, so touching them is an error rather than a silently wrong 0.
+#: Numbered parameters a program may use freely (LinuxCNC: #1-#30 subroutine arguments, saved and
+#: restored around each O-word call, #31-#5000 global). Of LinuxCNC's system parameters (#5001 and
+#: up) only those in `Parameters.system` can be read; touching any other is an error rather than a
+#: silently wrong 0.
 USER_PARAMETERS = range(1, 5001)
 _LINUXCNC_MAX_PARAMETER = 5601  # RS274NGC_MAX_PARAMETERS - 1
 
@@ -41,6 +42,7 @@ INTEGER_SLACK = 1e-4
 
 _NUMBER = re.compile(r"[+-]?[0-9.]*")
 _VALID_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)\Z")
+_DIGITS = re.compile(r"[0-9]+(?![0-9.])")
 
 # Binary operators: name -> precedence (LinuxCNC's `precedence()`); "]" closes an expression.
 _BINARY_PRECEDENCE = {
@@ -62,33 +64,60 @@ class Parameters:
 
     Numbered user parameters read as 0.0 until set (as in LinuxCNC); a named parameter must be
     assigned before it is read. Names arrive lower-cased and without blanks, as LinuxCNC stores them.
+    Scopes follow LinuxCNC: a name starting with `_` is global (`globals`); any other name is local
+    to the running subroutine call (`locals`, swapped by the interpreter on call and return; the
+    main program has its own). `predefined` maps read-only global names (`_x`, `_metric`, ...) to
+    functions giving their value; `system` does the same for the numbered system parameters the
+    interpreter models (#5220, #5400, #5420-#5428), which a program may read but not set.
     """
 
     def __init__(self) -> None:
         self.numbered: dict[int, float] = {}
-        self.named: dict[str, float] = {}
+        self.globals: dict[str, float] = {}
+        self.locals: dict[str, float] = {}
+        self.predefined: dict[str, object] = {}
+        self.system: dict[int, object] = {}
         self._pending: list[tuple[int | str, float]] = []
 
     # reads ------------------------------------------------------------------------------------
     def read_numbered(self, index: int) -> float:
+        if 0 < index < 5001:
+            return self.numbered.get(index, 0.0)
+        reader = self.system.get(index)
+        if reader is not None:
+            return reader()
         _check_numbered(index)
-        return self.numbered.get(index, 0.0)
+        return 0.0  # pragma: no cover - _check_numbered raised
 
     def read_named(self, name: str) -> float:
+        if name.startswith("_"):
+            reader = self.predefined.get(name)
+            if reader is not None:
+                return reader()
+            scope = self.globals
+        else:
+            scope = self.locals
         try:
-            return self.named[name]
+            return scope[name]
         except KeyError:
             raise GCodeError(f"named parameter #<{name}> is not defined") from None
 
     def exists(self, key: int | str) -> bool:
         if isinstance(key, int):
             return 1 <= key <= _LINUXCNC_MAX_PARAMETER
-        return key in self.named
+        if key.startswith("_"):
+            return key in self.predefined or key in self.globals
+        return key in self.locals
 
     # writes -----------------------------------------------------------------------------------
     def declare(self, name: str) -> None:
         """LinuxCNC creates a named parameter (value 0) as soon as its assignment is *read*."""
-        self.named.setdefault(name, 0.0)
+        if name.startswith("_"):
+            if name in self.predefined:
+                raise GCodeError(f"cannot assign to read-only parameter #<{name}>")
+            self.globals.setdefault(name, 0.0)
+        else:
+            self.locals.setdefault(name, 0.0)
 
     def assign(self, key: int | str, value: float) -> None:
         """Buffer an assignment; it takes effect at `commit`, once the whole line has been read."""
@@ -100,8 +129,10 @@ class Parameters:
         for key, value in self._pending:
             if isinstance(key, int):
                 self.numbered[key] = value
+            elif key.startswith("_"):
+                self.globals[key] = value
             else:
-                self.named[key] = value
+                self.locals[key] = value
         self._pending.clear()
 
     def discard(self) -> None:
@@ -109,10 +140,12 @@ class Parameters:
 
 
 def _check_numbered(index: int) -> None:
+    """An index a program may *set*: #1-#5000 (system parameters are read-only here)."""
     if index in USER_PARAMETERS:
         return
     if 1 <= index <= _LINUXCNC_MAX_PARAMETER:
-        raise GCodeError(f"system parameter #{index} is not supported (only #1-#5000)")
+        raise GCodeError(f"system parameter #{index} is not supported (only #1-#5000, and reading "
+                         f"#5220, #5400, #5420-#5428)")
     raise GCodeError(f"parameter number #{index} is out of range")
 
 
@@ -349,3 +382,188 @@ def read_parameter_setting(line: str, pos: int, params: Parameters) -> int:
     value, pos = read_real_value(line, pos + 1, params)
     params.assign(key, value)
     return pos
+
+
+def read_expression(line: str, pos: int, params: Parameters) -> tuple[float, int]:
+    """A `[...]` expression at `line[pos] == '['` (as after `if`, `while`, `call`, `return`), checked."""
+    value, pos = _read_expression(line, pos, params)
+    if math.isnan(value):
+        raise GCodeError("calculation resulted in 'not a number'")
+    if math.isinf(value):
+        raise GCodeError("calculation resulted in 'infinity'")
+    return value, pos
+
+
+# ---------------------------------------------------------------------------------------------
+# compiling: the same readers, producing functions of the parameters instead of values
+# ---------------------------------------------------------------------------------------------
+# A line executed more than once (the body of a loop or a subroutine) is compiled once into
+# closures `f(params) -> float` that evaluate exactly what the readers above evaluate, in the same
+# order and with the same checks. A compiler raises GCodeError wherever the reader would on every
+# run (a syntax error); the caller then keeps reading that line directly, so that its errors come
+# in the reader's order.
+_INF = math.inf
+
+
+def _checked(fn):
+    def value(params):
+        result = fn(params)
+        if result != result:
+            raise GCodeError("calculation resulted in 'not a number'")
+        if result == _INF or result == -_INF:
+            raise GCodeError("calculation resulted in 'infinity'")
+        return result
+    return value
+
+
+def compile_real_value(line: str, pos: int):
+    """(function of the parameters, new position) for the value at `line[pos]` (see read_real_value)."""
+    if pos >= len(line):
+        raise GCodeError("a value is missing at the end of the line")
+    c = line[pos]
+    nxt = line[pos + 1] if pos + 1 < len(line) else ""
+    if c == "[":
+        fn, pos = _compile_expression(line, pos)
+        return _checked(fn), pos
+    if c == "#":
+        return _compile_parameter(line, pos)  # stored values are always finite
+    if c in "+-" and nxt and not (nxt.isdigit() or nxt == "."):
+        inner, pos = compile_real_value(line, pos + 1)
+        if c == "+":
+            return inner, pos
+        return (lambda params: -inner(params)), pos
+    if "a" <= c <= "z":
+        fn, pos = _compile_unary(line, pos)
+        return _checked(fn), pos
+    match = _NUMBER.match(line, pos)
+    text = match.group()
+    if not _VALID_NUMBER.match(text):
+        shown = text or line[pos:pos + 1]
+        raise GCodeError(f"bad number format {shown!r}")
+    value = float(text)
+    if not math.isfinite(value):
+        raise GCodeError("calculation resulted in 'infinity'")
+    return (lambda params: value), match.end()
+
+
+def compile_integer_value(line: str, pos: int, what: str):
+    fn, pos = compile_real_value(line, pos)
+    return (lambda params: as_integer(fn(params), what)), pos
+
+
+def compile_expression(line: str, pos: int):
+    """A `[...]` at `line[pos]`, as `read_expression` reads it."""
+    fn, pos = _compile_expression(line, pos)
+    return _checked(fn), pos
+
+
+def _binary(left, operator: str, right):
+    if operator == "+":
+        return lambda params: left(params) + right(params)
+    if operator == "-":
+        return lambda params: left(params) - right(params)
+    if operator == "*":
+        return lambda params: left(params) * right(params)
+    if operator == "/":
+        def divide(params):
+            a = left(params)
+            b = right(params)
+            if b == 0.0:
+                raise GCodeError("attempt to divide by zero")
+            return a / b
+        return divide
+    if operator == "lt":
+        return lambda params: 1.0 if left(params) < right(params) else 0.0
+    if operator == "gt":
+        return lambda params: 1.0 if left(params) > right(params) else 0.0
+    if operator == "le":
+        return lambda params: 1.0 if left(params) <= right(params) else 0.0
+    if operator == "ge":
+        return lambda params: 1.0 if left(params) >= right(params) else 0.0
+    return lambda params: _apply_binary(left(params), operator, right(params))
+
+
+def _compile_expression(line: str, pos: int):
+    pos += 1  # "["
+    values: list = []
+    operators: list[str] = []
+    while True:
+        fn, pos = compile_real_value(line, pos)
+        values.append(fn)
+        operator, pos = _read_binary_operator(line, pos)
+        precedence = _BINARY_PRECEDENCE[operator]
+        while operators and precedence <= _BINARY_PRECEDENCE[operators[-1]]:
+            right = values.pop()
+            values[-1] = _binary(values[-1], operators.pop(), right)
+        if operator == "]":
+            return values[0], pos
+        operators.append(operator)
+
+
+def _compile_unary(line: str, pos: int):
+    for name in _UNARY_NAMES:
+        if line.startswith(name, pos) and line.startswith("[", pos + len(name)):
+            break
+    else:
+        raise GCodeError(f"unknown word {line[pos:pos + 6]!r} where a value or function was expected")
+    pos += len(name)
+    if name == "exists":
+        if not line.startswith("[#", pos):
+            raise GCodeError("EXISTS needs a parameter: EXISTS[#<name>]")
+        pos += 2
+        if line.startswith("<", pos):
+            key, pos = _read_name(line, pos)
+            key_fn = lambda params: key  # noqa: E731
+        else:
+            key_fn, pos = compile_integer_value(line, pos, "parameter number")
+        if not line.startswith("]", pos):
+            raise GCodeError("']' expected after the parameter in EXISTS")
+        return (lambda params: 1.0 if params.exists(key_fn(params)) else 0.0), pos + 1
+    argument, pos = _compile_expression(line, pos)
+    if name == "atan":
+        if not line.startswith("/[", pos):
+            raise GCodeError("ATAN needs two arguments: ATAN[y]/[x]")
+        x, pos = _compile_expression(line, pos + 1)
+        return (lambda params: math.degrees(math.atan2(argument(params), x(params)))), pos
+    return (lambda params: _apply_unary(name, argument(params))), pos
+
+
+def _compile_parameter(line: str, pos: int):
+    pos += 1  # "#"
+    if line.startswith("<", pos):
+        name, pos = _read_name(line, pos)
+        return (lambda params: params.read_named(name)), pos
+    match = _DIGITS.match(line, pos)
+    if match is not None:
+        index = int(match.group())
+        if 0 < index < 5001:
+            return (lambda params: params.numbered.get(index, 0.0)), match.end()
+        return (lambda params: params.read_numbered(index)), match.end()
+    index_fn, pos = compile_integer_value(line, pos, "parameter number")
+    return (lambda params: params.read_numbered(index_fn(params))), pos
+
+
+def compile_parameter_setting(line: str, pos: int):
+    """`#12=value` / `#<name>=value`: (step, new position); `step(params)` does what
+    read_parameter_setting does."""
+    pos += 1
+    if line.startswith("<", pos):
+        name, pos = _read_name(line, pos)
+        if not line.startswith("=", pos):
+            raise GCodeError("equal sign missing in parameter setting")
+        value_fn, pos = compile_real_value(line, pos + 1)
+
+        def set_named(params):
+            params.declare(name)
+            params.assign(name, value_fn(params))
+        return set_named, pos
+    key_fn, pos = compile_integer_value(line, pos, "parameter number")
+    if not line.startswith("=", pos):
+        raise GCodeError("equal sign missing in parameter setting")
+    value_fn, pos = compile_real_value(line, pos + 1)
+
+    def set_numbered(params):
+        key = key_fn(params)
+        _check_numbered(key)
+        params.assign(key, value_fn(params))
+    return set_numbered, pos
