@@ -107,17 +107,22 @@ def _environment(rs274: str) -> dict[str, str]:
 def run_rs274(program: str | os.PathLike, *, rs274: str | None = None,
               tool_table: Mapping[int, float] | None = None,
               work_offsets: Mapping[str, Sequence[float]] | None = None,
-              home: Sequence[float] | None = None, timeout: float = 120.0) -> RefRun:
+              home: Sequence[float] | None = None, timeout: float = 120.0,
+              files: Mapping[str, str] | None = None) -> RefRun:
     """Run rs274 on a program (a path, or the text) and parse what it did.
 
     tool_table : {tool: length offset mm}; None gives tools 1-99 of length 0
     work_offsets : {"G54".."G59.3": (x, y, z) mm}; home : (x, y, z) machine mm (G28)
+    files : {file name: text} written to rs274's working folder, where it finds `o<name> call`'s
+        name.ngc
     """
     rs274 = rs274 or find_rs274()
     if rs274 is None:
         raise RuntimeError("rs274 is not available")
     with tempfile.TemporaryDirectory(prefix="millsim_rs274_") as work:
         work_dir = Path(work)
+        for file_name, text in (files or {}).items():
+            (work_dir / file_name).write_text(text, encoding="latin-1")
         if isinstance(program, os.PathLike):
             source = Path(program)
         else:

@@ -700,6 +700,7 @@ class _Interpreter:
         self.plane: str = "XY"
         self.motion: int | None = None           # G80 / none at start, as LinuxCNC
         self.feed = 0.0
+        self.feed_number = 0.0                   # F as programmed (#<_feed>, as rs274 reports it)
         self.speed = 0.0
         self.spindle = "off"
         self.tool = 0
@@ -1202,7 +1203,7 @@ class _Interpreter:
             "_absolute": lambda: 1.0 if self.absolute else 0.0,
             "_incremental": lambda: 0.0 if self.absolute else 1.0,
             "_ijk_absolute_mode": lambda: 1.0 if self.absolute_centers else 0.0,
-            "_feed": lambda: self.feed / scale(),
+            "_feed": lambda: self.feed_number,
             "_rpm": lambda: self.speed,
             "_current_tool": lambda: float(self.tool),
             "_selected_tool": lambda: float(self.selected_tool),
@@ -1293,6 +1294,7 @@ class _Interpreter:
         g = block.g
         if "f" in words:
             self.feed = words["f"] * self.scale        # the units in force before this line's G20/G21
+            self.feed_number = words["f"]
             if not math.isfinite(self.feed):
                 raise GCodeError("feed rate out of range")
         if "s" in words:
