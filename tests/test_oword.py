@@ -494,3 +494,61 @@ def regenerate_golden() -> None:
 
 if __name__ == "__main__":
     regenerate_golden()
+
+
+# ======================================================= LinuxCNC's example programs (ncfiles)
+# Left out: programs for lathes, plasma cutters, probing, and rotary axes (millsim mills in X, Y, Z).
+NCFILES_LEFT_OUT = {
+    "lathe-g76.ngc", "lathe_g70_71_demo.ngc", "lathe_g7x_face_boring.ngc", "lathe_g7x_quadrants.ngc",
+    "lathe_pawn.ngc", "lathecomp.ngc", "g76.ngc", "threading.ngc",          # lathe
+    "plasmatest.ngc", "touchoff.ngc", "x-trim.ngc",                         # plasma
+    "gridprobe.ngc", "probe-hole.ngc", "smartprobe.ngc", "tool-length-probe.ngc",  # probing
+    "b-index.ngc", "cone.ngc", "daisy.ngc",                                 # A, B axes
+}
+# Milling programs rs274 runs that still fail here, for features other parts of issue 28 add.
+NCFILES_EXPECTED_FAILURES = {
+    "comp-g1.ngc": "cutter radius compensation (G41/G42)",
+    "comp.ngc": "cutter radius compensation (G41/G42)",
+    "comp311.ngc": "cutter radius compensation (G41/G42)",
+    "comp311_2.ngc": "cutter radius compensation (G41/G42)",
+    "gmoccapy_2_tools_with_cutter_radius_compensation.ngc": "cutter radius compensation (G41/G42)",
+    "useful-subroutines.ngc": "cutter radius compensation (G41/G42)",
+    "hole-circle.ngc": "canned cycles (G81)",
+    "mmount.ngc": "canned cycles (G81)",
+    "polar.ngc": "canned cycles (G81)",
+    "m70m72-demo.ngc": "modal state (M70-M73)",
+    "m73-demo.ngc": "modal state (M70-M73)",
+    "toplevel.ngc": "modal state (M70-M73)",
+    "systems.ngc": "coordinate offsets (G92, G10)",
+    "offsets.ngc": "tool and offset data (M61, G10)",
+    "spiral.ngc": "polar coordinates (@, ^)",
+}
+
+
+def _ncfiles():
+    if not NCFILES.is_dir():
+        return [pytest.param(None, marks=pytest.mark.skip(reason=f"{NCFILES} is not available"))]
+    params = []
+    for path in sorted(NCFILES.glob("*.ngc")):
+        if path.name in NCFILES_LEFT_OUT:
+            continue
+        marks = ()
+        if path.name in NCFILES_EXPECTED_FAILURES:
+            marks = pytest.mark.xfail(reason=NCFILES_EXPECTED_FAILURES[path.name], raises=GCodeError,
+                                      strict=True)
+        params.append(pytest.param(path.name, marks=marks))
+    return params
+
+
+@pytest.mark.parametrize("name", _ncfiles())
+def test_linuxcnc_example_programs(rs274, name):
+    path = NCFILES / name
+    reference = gcode_reference.run_rs274(path, rs274=rs274)
+    if reference.error is not None:
+        pytest.skip(f"rs274 rejects it too: {reference.error}")
+    program = parse_program(path)
+    if not reference.moves:   # programs that only compute and print (factorial.ngc, retval.ngc, ...)
+        assert program.moves == []
+    else:
+        assert_same_as_rs274(program, reference)
+    assert ("PROGRAM_END()" in reference.canon) == (program.end in ("M2", "M30", "M99"))

@@ -87,7 +87,7 @@ class Parameters:
         if reader is not None:
             return reader()
         _check_numbered(index)
-        return 0.0  # pragma: no cover - _check_numbered raised
+        return self.numbered.get(index, 0.0)  # #5599
 
     def read_named(self, name: str) -> float:
         if name.startswith("_"):
@@ -139,13 +139,18 @@ class Parameters:
         self._pending.clear()
 
 
+#: LinuxCNC's switch for (DEBUG,...) and (PRINT,...) output: a program may set and read it; it
+#: has no effect here, since those comments are not printed.
+DEBUG_OUTPUT_PARAMETER = 5599
+
+
 def _check_numbered(index: int) -> None:
-    """An index a program may *set*: #1-#5000 (system parameters are read-only here)."""
-    if index in USER_PARAMETERS:
+    """An index a program may *set*: #1-#5000 and #5599 (other system parameters are read-only here)."""
+    if index in USER_PARAMETERS or index == DEBUG_OUTPUT_PARAMETER:
         return
     if 1 <= index <= _LINUXCNC_MAX_PARAMETER:
         raise GCodeError(f"system parameter #{index} is not supported (only #1-#5000, and reading "
-                         f"#5220, #5400, #5420-#5428)")
+                         f"#5220, #5400, #5420-#5428; #5599 may be set)")
     raise GCodeError(f"parameter number #{index} is out of range")
 
 
