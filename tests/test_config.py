@@ -165,6 +165,25 @@ def test_program_options_feed_the_interpreter(folder):
     assert program.filename.endswith("prog.ngc")
 
 
+def test_subroutine_path_and_max_iterations_reach_the_interpreter(folder):
+    from millsim.errors import GCodeError
+    from millsim.toolpath import parse_program
+
+    (folder / "subs").mkdir()
+    (folder / "subs" / "drill.ngc").write_text("o<drill> sub\nG1 F100 Z[0 - #1]\nG0 Z5\no<drill> endsub\n")
+    (folder / "prog.ngc").write_text("o1 repeat [3]\nG0 X1\no<drill> call [2]\no1 endrepeat\nM2\n")
+    data = set_key(base_job(), "machine", {"subroutine_path": ["subs"], "max_iterations": 1000})
+    job = load_job(write(folder, data))
+    assert job.machine.subroutine_path == (str(folder / "subs"),)
+    program = parse_program(job.toolpath, **job.program_options())
+    assert [m.end[2] for m in program.moves] == [0.0, -2.0, 5.0] + [5.0, -2.0, 5.0] * 2
+    assert program.moves[1].file == str(folder / "subs" / "drill.ngc")
+    job = load_job(write(folder, set_key(data, "machine.max_iterations", 10)))
+    with pytest.raises(GCodeError, match="max_iterations"):
+        parse_program(job.toolpath, **job.program_options())
+    assert load_job(write(folder, base_job())).machine.max_iterations == 10_000_000
+
+
 def test_home_defaults_to_start_in_machine_coordinates(folder):
     data = set_key(base_job(), "machine", {"start": [1, 2, 3], "work_offsets": {"G54": [10, 20, 30]}})
     job = load_job(write(folder, data))
@@ -232,6 +251,13 @@ BAD = [
     ("machine.tool_table", {1: "long"}, "machine.tool_table.1", "must be a number"),
     ("machine.tool_table", {"x": 1.0}, "machine.tool_table.x", "tool numbers"),
     ("machine.spindle", 1000, "machine.spindle", "unknown key"),
+    ("machine.subroutine_path", ["nowhere"], "machine.subroutine_path.0", "no such folder"),
+    ("machine.subroutine_path", ["prog.ngc"], "machine.subroutine_path.0", "not a folder"),
+    ("machine.subroutine_path", 5, "machine.subroutine_path", "must be a list of folders"),
+    ("machine.subroutine_path", [5], "machine.subroutine_path.0", "must be a path"),
+    ("machine.max_iterations", 0, "machine.max_iterations", "must be >= 1"),
+    ("machine.max_iterations", 1.5e6, "machine.max_iterations", "must be an integer"),
+    ("machine.max_iterations", True, "machine.max_iterations", "must be an integer"),
     ("machine", [1], "machine", "must be a mapping"),
     ("simulation.max_cuts", 0, "simulation.max_cuts", "must be >= 1"),
     ("simulation.max_cuts", 12.0, "simulation.max_cuts", "must be an integer"),

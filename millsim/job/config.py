@@ -28,6 +28,11 @@ Schema (every key not marked required is optional; the defaults are shown)::
       work_offsets: {G54: [0, 0, 0]}        # G54 .. G59.3 offsets from machine zero, mm
       tool_table: {1: 0.0}                  # G43 H length offsets, mm; when given, T words must
                                             # name tools in it; default: any tool, offset 0
+      subroutine_path: [subs]               # folders (relative to the job file) searched in order
+                                            # for name.ngc by `o<name> call`; the program's own
+                                            # folder is searched after them
+      max_iterations: 10000000              # integer >= 1: executed G-code lines (loops count
+                                            # every pass) after which the program is stopped
     simulation:
       max_cuts: null                        # integer >= 1: stop after this many cuts
       simplify_tolerance: 1.0e-6            # mm, >= 0: how far cleanup may move the surface
@@ -148,6 +153,8 @@ class Machine:
     home: Vec3 | None = None
     work_offsets: Mapping[str, Vec3] = field(default_factory=FrozenDict)
     tool_table: Mapping[int, float] | None = None
+    subroutine_path: tuple[str, ...] = ()    # absolute folders
+    max_iterations: int = 10_000_000
 
     @property
     def start_position(self) -> Vec3:
@@ -208,6 +215,8 @@ class Job:
             "home": m.home_position,
             "work_offsets": dict(m.work_offsets),
             "tool_table": None if m.tool_table is None else dict(m.tool_table),
+            "subroutine_path": list(m.subroutine_path),
+            "max_iterations": m.max_iterations,
         }
 
 
@@ -376,7 +385,8 @@ def _g(x: float) -> str:
 # ---------------------------------------------------------------------------------------- sections
 _TOP_KEYS = ("stock", "tools", "toolpath", "machine", "simulation", "output")
 _TOOL_KEYS = ("type", "diameter", "length", "corner_radius", "segments", "chord_tolerance")
-_MACHINE_KEYS = ("start", "arc_tolerance", "home", "work_offsets", "tool_table")
+_MACHINE_KEYS = ("start", "arc_tolerance", "home", "work_offsets", "tool_table", "subroutine_path",
+                 "max_iterations")
 _SIMULATION_KEYS = ("max_cuts", "simplify_tolerance", "checkpoint_every", "checkpoint_min_seconds", "strict",
                     "max_triangles")
 _OUTPUT_KEYS = ("dir", "frames_every", "image_size")
@@ -488,12 +498,30 @@ def _machine(r: _Reader, value) -> Machine:
     arc_tolerance = 0.01
     if m.get("arc_tolerance") is not None:
         arc_tolerance = r.number(m["arc_tolerance"], "machine.arc_tolerance", low=0, low_open=True)
+    folders: list[str] = []
+    if m.get("subroutine_path") is not None:
+        path_list = m["subroutine_path"]
+        if isinstance(path_list, str):
+            path_list = [path_list]
+        if not isinstance(path_list, list):
+            r.fail("machine.subroutine_path", f"must be a list of folders, got {_describe(path_list)}")
+        for i, folder in enumerate(path_list):
+            key = f"machine.subroutine_path.{i}"
+            path = r.path(folder, key, kind="folder")
+            if not os.path.isdir(path):
+                r.fail(key, f"not a folder: {folder}")
+            folders.append(path)
+    max_iterations = 10_000_000
+    if m.get("max_iterations") is not None:
+        max_iterations = r.integer(m["max_iterations"], "machine.max_iterations", low=1)
     return Machine(
         start=r.vector(m.get("start"), "machine.start", optional=True),
         arc_tolerance=arc_tolerance,
         home=r.vector(m.get("home"), "machine.home", optional=True),
         work_offsets=FrozenDict(offsets),
         tool_table=tool_table,
+        subroutine_path=tuple(folders),
+        max_iterations=max_iterations,
     )
 
 
