@@ -621,6 +621,8 @@ class _Source:
                 kinds.append(_PERCENT)
             elif block_delete and line[0] == "/":
                 kinds.append(_BLANK)
+            elif line[0] not in "/nom":      # the common case: no O-word, M98 or M99 can start it
+                kinds.append(_PLAIN)
             else:
                 pos = _control_position(line)
                 if pos < 0:
@@ -715,6 +717,7 @@ class _Interpreter:
         self.max_iterations = max_iterations
         self.main: _Source | None = None
         self.source: _Source | None = None       # the file being executed
+        self.move_file: str | None = None        # its name for Move.file (None: the main program)
         self.frames = [_Frame(None, _CT_NONE)]   # frames[0]: the main program
         self.params.locals = self.frames[0].locals
         self.labels: dict[str, _Label] = {}      # offset_map
@@ -801,7 +804,9 @@ class _Interpreter:
                             stop = run_line(texts[index])
                             return self._finish(stop or "M99", index + 1, source, warnings)
                         source, index = self._control(source, index, control)
-                        self.source = source
+                        if source is not self.source:
+                            self.source = source
+                            self.move_file = None if source is main else source.name
                         break  # the source may have changed
                     if kind == _ERROR:
                         raise GCodeError(texts[index])
@@ -1306,7 +1311,7 @@ class _Interpreter:
         if block.m.get(6) == 6:  # LinuxCNC stops the spindle for a tool change
             self.tool = self.selected_tool
             self.spindle = "off"
-            self.tool_changes.append(ToolChange(self.line, self.tool, len(self.moves), self._file()))
+            self.tool_changes.append(ToolChange(self.line, self.tool, len(self.moves), self.move_file))
         spindle = block.m.get(7)
         if spindle is not None:
             self.spindle = {3: "cw", 4: "ccw", 5: "off"}[spindle]
@@ -1337,10 +1342,6 @@ class _Interpreter:
         if stop == 99:
             return "M99"
         return None
-
-    def _file(self) -> str | None:
-        source = self.source
-        return None if source is None or source is self.main else source.name
 
     def _check_tool(self, tool: int) -> None:
         if self.tool_table is not None and tool != 0 and tool not in self.tool_table:
@@ -1392,7 +1393,7 @@ class _Interpreter:
             kind=kind, start=self._reported(self.position), end=self._reported(end), line=self.line,
             feed=self.feed, tool=self.tool, selected_tool=self.selected_tool, spindle=self.spindle,
             spindle_speed=self.speed, tool_length_offset=self.tool_length_offset,
-            file=self._file(), **arc))
+            file=self.move_file, **arc))
         self.position = end
 
     def _home(self, block_words: dict[str, float]) -> None:
