@@ -285,6 +285,19 @@ G0 X1
 M99
 G0 X2
 """,
+"fewer_arguments": "#2=5\no<a> sub\nG0 X#1 Y#2 Z#3\no<a> endsub\no<a> call [1]\nG0 X#2\nM2\n",
+"computed_labels": "#1=7\no#1 if [1]\nG0 X1\no7 endif\no[#1+1] repeat [2]\nG0 Y1\no8 endrepeat\nM2\n",
+# a repeat left by return keeps its count, as LinuxCNC's label table does
+"return_inside_repeat": ("o<a> sub\no1 repeat [3]\nG0 X#1\no2 if [#1 eq 1]\no<a> return\no2 endif\n"
+                         "o1 endrepeat\no<a> endsub\no<a> call [1]\no<a> call [2]\nM2\n"),
+"sub_defined_inside_if": "o1 if [1]\no<a> sub\nG0 X1\no<a> endsub\no1 endif\no<a> call\nM2\n",
+"m2_inside_sub": "o<a> sub\nG0 X1\nM2\no<a> endsub\no<a> call\nG0 X5\nM2\n",
+"value_set_at_definition": "o<a> sub\no<a> endsub [7]\nG0 X#<_value> Y#<_value_returned>\nM2\n",
+"line_parameter": "G0 X#<_line>\n\no<a> sub\nG0 Y#<_line>\no<a> endsub\no<a> call\nM2\n",
+"false_while_skips_nested_loop": "o1 while [0]\no2 while [1]\nG0 X9\no2 endwhile\no1 endwhile\nG0 X1\nM2\n",
+"call_level_parameter": ("o<a> sub\nG0 X#<_call_level>\no<b> call\no<a> endsub\no<b> sub\n"
+                         "G0 Y#<_call_level>\no<b> endsub\no<a> call\nM2\n"),
+"line_numbers_on_o_lines": "N10 o1 repeat [2]\nN20 G0 X1\nN30 o1 endrepeat\nG0 Y1\nM2\n",
 }
 FILE_PROGRAMS = {
 "file_sub": ("""
@@ -331,6 +344,8 @@ ERROR_PROGRAMS = [
     ("endsub_in_m98", "M98 P5\nM2\nO5\no5 endsub\n", 4, "must end with M99"),
     ("m99_in_o_sub", "o5 sub\nM99\no5 endsub\no5 call\nM2\n", 2, "M99"),
     ("m99_in_o_call", "o5 call\nM2\no5 sub\nM99\n", 4, "must end with 'O.... endsub'"),
+    ("continue_in_repeat", "#1=0\no1 repeat [4]\n#1=[#1+1]\no2 if [#1 eq 2]\no1 continue\no2 endif\n"
+     "G0 X#1\no1 endrepeat\nM2\n", 5, "does not match 'o1 repeat'"),
     ("m98_without_p", "M98 L2\nM2\n", 1, "needs a P word"),
     ("m98_mid_line", "G0 X1 M98 P100\nM2\n", 1, "M98 must begin its line"),
     ("read_only_parameter", "#<_x> = 1\nM2\n", 1, "read-only parameter #<_x>"),
@@ -414,6 +429,10 @@ def test_error_in_a_subroutine_file_names_that_file(tmp_path):
     with pytest.raises(GCodeError, match="ended inside subroutine o<open>") as caught:
         parse_program("o<open> call\nM2\n", filename="t.ngc", subroutine_path=[tmp_path])
     assert caught.value.file == str(tmp_path / "open.ngc")
+    (tmp_path / "other.ngc").write_text("o<something> sub\no<something> endsub\n")
+    with pytest.raises(GCodeError, match=r"other.ngc has no 'o<other> sub'") as caught:
+        parse_program("G0 X1\no<other> call\nM2\n", filename="t.ngc", subroutine_path=[tmp_path])
+    assert (caught.value.file, caught.value.line) == ("t.ngc", 2)
 
 
 def test_moves_name_their_file_and_line(tmp_path):

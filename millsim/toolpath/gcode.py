@@ -871,8 +871,12 @@ class _Interpreter:
         label = self.labels.get(name)
         shown = _shown_label(name)
         if self.skipping_to_sub is not None:
-            message = (f"subroutine o{shown} not found: no {name}.ngc in the subroutine path and no "
-                       f"'o{shown} sub' after the call")
+            file = self.sub_files.get(name)
+            if file is not None:
+                message = f"subroutine o{shown} not found: {file.name} has no 'o{shown} sub'"
+            else:
+                message = (f"subroutine o{shown} not found: no {name}.ngc in the subroutine path and no "
+                           f"'o{shown} sub' after the call")
         elif label is None:
             message = f"o{shown} not found before the end of the file"
         else:
