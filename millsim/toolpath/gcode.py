@@ -11,10 +11,26 @@ The reading and the order of execution follow LinuxCNC's `rs274ngc` interpreter 
   G28/G53, motion, then M0/M1/M2/M30. So `F` on a `G20` line is in the *previous* units, while
   the axis words are in the new ones;
 * anything this interpreter does not model raises `GCodeError` with the file and the 1-based line:
-  O-words, cutter compensation (G41/G42), canned cycles (G73-G89), G5 splines, G10, G30, G33, G38,
-  G52, G92, G93/G95/G96, G7, M19, M48-M53, M60-M73, M98/M99, user M codes, axes A B C U V W and
-  LinuxCNC's system parameters (#5001 and up). A file ending without M2/M30 (or its closing `%`)
-  is accepted with a warning, since CAMotics programs often do (LinuxCNC calls it an error).
+  cutter compensation (G41/G42), canned cycles (G73-G89), G5 splines, G10, G30, G33, G38, G52,
+  G92, G93/G95/G96, G7, M19, M48-M53, M60-M73, user M codes, axes A B C U V W and LinuxCNC's
+  system parameters (#5001 and up) other than the readable #5220, #5400, #5420-#5428 (and #5599,
+  which may be set). A file ending without M2/M30 (or its closing `%`) is accepted with a
+  warning, since CAMotics programs often do (LinuxCNC calls it an error).
+
+O-words and M98/M99 (LinuxCNC's interp_o_word.cc is the model): a program is read once into
+blocks (`_Source`: every line normalised and classified, O-word lines with their label and keyword
+read), and an executor with a call stack runs them. Control flow is a jump between line indices,
+never a re-read of the text, but it follows LinuxCNC's own model step by step, because its corner
+cases are the dialect: a false `if`, a `while` that ends, a `break` or a call to a subroutine not
+yet defined *skip forward* to the next line naming the same label (only O-word lines are looked
+at); labels seen are kept in a table (LinuxCNC's offset_map) that loops and calls jump back to;
+loop and `if` labels are local to the subroutine (`name#label`), subroutine labels global. Each
+call level (`_Frame`) has its named locals and the saved #1-#30; `#<_name>` parameters are global.
+A subroutine not found in the program is read from `name.ngc` in the subroutine path, then in the
+program's folder. Each move and error keeps the file and line it came from. A line executed more
+than once is compiled into closures (`_compile_block`, `expressions.compile_*`) that evaluate what
+the reader evaluates, so that loops run at several hundred thousand lines per second; the
+executed lines are counted against `max_iterations`.
 
 Coordinates and the tool-length offset (the choice this module makes, documented once here):
 every `Move.start` / `Move.end` is the position of LinuxCNC's *controlled point* expressed in the
