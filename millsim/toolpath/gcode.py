@@ -29,8 +29,8 @@ call level (`_Frame`) has its named locals and the saved #1-#30; `#<_name>` para
 A subroutine not found in the program is read from `name.ngc` in the subroutine path, then in the
 program's folder. Each move and error keeps the file and line it came from. A line executed more
 than once is compiled into closures (`_compile_block`, `expressions.compile_*`) that evaluate what
-the reader evaluates, so that loops run at several hundred thousand lines per second; the
-executed lines are counted against `max_iterations`.
+the reader evaluates, so that a loop of a million executed lines takes seconds, not minutes;
+the executed lines are counted against `max_iterations`.
 
 Coordinates and the tool-length offset (the choice this module makes, documented once here):
 every `Move.start` / `Move.end` is the position of LinuxCNC's *controlled point* expressed in the
