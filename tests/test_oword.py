@@ -349,6 +349,8 @@ ERROR_PROGRAMS = [
     ("m98_without_p", "M98 L2\nM2\n", 1, "needs a P word"),
     ("m98_mid_line", "G0 X1 M98 P100\nM2\n", 1, "M98 must begin its line"),
     ("read_only_parameter", "#<_x> = 1\nM2\n", 1, "read-only parameter #<_x>"),
+    # LinuxCNC stores a line's parameters after reading it whole: the reading error comes first
+    ("read_only_after_reading", "#<_x>=1 G0 X[1/0]\nM2\n", 1, "divide by zero"),
     ("local_not_visible", "o<a> sub\nG0 X#<m>\no<a> endsub\n#<m>=1\no<a> call\nM2\n", 2, "#<m> is not defined"),
     ("unterminated_file_sub", "o<open> call\nM2\n", None, None),  # see test_error_in_a_subroutine_file
 ]

@@ -113,9 +113,8 @@ class Parameters:
     def declare(self, name: str) -> None:
         """LinuxCNC creates a named parameter (value 0) as soon as its assignment is *read*."""
         if name.startswith("_"):
-            if name in self.predefined:
-                raise GCodeError(f"cannot assign to read-only parameter #<{name}>")
-            self.globals.setdefault(name, 0.0)
+            if name not in self.predefined:  # assigning a predefined one fails at `commit`
+                self.globals.setdefault(name, 0.0)
         else:
             self.locals.setdefault(name, 0.0)
 
@@ -126,10 +125,14 @@ class Parameters:
         self._pending.append((key, value))
 
     def commit(self) -> None:
+        """Apply the line's assignments (after its checks, where LinuxCNC stores them)."""
         for key, value in self._pending:
             if isinstance(key, int):
                 self.numbered[key] = value
             elif key.startswith("_"):
+                if key in self.predefined:
+                    self._pending.clear()
+                    raise GCodeError(f"cannot assign to read-only parameter #<{key}>")
                 self.globals[key] = value
             else:
                 self.locals[key] = value
