@@ -573,3 +573,58 @@ def test_linuxcnc_example_programs(rs274, name):
     else:
         assert_same_as_rs274(program, reference)
     assert ("PROGRAM_END()" in reference.canon) == (program.end in ("M2", "M30", "M99"))
+
+
+# =========================================================== random O-word programs against rs274
+_RANDOM_LINES = [
+    "o1 if [#1 lt 3]", "o1 elseif [#2]", "o1 else", "o1 endif", "o2 while [#1 lt 4]", "o2 endwhile",
+    "o2 break", "o2 continue", "o3 do", "o3 while [#1 lt 5]", "o4 repeat [2]", "o4 endrepeat",
+    "#1=[#1+1]", "#2=[#2+1]", "G0 X#1 Y#2", "G1 F10 X[#1*2]", "o<s> call [#1]", "o<s> sub",
+    "o<s> endsub [#1]", "o<s> return", "G0 Z#<_value>", "M98 P7", "M99", "O7", "#<a>=#1", "G0 X#<a>",
+    "o5 if [1]", "o5 endif", "o<t> sub", "o<t> endsub", "o<t> call", "M2",
+]
+
+
+def _random_programs(count, seed):
+    import random
+    rng = random.Random(seed)
+    return ["\n".join(rng.choice(_RANDOM_LINES) for _ in range(rng.randint(2, 12))) + "\nM2\n"
+            for _ in range(count)]
+
+
+def _outcome(text):
+    """(moves' ends rounded, error line or None); None when the program loops (max_iterations)."""
+    try:
+        program = parse_program(text, filename="t.ngc", max_iterations=20_000)
+    except GCodeError as error:
+        if "max_iterations" in error.message:
+            return None
+        assert error.file == "t.ngc" and error.line is not None and "\n" not in str(error)
+        return None, error
+    return [tuple(round(v, 4) for v in m.end) for m in program.moves], None
+
+
+def test_random_o_word_programs_raise_only_gcode_errors():
+    for text in _random_programs(400, 7):
+        _outcome(text)
+
+
+def test_random_o_word_programs_match_rs274(rs274):
+    import subprocess
+    compared = 0
+    for text in _random_programs(120, 28):
+        ours = _outcome(text)
+        if ours is None:
+            continue
+        try:
+            reference = gcode_reference.run_rs274(text, rs274=rs274, timeout=5)
+        except subprocess.TimeoutExpired:   # rs274 loops forever where millsim stopped it
+            continue
+        moves, error = ours
+        assert (error is None) == (reference.error is None), (text, error, reference.error)
+        if error is None:
+            assert moves == [tuple(round(v, 4) for v in m.end) for m in reference.moves], text
+        elif not any(word in error.message for word in ("before the end", "not found", "ended inside")):
+            assert reference.error_text.strip() == text.split("\n")[error.line - 1].strip(), (text, error)
+        compared += 1
+    assert compared > 80
