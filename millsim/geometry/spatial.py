@@ -412,6 +412,37 @@ def _child_bits(flo, fhi, pool, start, n, mid, split, counts, bits):
 
 
 @leaf
+def _count_children(alo, ahi, blo, bhi, pool, a0, na, b0, nb, mid, split, count_a, count_b, bits, ordered):
+    """`_child_bits` of a node's boxes of both sides (ordered: B's are A's, counted once):
+    count_a, count_b per child, the bits per pool entry. Returns the copies of boxes the
+    children would hold, both sides."""
+    copies = 0
+    for child in range(8):
+        count_a[child] = 0
+        count_b[child] = 0
+    _child_bits(alo, ahi, pool, a0, na, mid, split, count_a, bits)
+    if ordered:
+        for child in range(8):
+            count_b[child] = count_a[child]
+    else:
+        _child_bits(blo, bhi, pool, b0, nb, mid, split, count_b, bits)
+    for child in range(8):
+        copies += count_a[child] + count_b[child]
+    return copies
+
+
+@leaf
+def _cubic_axes(lo, hi, split):
+    """Of the axes `split`, keeps those at least 1 / ASPECT as long as the longest of them."""
+    longest = 0.0
+    for k in range(3):
+        if split[k]:
+            longest = max(longest, hi[k] - lo[k])
+    for k in range(3):
+        split[k] = split[k] and (hi[k] - lo[k]) * ASPECT >= longest
+
+
+@leaf
 def _straddles(flo, fhi, pool, start, n, mid, split, straddle):
     """Adds to straddle[k] the faces pool[start:start + n] that meet both halves of a node
     split at mid along axis k (those that start at or below mid and end at or above it), for
@@ -497,6 +528,8 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
     hi = np.empty(3)
     mid = np.empty(3)
     split = np.empty(3, dtype=np.bool_)
+    room = np.empty(3, dtype=np.bool_)
+    keep = np.empty(3, dtype=np.bool_)
     straddle = np.zeros(3, dtype=np.int64)  # per axis, the boxes across the node's middle
     count_a = np.zeros(8, dtype=np.int64)  # per child, the boxes of each side that meet it
     count_b = np.zeros(8, dtype=np.int64)
@@ -514,46 +547,52 @@ def _octree_pairs(alo, ahi, a_ids, blo, bhi, b_ids, root_lo, root_hi, leaf_size,
         is_crowded = na * nb > crowded
         is_leaf = na + nb <= leaf_size or depth >= max_depth
         # an axis without room to split (zero or one-ulp extent) keeps one child, so that the
-        # half-open ownership rule still gives every point exactly one cell
+        # half-open ownership rule still gives every point exactly one cell; adaptive: so does
+        # an axis less than 1 / ASPECT of the longest
         for k in range(3):
             mid[k] = 0.5 * (lo[k] + hi[k])
-            split[k] = lo[k] < mid[k] < hi[k]
-        if not is_leaf and (adaptive or is_crowded):
-            # so does an axis that does not separate the boxes (ordered: B's are A's)
-            straddle[:] = 0
-            _straddles(alo, ahi, pool, a0, na, mid, split, straddle)
-            boxes = na
-            if not ordered:
-                _straddles(blo, bhi, pool, b0, nb, mid, split, straddle)
-                boxes += nb
-            limit = STRADDLE if adaptive else STRADDLE_CROWDED
-            longest = 0.0
-            for k in range(3):
-                split[k] = split[k] and straddle[k] <= limit * boxes
-                if split[k]:
-                    longest = max(longest, hi[k] - lo[k])
-            if adaptive:
-                for k in range(3):
-                    split[k] = split[k] and (hi[k] - lo[k]) * ASPECT >= longest
-            is_leaf = not (split[0] or split[1] or split[2])
+            room[k] = lo[k] < mid[k] < hi[k]
+            split[k] = room[k]
+        if adaptive:
+            _cubic_axes(lo, hi, split)
+        copies = 0
         if not is_leaf:
-            count_a[:] = 0
-            count_b[:] = 0
-            _child_bits(alo, ahi, pool, a0, na, mid, split, count_a, bits)
-            if ordered:
-                for child in range(8):
-                    count_b[child] = count_a[child]
-            else:
-                _child_bits(blo, bhi, pool, b0, nb, mid, split, count_b, bits)
+            copies = _count_children(alo, ahi, blo, bhi, pool, a0, na, b0, nb, mid, split, count_a, count_b, bits,
+                                     ordered)
+            # and so does an axis more than `limit` of the boxes straddle (adaptive, or in a
+            # crowded node): a box across the middle goes to both halves, so one can only be
+            # when the copies beyond one a box pass the limit; the straddles are counted then
+            limit = STRADDLE if adaptive else STRADDLE_CROWDED
+            if (adaptive or is_crowded) and copies - (na + nb) > limit * (na + nb):
+                straddle[:] = 0
+                _straddles(alo, ahi, pool, a0, na, mid, room, straddle)
+                boxes = na
+                if not ordered:
+                    _straddles(blo, bhi, pool, b0, nb, mid, room, straddle)
+                    boxes += nb
+                changed = False
+                for k in range(3):
+                    keep[k] = room[k] and straddle[k] <= limit * boxes
+                    if not adaptive:
+                        keep[k] = keep[k] and split[k]
+                if adaptive:
+                    _cubic_axes(lo, hi, keep)
+                for k in range(3):
+                    changed = changed or keep[k] != split[k]
+                    split[k] = keep[k]
+                if changed:
+                    is_leaf = not (split[0] or split[1] or split[2])
+                    if not is_leaf:
+                        copies = _count_children(alo, ahi, blo, bhi, pool, a0, na, b0, nb, mid, split, count_a,
+                                                 count_b, bits, ordered)
+        if not is_leaf:
             # large triangles overlap every child: when a split would not separate the node's
             # triangles (the fullest child keeps nearly all of them), it only multiplies work;
             # unless the node is crowded and its boxes only lie in one child (then the split
             # shrinks their cell and the next ones separate them)
             fullest = 0
-            copies = 0
             for child in range(8):
                 fullest = max(fullest, count_a[child] + count_b[child])
-                copies += count_a[child] + count_b[child]
             if fullest * 10 >= 9 * (na + nb):
                 if is_crowded and copies * 2 <= SPLIT_COPIES * (na + nb):
                     stats[STAT_SPLIT_CROWDED] += 1
